@@ -1,0 +1,380 @@
+//! KITTI calibration: the raw-data pair `calib_cam_to_cam.txt` + `calib_velo_to_cam.txt` (one per
+//! date) and the object-benchmark single file (`P0..P3`, `R0_rect`, `Tr_velo_to_cam`). Both give
+//! the same [`KittiCalib`].
+
+use std::path::{Path, PathBuf};
+
+use nalgebra::{Matrix3, Matrix3x4, Matrix4, Vector3};
+
+use crate::camera::{GroundPlane, Intrinsics};
+
+#[derive(Debug, thiserror::Error)]
+pub enum CalibError {
+    #[error("{path}: {source}")]
+    Io { path: PathBuf, source: std::io::Error },
+    #[error("{path}:{line}: malformed line {text:?}: expected `KEY: VALUES`")]
+    MalformedLine { path: PathBuf, line: usize, text: String },
+    #[error("{path}:{line}: key {key}: malformed number {token:?}")]
+    MalformedNumber { path: PathBuf, line: usize, key: String, token: String },
+    #[error("{path}: missing calibration key {key}")]
+    MissingKey { path: PathBuf, key: String },
+    #[error("{path}:{line}: key {key} has {got} values, expected {expected}")]
+    WrongCount { path: PathBuf, line: usize, key: String, got: usize, expected: usize },
+    #[error("{path}:{line}: key {key}: {reason}")]
+    BadValue { path: PathBuf, line: usize, key: String, reason: String },
+    #[error("{path}: calibration has no camera {cam} (P_rect_0{cam} / P{cam})")]
+    NoCamera { path: PathBuf, cam: usize },
+    #[error("{0}: not a KITTI calibration directory (needs calib_cam_to_cam.txt and calib_velo_to_cam.txt) nor a calibration file")]
+    NotCalibration(PathBuf),
+    #[error("{path}: the velodyne→image matrix is singular")]
+    Singular { path: PathBuf },
+    #[error("{path}: camera {cam} image size is unknown (object-format calibration has no S_rect_0{cam}); give it explicitly")]
+    NoImageSize { path: PathBuf, cam: usize },
+}
+
+/// One `KEY: VALUES` entry of a calibration file.
+#[derive(Clone, Debug)]
+struct Entry {
+    key: String,
+    line: usize,
+    /// `Ok(numbers)` for a numeric value; `Err(token)` when it looked numeric but a token failed.
+    /// Text values (such as `calib_time: 09-Jan-2012 13:57:47`) are not stored.
+    value: Result<Vec<f64>, String>,
+}
+
+/// A parsed `KEY: VALUES` calibration file (Monodepth2's `read_calib_file` semantics: a value is
+/// numeric when it consists only of `0-9 . e + -` and spaces; other values are text and skipped).
+#[derive(Clone, Debug)]
+pub struct KeyValues {
+    path: PathBuf,
+    entries: Vec<Entry>,
+}
+
+impl KeyValues {
+    /// Parses calibration text; `path` names the file in errors. Never panics.
+    pub fn parse(text: &str, path: &Path) -> Result<Self, CalibError> {
+        let mut entries = Vec::new();
+        for (i, raw) in text.lines().enumerate() {
+            let line = raw.trim();
+            if line.is_empty() {
+                continue;
+            }
+            let Some((key, value)) = line.split_once(':') else {
+                return Err(CalibError::MalformedLine { path: path.into(), line: i + 1, text: raw.to_string() });
+            };
+            let key = key.trim();
+            if key.is_empty() {
+                return Err(CalibError::MalformedLine { path: path.into(), line: i + 1, text: raw.to_string() });
+            }
+            let value = value.trim();
+            let numeric_chars = value.chars().all(|c| c.is_ascii_digit() || ".e+- \t".contains(c) || c == 'E');
+            if !numeric_chars || value.is_empty() {
+                continue; // text value (calib_time, ...)
+            }
+            let mut nums = Vec::new();
+            let mut bad = None;
+            for tok in value.split_whitespace() {
+                match tok.parse::<f64>() {
+                    Ok(x) if x.is_finite() => nums.push(x),
+                    _ => {
+                        bad = Some(tok.to_string());
+                        break;
+                    }
+                }
+            }
+            let value = match bad {
+                Some(t) => Err(t),
+                None => Ok(nums),
+            };
+            entries.push(Entry { key: key.to_string(), line: i + 1, value });
+        }
+        Ok(Self { path: path.into(), entries })
+    }
+
+    /// Reads and parses a file.
+    pub fn read(path: &Path) -> Result<Self, CalibError> {
+        let text = std::fs::read_to_string(path).map_err(|source| CalibError::Io { path: path.into(), source })?;
+        Self::parse(&text, path)
+    }
+
+    fn entry(&self, key: &str) -> Option<&Entry> {
+        self.entries.iter().rev().find(|e| e.key == key)
+    }
+
+    pub fn has(&self, key: &str) -> bool {
+        self.entry(key).is_some()
+    }
+
+    /// The numbers of `key`, which must have exactly `n` values.
+    pub fn numbers(&self, key: &str, n: usize) -> Result<Vec<f64>, CalibError> {
+        let e = self.entry(key).ok_or_else(|| CalibError::MissingKey { path: self.path.clone(), key: key.into() })?;
+        let v = e.value.as_ref().map_err(|t| CalibError::MalformedNumber {
+            path: self.path.clone(),
+            line: e.line,
+            key: key.into(),
+            token: t.clone(),
+        })?;
+        if v.len() != n {
+            return Err(CalibError::WrongCount { path: self.path.clone(), line: e.line, key: key.into(), got: v.len(), expected: n });
+        }
+        Ok(v.clone())
+    }
+
+    fn line_of(&self, key: &str) -> usize {
+        self.entry(key).map(|e| e.line).unwrap_or(0)
+    }
+}
+
+fn mat3(v: &[f64]) -> Matrix3<f64> {
+    Matrix3::from_row_slice(v)
+}
+
+fn mat34(v: &[f64]) -> Matrix3x4<f64> {
+    Matrix3x4::from_row_slice(v)
+}
+
+/// Pads a 3×4 matrix to 4×4 with a bottom row `[0, 0, 0, 1]`.
+pub fn pad34(m: &Matrix3x4<f64>) -> Matrix4<f64> {
+    let mut out = Matrix4::identity();
+    out.fixed_view_mut::<3, 4>(0, 0).copy_from(m);
+    out
+}
+
+/// Pads a 3×3 matrix to 4×4 (identity elsewhere).
+pub fn pad33(m: &Matrix3<f64>) -> Matrix4<f64> {
+    let mut out = Matrix4::identity();
+    out.fixed_view_mut::<3, 3>(0, 0).copy_from(m);
+    out
+}
+
+/// The KITTI calibration that groco uses: rectified projections, rectifying rotation, the
+/// velodyne→camera-0 transform and (raw format only) the rectified image sizes.
+#[derive(Clone, Debug, PartialEq)]
+pub struct KittiCalib {
+    /// `P_rect_0c` (raw) or `Pc` (object), c = 0..3; camera 2 (left colour) is required.
+    pub p_rect: [Option<Matrix3x4<f64>>; 4],
+    /// `R_rect_00` (raw) or `R0_rect` (object).
+    pub r_rect_00: Matrix3<f64>,
+    /// Velodyne → unrectified camera 0, `[R | T; 0 0 0 1]`.
+    pub velo_to_cam: Matrix4<f64>,
+    /// `S_rect_0c` as (width, height); absent in the object format.
+    pub image_size: [Option<(usize, usize)>; 4],
+    /// Where it was read from (directory or file), for messages.
+    pub source: PathBuf,
+}
+
+impl KittiCalib {
+    /// Loads a raw-data calibration directory (`calib_cam_to_cam.txt`, `calib_velo_to_cam.txt`) or
+    /// an object-benchmark calibration file.
+    pub fn load(path: &Path) -> Result<Self, CalibError> {
+        if path.is_dir() {
+            let c2c = path.join("calib_cam_to_cam.txt");
+            let v2c = path.join("calib_velo_to_cam.txt");
+            if !c2c.is_file() || !v2c.is_file() {
+                return Err(CalibError::NotCalibration(path.into()));
+            }
+            Self::from_raw(&KeyValues::read(&c2c)?, &KeyValues::read(&v2c)?, path)
+        } else if path.is_file() {
+            Self::from_object(&KeyValues::read(path)?, path)
+        } else {
+            Err(CalibError::Io {
+                path: path.into(),
+                source: std::io::Error::new(std::io::ErrorKind::NotFound, "no such file or directory"),
+            })
+        }
+    }
+
+    /// From the parsed raw-data pair.
+    pub fn from_raw(cam_to_cam: &KeyValues, velo_to_cam: &KeyValues, source: &Path) -> Result<Self, CalibError> {
+        let mut p_rect = [None; 4];
+        let mut image_size = [None; 4];
+        for c in 0..4 {
+            let key = format!("P_rect_0{c}");
+            if c == 2 || cam_to_cam.has(&key) {
+                p_rect[c] = Some(mat34(&cam_to_cam.numbers(&key, 12)?));
+            }
+            let skey = format!("S_rect_0{c}");
+            if c == 2 || cam_to_cam.has(&skey) {
+                let s = cam_to_cam.numbers(&skey, 2)?;
+                let (w, h) = (s[0], s[1]);
+                if !(w >= 1.0 && h >= 1.0 && w.fract() == 0.0 && h.fract() == 0.0 && w < 1e6 && h < 1e6) {
+                    return Err(CalibError::BadValue {
+                        path: cam_to_cam.path.clone(),
+                        line: cam_to_cam.line_of(&skey),
+                        key: skey,
+                        reason: format!("image size must be two positive integers, got {w} {h}"),
+                    });
+                }
+                image_size[c] = Some((w as usize, h as usize));
+            }
+        }
+        let r_rect_00 = mat3(&cam_to_cam.numbers("R_rect_00", 9)?);
+        let r = mat3(&velo_to_cam.numbers("R", 9)?);
+        let t = velo_to_cam.numbers("T", 3)?;
+        let mut v = Matrix4::identity();
+        v.fixed_view_mut::<3, 3>(0, 0).copy_from(&r);
+        v.fixed_view_mut::<3, 1>(0, 3).copy_from(&Vector3::new(t[0], t[1], t[2]));
+        Ok(Self { p_rect, r_rect_00, velo_to_cam: v, image_size, source: source.into() })
+    }
+
+    /// From a parsed object-benchmark file (`P0..P3`, `R0_rect`, `Tr_velo_to_cam`).
+    pub fn from_object(kv: &KeyValues, source: &Path) -> Result<Self, CalibError> {
+        let mut p_rect = [None; 4];
+        for (c, slot) in p_rect.iter_mut().enumerate() {
+            let key = format!("P{c}");
+            if c == 2 || kv.has(&key) {
+                *slot = Some(mat34(&kv.numbers(&key, 12)?));
+            }
+        }
+        let r_rect_00 = mat3(&kv.numbers("R0_rect", 9)?);
+        let velo_to_cam = pad34(&mat34(&kv.numbers("Tr_velo_to_cam", 12)?));
+        Ok(Self { p_rect, r_rect_00, velo_to_cam, image_size: [None; 4], source: source.into() })
+    }
+
+    /// `P_rect_0cam` (3×4).
+    pub fn p_rect(&self, cam: usize) -> Result<Matrix3x4<f64>, CalibError> {
+        self.p_rect
+            .get(cam)
+            .copied()
+            .flatten()
+            .ok_or_else(|| CalibError::NoCamera { path: self.source.clone(), cam })
+    }
+
+    /// Rectified image size (width, height) of camera `cam` (`S_rect_0cam`), or `fallback`.
+    pub fn image_size(&self, cam: usize, fallback: Option<(usize, usize)>) -> Result<(usize, usize), CalibError> {
+        self.image_size
+            .get(cam)
+            .copied()
+            .flatten()
+            .or(fallback)
+            .ok_or_else(|| CalibError::NoImageSize { path: self.source.clone(), cam })
+    }
+
+    /// Native intrinsics of camera `cam` (from `P_rect_0cam`) at its rectified image size.
+    pub fn intrinsics(&self, cam: usize, size: (usize, usize)) -> Result<Intrinsics, CalibError> {
+        let p = self.p_rect(cam)?;
+        let k: Matrix3<f64> = p.fixed_view::<3, 3>(0, 0).into_owned();
+        Intrinsics::from_matrix(&k, size.0, size.1).map_err(|e| CalibError::BadValue {
+            path: self.source.clone(),
+            line: 0,
+            key: format!("P_rect_0{cam}"),
+            reason: e.to_string(),
+        })
+    }
+
+    /// `M = P_rect_0cam(4×4) · R_rect_00(4×4) · T_velo→cam`: maps a homogeneous velodyne point to
+    /// `[u·z, v·z, z, 1]` in full-resolution rectified pixels of camera `cam`.
+    pub fn velo_to_image(&self, cam: usize) -> Result<Matrix4<f64>, CalibError> {
+        Ok(pad34(&self.p_rect(cam)?) * pad33(&self.r_rect_00) * self.velo_to_cam)
+    }
+
+    /// GroCo's `cam_to_world`: `A0 = M⁻¹`, mapping `[u·z, v·z, z, 1]` to velodyne xyz1.
+    pub fn image_to_velo(&self, cam: usize) -> Result<Matrix4<f64>, CalibError> {
+        self.velo_to_image(cam)?
+            .try_inverse()
+            .ok_or_else(|| CalibError::Singular { path: self.source.clone() })
+    }
+
+    /// Transform velodyne → rectified camera-`cam` frame (metric, origin at that camera's centre).
+    /// `P_rect_0c = K·[I | t]` gives `t = K⁻¹·P[:, 3]`.
+    pub fn velo_to_rect_cam(&self, cam: usize) -> Result<Matrix4<f64>, CalibError> {
+        let p = self.p_rect(cam)?;
+        let k: Matrix3<f64> = p.fixed_view::<3, 3>(0, 0).into_owned();
+        let kinv = k.try_inverse().ok_or_else(|| CalibError::Singular { path: self.source.clone() })?;
+        let t = kinv * p.fixed_view::<3, 1>(0, 3).into_owned();
+        let mut shift = Matrix4::identity();
+        shift.fixed_view_mut::<3, 1>(0, 3).copy_from(&t);
+        Ok(shift * pad33(&self.r_rect_00) * self.velo_to_cam)
+    }
+
+    /// GroCo's ground plane `z_velo = −offset_below_lidar_m` expressed in rectified camera-`cam`
+    /// coordinates (the [`GroundPlane`] form of `camera.toml`).
+    pub fn ground_plane(&self, cam: usize, offset_below_lidar_m: f64) -> Result<GroundPlane, CalibError> {
+        let m = self.velo_to_rect_cam(cam)?;
+        let r: Matrix3<f64> = m.fixed_view::<3, 3>(0, 0).into_owned();
+        let t: Vector3<f64> = m.fixed_view::<3, 1>(0, 3).into_owned();
+        // X_velo = Rᵀ(X_c − t); plane: (0,0,−1)·X_velo = offset  ⇒  n_c·X_c = offset + n_c·t.
+        let n = r * Vector3::new(0.0, 0.0, -1.0);
+        let h = offset_below_lidar_m + n.dot(&t);
+        GroundPlane::new(n, h).map_err(|e| CalibError::BadValue {
+            path: self.source.clone(),
+            line: 0,
+            key: "Tr_velo_to_cam".into(),
+            reason: format!("the camera is not above GroCo's ground plane: {e}"),
+        })
+    }
+}
+
+/// Serialises a calibration as KITTI raw `calib_cam_to_cam.txt` / `calib_velo_to_cam.txt` text
+/// (only the keys groco reads, plus `calib_time`); used by the synthetic world and tests.
+pub fn raw_calib_texts(calib: &KittiCalib) -> (String, String) {
+    let fmt = |v: &[f64]| v.iter().map(|x| format!("{x:.6e}")).collect::<Vec<_>>().join(" ");
+    let mut c2c = String::from("calib_time: 01-Jan-2026 00:00:00\ncorner_dist: 9.950000e-02\n");
+    let r0: Vec<f64> = calib.r_rect_00.transpose().iter().copied().collect();
+    for c in 0..4 {
+        if let Some((w, h)) = calib.image_size[c] {
+            c2c.push_str(&format!("S_rect_0{c}: {}\n", fmt(&[w as f64, h as f64])));
+        }
+        if c == 0 {
+            c2c.push_str(&format!("R_rect_00: {}\n", fmt(&r0)));
+        }
+        if let Some(p) = calib.p_rect[c] {
+            let v: Vec<f64> = p.transpose().iter().copied().collect();
+            c2c.push_str(&format!("P_rect_0{c}: {}\n", fmt(&v)));
+        }
+    }
+    let r: Vec<f64> = calib.velo_to_cam.fixed_view::<3, 3>(0, 0).transpose().iter().copied().collect();
+    let t: Vec<f64> = calib.velo_to_cam.fixed_view::<3, 1>(0, 3).iter().copied().collect();
+    let v2c = format!(
+        "calib_time: 01-Jan-2026 00:00:00\nR: {}\nT: {}\ndelta_f: 0.000000e+00 0.000000e+00\ndelta_c: 0.000000e+00 0.000000e+00\n",
+        fmt(&r),
+        fmt(&t)
+    );
+    (c2c, v2c)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn text_values_are_skipped_numbers_parsed() {
+        let kv = KeyValues::parse("calib_time: 09-Jan-2012 13:57:47\nR: 1 0 0 0 1 0 0 0 1\nT: 1.5e-1 -2 3\n\n", Path::new("c.txt")).unwrap();
+        assert!(!kv.has("calib_time"));
+        assert_eq!(kv.numbers("T", 3).unwrap(), vec![0.15, -2.0, 3.0]);
+    }
+
+    #[test]
+    fn errors_name_file_line_and_value() {
+        let kv = KeyValues::parse("A: 1 2\nB: 1.0 1..2 3\n", Path::new("x/calib.txt")).unwrap();
+        let e = kv.numbers("B", 3).unwrap_err().to_string();
+        assert!(e.contains("x/calib.txt:2") && e.contains("1..2"), "{e}");
+        let e = kv.numbers("A", 3).unwrap_err().to_string();
+        assert!(e.contains(":1") && e.contains("2 values, expected 3"), "{e}");
+        let e = kv.numbers("P_rect_02", 12).unwrap_err().to_string();
+        assert!(e.contains("missing calibration key P_rect_02"), "{e}");
+        let e = KeyValues::parse("A: 1\nno colon here\n", Path::new("f.txt")).unwrap_err().to_string();
+        assert!(e.contains("f.txt:2") && e.contains("no colon here"), "{e}");
+    }
+
+    #[test]
+    fn raw_text_round_trip() {
+        let mut p = Matrix3x4::zeros();
+        p[(0, 0)] = 700.0;
+        p[(1, 1)] = 700.0;
+        p[(0, 2)] = 600.0;
+        p[(1, 2)] = 180.0;
+        p[(2, 2)] = 1.0;
+        p[(0, 3)] = 44.8;
+        let calib = KittiCalib {
+            p_rect: [Some(p), None, Some(p), None],
+            r_rect_00: Matrix3::identity(),
+            velo_to_cam: Matrix4::new(0., -1., 0., 0.1, 0., 0., -1., 0.2, 1., 0., 0., -0.3, 0., 0., 0., 1.),
+            image_size: [Some((1200, 360)), None, Some((1200, 360)), None],
+            source: "mem".into(),
+        };
+        let (a, b) = raw_calib_texts(&calib);
+        let back = KittiCalib::from_raw(&KeyValues::parse(&a, Path::new("a")).unwrap(), &KeyValues::parse(&b, Path::new("b")).unwrap(), Path::new("mem")).unwrap();
+        assert_eq!(back, calib);
+    }
+}

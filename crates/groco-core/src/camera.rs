@@ -1,0 +1,293 @@
+//! Pinhole intrinsics, rotations (GroCo's pitch/yaw/roll order) and the camera mount
+//! (height and orientation above a flat ground). Conventions: `docs/conventions.md`.
+
+use nalgebra::{Matrix3, Vector3};
+
+#[derive(Debug, thiserror::Error, PartialEq)]
+pub enum CameraError {
+    #[error("invalid intrinsics: {0}")]
+    Intrinsics(String),
+    #[error("invalid camera mount: {0}")]
+    Mount(String),
+}
+
+/// Pinhole intrinsics of an image of `width`×`height` pixels (pixel centres at integers).
+#[derive(Clone, Copy, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct Intrinsics {
+    pub fx: f64,
+    pub fy: f64,
+    pub cx: f64,
+    pub cy: f64,
+    pub width: usize,
+    pub height: usize,
+}
+
+impl Intrinsics {
+    /// Validated constructor: focal lengths finite and > 0, size > 0, centre finite.
+    pub fn new(fx: f64, fy: f64, cx: f64, cy: f64, width: usize, height: usize) -> Result<Self, CameraError> {
+        let k = Self { fx, fy, cx, cy, width, height };
+        k.validate()?;
+        Ok(k)
+    }
+
+    pub fn validate(&self) -> Result<(), CameraError> {
+        if !(self.fx.is_finite() && self.fx > 0.0) {
+            return Err(CameraError::Intrinsics(format!("fx must be a finite positive number, got {}", self.fx)));
+        }
+        if !(self.fy.is_finite() && self.fy > 0.0) {
+            return Err(CameraError::Intrinsics(format!("fy must be a finite positive number, got {}", self.fy)));
+        }
+        if !self.cx.is_finite() || !self.cy.is_finite() {
+            return Err(CameraError::Intrinsics(format!("cx, cy must be finite, got {}, {}", self.cx, self.cy)));
+        }
+        if self.width == 0 || self.height == 0 {
+            return Err(CameraError::Intrinsics(format!("image size must be positive, got {}x{}", self.width, self.height)));
+        }
+        Ok(())
+    }
+
+    /// The 3×3 matrix `K`.
+    pub fn matrix(&self) -> Matrix3<f64> {
+        Matrix3::new(self.fx, 0.0, self.cx, 0.0, self.fy, self.cy, 0.0, 0.0, 1.0)
+    }
+
+    /// `K⁻¹` in closed form.
+    pub fn inverse_matrix(&self) -> Matrix3<f64> {
+        Matrix3::new(
+            1.0 / self.fx, 0.0, -self.cx / self.fx,
+            0.0, 1.0 / self.fy, -self.cy / self.fy,
+            0.0, 0.0, 1.0,
+        )
+    }
+
+    /// From the upper-left 3×3 of a projection matrix (skew must be 0).
+    pub fn from_matrix(k: &Matrix3<f64>, width: usize, height: usize) -> Result<Self, CameraError> {
+        if k[(0, 1)].abs() > 1e-9 * k[(0, 0)].abs() || k[(1, 0)] != 0.0 || k[(2, 0)] != 0.0 || k[(2, 1)] != 0.0 {
+            return Err(CameraError::Intrinsics(format!("not an upper-triangular zero-skew K: {k:?}")));
+        }
+        let s = k[(2, 2)];
+        Self::new(k[(0, 0)] / s, k[(1, 1)] / s, k[(0, 2)] / s, k[(1, 2)] / s, width, height)
+    }
+
+    /// Intrinsics for the same camera resized to `width`×`height`: row 0 of K is multiplied by
+    /// `width / self.width` and row 1 by `height / self.height` (GroCo / Monodepth2 convention).
+    pub fn scaled_to(&self, width: usize, height: usize) -> Self {
+        let sx = width as f64 / self.width as f64;
+        let sy = height as f64 / self.height as f64;
+        Self { fx: self.fx * sx, fy: self.fy * sy, cx: self.cx * sx, cy: self.cy * sy, width, height }
+    }
+
+    /// Intrinsics of the crop whose top-left pixel is `(x0, y0)` of this image.
+    pub fn cropped(&self, x0: usize, y0: usize, width: usize, height: usize) -> Self {
+        Self { cx: self.cx - x0 as f64, cy: self.cy - y0 as f64, width, height, ..*self }
+    }
+
+    /// Intrinsics after a horizontal image flip, GroCo's convention `c_x ← W − c_x`.
+    pub fn flipped_horizontally(&self) -> Self {
+        Self { cx: self.width as f64 - self.cx, ..*self }
+    }
+
+    /// Unit-depth viewing ray `K⁻¹·[u, v, 1]ᵀ` (z = 1) of pixel `(u, v)`.
+    #[inline]
+    pub fn ray(&self, u: f64, v: f64) -> Vector3<f64> {
+        Vector3::new((u - self.cx) / self.fx, (v - self.cy) / self.fy, 1.0)
+    }
+
+    /// Pixel of a camera-frame point (must have z > 0).
+    #[inline]
+    pub fn project(&self, p: &Vector3<f64>) -> (f64, f64) {
+        (self.fx * p.x / p.z + self.cx, self.fy * p.y / p.z + self.cy)
+    }
+}
+
+/// A camera rotation given as GroCo's `--rotations PITCH YAW ROLL`, in degrees.
+#[derive(Clone, Copy, Debug, Default, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct Rotation {
+    pub pitch_deg: f64,
+    pub yaw_deg: f64,
+    pub roll_deg: f64,
+}
+
+impl Rotation {
+    pub fn new(pitch_deg: f64, yaw_deg: f64, roll_deg: f64) -> Self {
+        Self { pitch_deg, yaw_deg, roll_deg }
+    }
+
+    pub fn is_identity(&self) -> bool {
+        self.pitch_deg == 0.0 && self.yaw_deg == 0.0 && self.roll_deg == 0.0
+    }
+
+    /// `R = Rz(roll)·Ry(yaw)·Rx(pitch)` (spec §4.5). It maps coordinates in the rotated camera to
+    /// the original camera: `X_orig = R·X_rot`. Positive pitch: the camera looks up.
+    pub fn matrix(&self) -> Matrix3<f64> {
+        rot_z(self.roll_deg.to_radians()) * rot_y(self.yaw_deg.to_radians()) * rot_x(self.pitch_deg.to_radians())
+    }
+}
+
+/// Rotation about the camera x axis (right) by `a` radians.
+pub fn rot_x(a: f64) -> Matrix3<f64> {
+    let (s, c) = a.sin_cos();
+    Matrix3::new(1.0, 0.0, 0.0, 0.0, c, -s, 0.0, s, c)
+}
+
+/// Rotation about the camera y axis (down) by `a` radians.
+pub fn rot_y(a: f64) -> Matrix3<f64> {
+    let (s, c) = a.sin_cos();
+    Matrix3::new(c, 0.0, s, 0.0, 1.0, 0.0, -s, 0.0, c)
+}
+
+/// Rotation about the camera z axis (forward) by `a` radians.
+pub fn rot_z(a: f64) -> Matrix3<f64> {
+    let (s, c) = a.sin_cos();
+    Matrix3::new(c, -s, 0.0, s, c, 0.0, 0.0, 0.0, 1.0)
+}
+
+/// The ground plane in camera coordinates: `{X : normal_cam · X = height_m}`, with `normal_cam` the
+/// unit normal pointing from the camera down towards the ground and `height_m > 0` the distance
+/// of the camera centre to the plane.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct GroundPlane {
+    pub normal_cam: Vector3<f64>,
+    pub height_m: f64,
+}
+
+impl GroundPlane {
+    /// Validated constructor; the normal is normalised to unit length.
+    pub fn new(normal_cam: Vector3<f64>, height_m: f64) -> Result<Self, CameraError> {
+        let n = normal_cam.norm();
+        if !(n.is_finite() && n > 1e-9) {
+            return Err(CameraError::Mount(format!("ground_normal must be a non-zero finite vector, got {normal_cam:?}")));
+        }
+        if !(height_m.is_finite() && height_m > 0.0) {
+            return Err(CameraError::Mount(format!("height_m must be a finite positive number, got {height_m}")));
+        }
+        Ok(Self { normal_cam: normal_cam / n, height_m })
+    }
+
+    /// The same plane seen from a camera rotated by `r` (`X_orig = r·X_rot`): `n_rot = rᵀ·n`.
+    pub fn in_rotated_camera(&self, r: &Matrix3<f64>) -> Self {
+        Self { normal_cam: r.transpose() * self.normal_cam, height_m: self.height_m }
+    }
+
+    /// Pitch and roll (degrees) of the camera that sees this plane, inverse of
+    /// [`CameraMount::Angles`]: `n = (Rz(roll)·Rx(pitch))ᵀ·(0, 1, 0)`.
+    pub fn pitch_roll_deg(&self) -> (f64, f64) {
+        let n = self.normal_cam;
+        // n = Rx(p)ᵀ·Rz(r)ᵀ·(0, 1, 0) = (sin r, cos r·cos p, −cos r·sin p)
+        let roll = n.x.clamp(-1.0, 1.0).asin();
+        let pitch = (-n.z).atan2(n.y);
+        (pitch.to_degrees(), roll.to_degrees())
+    }
+}
+
+/// How the camera sits above the ground (yaw never changes the ground prior).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum CameraMount {
+    /// Height above the ground and orientation relative to a level camera: the camera is a level
+    /// camera rotated by `Rz(roll)·Rx(pitch)`; positive pitch looks up, positive roll turns the
+    /// camera clockwise about its optical axis as seen from behind.
+    Angles { height_m: f64, pitch_deg: f64, roll_deg: f64 },
+    /// The ground plane in camera coordinates, `ground_normal · X = height_m`.
+    Plane { ground_normal: [f64; 3], height_m: f64 },
+}
+
+impl CameraMount {
+    /// The ground plane in this camera's coordinates.
+    pub fn ground_plane(&self) -> Result<GroundPlane, CameraError> {
+        match *self {
+            CameraMount::Angles { height_m, pitch_deg, roll_deg } => {
+                if !(pitch_deg.is_finite() && roll_deg.is_finite()) {
+                    return Err(CameraError::Mount(format!("pitch/roll must be finite, got {pitch_deg}, {roll_deg}")));
+                }
+                let r = Rotation::new(pitch_deg, 0.0, roll_deg).matrix();
+                GroundPlane::new(r.transpose() * Vector3::new(0.0, 1.0, 0.0), height_m)
+            }
+            CameraMount::Plane { ground_normal, height_m } => {
+                GroundPlane::new(Vector3::from(ground_normal), height_m)
+            }
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn kitti() -> Intrinsics {
+        Intrinsics::new(721.5377, 721.5377, 609.5593, 172.854, 1242, 375).unwrap()
+    }
+
+    #[test]
+    fn inverse_is_inverse() {
+        let k = kitti();
+        let i = k.matrix() * k.inverse_matrix();
+        assert!((i - Matrix3::identity()).abs().max() < 1e-12);
+    }
+
+    #[test]
+    fn project_backproject_round_trip() {
+        let k = kitti();
+        for &(u, v, d) in &[(0.0, 0.0, 1.0), (1241.0, 374.0, 80.0), (600.3, 170.7, 5.5)] {
+            let p = k.ray(u, v) * d;
+            let (u2, v2) = k.project(&p);
+            assert!((u2 - u).abs() < 1e-9 && (v2 - v).abs() < 1e-9 && (p.z - d).abs() < 1e-12);
+        }
+    }
+
+    #[test]
+    fn scale_crop_flip_round_trips_and_known_values() {
+        let k = kitti();
+        let s = k.scaled_to(640, 192);
+        assert!((s.fx - 721.5377 * 640.0 / 1242.0).abs() < 1e-12);
+        assert!((s.cy - 172.854 * 192.0 / 375.0).abs() < 1e-12);
+        let back = s.scaled_to(1242, 375);
+        assert!((back.fx - k.fx).abs() < 1e-9 && (back.cx - k.cx).abs() < 1e-9 && (back.cy - k.cy).abs() < 1e-9);
+        assert_eq!(k.flipped_horizontally().cx, 1242.0 - 609.5593);
+        assert_eq!(k.flipped_horizontally().flipped_horizontally(), k);
+        let c = k.cropped(10, 20, 1000, 300);
+        assert_eq!((c.cx, c.cy, c.width, c.height), (599.5593, 152.854, 1000, 300));
+        // A pixel keeps its ray through a crop.
+        let r0 = k.ray(500.0, 100.0);
+        let r1 = c.ray(490.0, 80.0);
+        assert!((r0 - r1).norm() < 1e-12);
+    }
+
+    #[test]
+    fn invalid_intrinsics_are_rejected() {
+        assert!(Intrinsics::new(0.0, 1.0, 0.0, 0.0, 10, 10).unwrap_err().to_string().contains("fx"));
+        assert!(Intrinsics::new(1.0, -2.0, 0.0, 0.0, 10, 10).unwrap_err().to_string().contains("fy"));
+        assert!(Intrinsics::new(1.0, 1.0, f64::NAN, 0.0, 10, 10).is_err());
+        assert!(Intrinsics::new(1.0, 1.0, 0.0, 0.0, 0, 10).is_err());
+    }
+
+    #[test]
+    fn rotation_order_and_signs() {
+        // Positive pitch: the optical axis of the rotated camera points up (negative y).
+        let axis = Rotation::new(5.0, 0.0, 0.0).matrix() * Vector3::z();
+        assert!(axis.y < 0.0 && (axis.y + 5f64.to_radians().sin()).abs() < 1e-12);
+        // Positive yaw: the optical axis turns right (positive x).
+        let axis = Rotation::new(0.0, 5.0, 0.0).matrix() * Vector3::z();
+        assert!(axis.x > 0.0);
+        // Order Rz·Ry·Rx.
+        let r = Rotation::new(3.0, 7.0, -2.0).matrix();
+        let e = rot_z((-2f64).to_radians()) * rot_y(7f64.to_radians()) * rot_x(3f64.to_radians());
+        assert!((r - e).abs().max() < 1e-15);
+        assert!((r * r.transpose() - Matrix3::identity()).abs().max() < 1e-12);
+    }
+
+    #[test]
+    fn mount_angles_give_expected_plane() {
+        let p = CameraMount::Angles { height_m: 1.65, pitch_deg: 0.0, roll_deg: 0.0 }.ground_plane().unwrap();
+        assert!((p.normal_cam - Vector3::new(0.0, 1.0, 0.0)).norm() < 1e-15);
+        // Looking up by 3 degrees: the ground normal leans backwards (negative z).
+        let p = CameraMount::Angles { height_m: 2.2, pitch_deg: 3.0, roll_deg: -4.0 }.ground_plane().unwrap();
+        assert!(p.normal_cam.z < 0.0);
+        let (pitch, roll) = p.pitch_roll_deg();
+        assert!((pitch - 3.0).abs() < 1e-12 && (roll + 4.0).abs() < 1e-12, "{pitch} {roll}");
+        // Plane form is normalised.
+        let q = CameraMount::Plane { ground_normal: [0.0, 2.0, 0.0], height_m: 1.5 }.ground_plane().unwrap();
+        assert_eq!(q.normal_cam, Vector3::new(0.0, 1.0, 0.0));
+        assert!(CameraMount::Plane { ground_normal: [0.0; 3], height_m: 1.5 }.ground_plane().is_err());
+        assert!(CameraMount::Angles { height_m: -1.0, pitch_deg: 0.0, roll_deg: 0.0 }.ground_plane().is_err());
+    }
+}
