@@ -1,7 +1,9 @@
 //! File formats: NumPy `.npy`, KITTI depth-benchmark PNG, 8-bit PNG, atomic writes.
 
 pub mod atomic;
+pub mod colormap;
 pub mod depth_png;
 pub mod npy;
+pub mod rgb_png;
 
 pub use atomic::write_atomic;

@@ -1,0 +1,9 @@
+//! rpath to libtorch's lib dir, so `groco` and its test binaries run without LD_LIBRARY_PATH.
+//! Needs torch-sys as a *direct* dependency: its `cargo:libtorch_lib=DIR` arrives as
+//! DEP_TCH_LIBTORCH_LIB (torch-sys has `links = "tch"`). Same logic as crates/groco-nn/build.rs.
+fn main() {
+    println!("cargo:rerun-if-changed=build.rs");
+    if let Ok(lib) = std::env::var("DEP_TCH_LIBTORCH_LIB").or_else(|_| std::env::var("DEP_TORCH_SYS_LIBTORCH_LIB")) {
+        println!("cargo:rustc-link-arg=-Wl,-rpath,{lib}");
+    }
+}

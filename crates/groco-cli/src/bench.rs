@@ -1,0 +1,101 @@
+//! `groco bench`: timings of groco's kernels on real inputs, for side-by-side comparison with the
+//! numpy references in `tools/ref/` (`scripts/bench.sh` runs both and prints the ratios).
+
+use std::path::PathBuf;
+use std::time::Instant;
+
+use anyhow::Result;
+use clap::{Args, Subcommand};
+use groco_core::calib::KittiCalib;
+use groco_core::ground::*;
+use groco_core::gt::{velodyne_depth_map, DepthSource, GtMode};
+use groco_core::kitti::read_velodyne;
+use nalgebra::Matrix3;
+
+#[derive(Subcommand)]
+pub enum BenchCommand {
+    /// GroCo ground prior (GroCo/KITTI mode) at the given size.
+    Ground(BenchGroundArgs),
+    /// Velodyne → depth projection of one scan (Monodepth2 mode).
+    Gt(BenchGtArgs),
+}
+
+#[derive(Args)]
+pub struct BenchGroundArgs {
+    #[arg(long)]
+    pub calib: PathBuf,
+    #[arg(long, default_value_t = 640)]
+    pub width: usize,
+    #[arg(long, default_value_t = 192)]
+    pub height: usize,
+    #[arg(long, default_value_t = 200)]
+    pub iters: usize,
+    /// Worker threads (default: all cores).
+    #[arg(long)]
+    pub threads: Option<usize>,
+}
+
+#[derive(Args)]
+pub struct BenchGtArgs {
+    #[arg(long)]
+    pub calib: PathBuf,
+    #[arg(long)]
+    pub velo: PathBuf,
+    #[arg(long)]
+    pub vel_depth: bool,
+    #[arg(long, default_value_t = 50)]
+    pub iters: usize,
+    /// Native image size W H for an object-format calibration.
+    #[arg(long, num_args = 2, value_names = ["W", "H"])]
+    pub native_size: Option<Vec<usize>>,
+}
+
+/// Median wall time in milliseconds of `iters` calls after `iters/10 + 1` warm-up calls.
+fn time_ms(iters: usize, mut f: impl FnMut()) -> f64 {
+    for _ in 0..iters / 10 + 1 {
+        f();
+    }
+    let mut t: Vec<f64> = (0..iters.max(1))
+        .map(|_| {
+            let s = Instant::now();
+            f();
+            s.elapsed().as_secs_f64() * 1e3
+        })
+        .collect();
+    t.sort_by(f64::total_cmp);
+    t[t.len() / 2]
+}
+
+pub fn run(cmd: BenchCommand) -> Result<()> {
+    match cmd {
+        BenchCommand::Ground(a) => {
+            if let Some(n) = a.threads {
+                rayon::ThreadPoolBuilder::new().num_threads(n).build_global().ok();
+            }
+            let calib = KittiCalib::load(&a.calib)?;
+            let k_native = crate::common::kitti_intrinsics(&calib, &a.calib, 2, None)?;
+            let k_net = k_native.scaled_to(a.width, a.height);
+            // Includes the per-sample matrix work GroCo does (inverse, product) and the render.
+            let ms = time_ms(a.iters, || {
+                let a0 = calib.image_to_velo(2).unwrap();
+                let f = groco_ground_form(&a0, &k_native, &k_net, &Matrix3::identity(), GROCO_GROUND_OFFSET_BELOW_LIDAR_M);
+                std::hint::black_box(ground_prior(&f, &k_net, &GroundOptions::default()));
+            });
+            println!("ground prior {}x{}: threads={}", a.width, a.height, rayon::current_num_threads());
+            println!("median_ms={ms:.4}");
+        }
+        BenchCommand::Gt(a) => {
+            let calib = KittiCalib::load(&a.calib)?;
+            let size = crate::common::native_size(&calib, &a.calib, 2, a.native_size.clone())?;
+            let src = if a.vel_depth { DepthSource::VelodyneX } else { DepthSource::CameraZ };
+            // Includes reading the scan, as Monodepth2's generate_depth_map does.
+            let ms = time_ms(a.iters, || {
+                let pts = read_velodyne(&a.velo).unwrap();
+                std::hint::black_box(velodyne_depth_map(&calib, &pts, 2, size, GtMode::Monodepth2, src).unwrap());
+            });
+            println!("velodyne projection (monodepth2 mode, {}x{})", size.0, size.1);
+            println!("median_ms={ms:.4}");
+        }
+    }
+    Ok(())
+}

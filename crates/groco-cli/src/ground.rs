@@ -1,0 +1,125 @@
+//! `groco ground`: the ground-depth prior of a KITTI calibration (GroCo mode) or a camera.toml.
+
+use std::path::PathBuf;
+
+use anyhow::{bail, Context, Result};
+use clap::Args;
+use groco_core::calib::KittiCalib;
+use groco_core::camera::{Intrinsics, Rotation};
+use groco_core::camera_file::CameraFile;
+use groco_core::ground::*;
+use groco_core::io::depth_png::write_grey8_png;
+use groco_core::io::npy::write_depth_npy;
+use groco_core::rotation::RotationWarp;
+use groco_core::DepthMap;
+use nalgebra::Matrix3;
+
+#[derive(Args, Debug)]
+pub struct GroundArgs {
+    /// KITTI raw calibration directory (calib_cam_to_cam.txt + calib_velo_to_cam.txt) or object-benchmark calib file.
+    #[arg(long, conflicts_with = "camera", required_unless_present = "camera")]
+    pub calib: Option<PathBuf>,
+    /// A camera.toml (intrinsics + mount); the intrinsics are scaled to --width x --height.
+    #[arg(long)]
+    pub camera: Option<PathBuf>,
+    /// Output width in pixels (network resolution).
+    #[arg(long)]
+    pub width: usize,
+    /// Output height in pixels.
+    #[arg(long)]
+    pub height: usize,
+    /// Rotation augmentation PITCH YAW ROLL in degrees (GroCo's --rotations): prior of the rotated, cropped camera.
+    #[arg(long, num_args = 3, value_names = ["PITCH", "YAW", "ROLL"], allow_negative_numbers = true)]
+    pub rotations: Option<Vec<f64>>,
+    /// Zero values above this depth in metres (GroCo zeroes > 100 m).
+    #[arg(long)]
+    pub max_depth: Option<f64>,
+    /// Mirror the prior left-right (computed in the unflipped geometry).
+    #[arg(long)]
+    pub flip: bool,
+    /// Camera index of a KITTI calibration (2 = left colour, 3 = right colour).
+    #[arg(long, default_value_t = 2)]
+    pub cam: usize,
+    /// GroCo mode: the ground plane is this many metres below the LiDAR origin.
+    #[arg(long, default_value_t = GROCO_GROUND_OFFSET_BELOW_LIDAR_M)]
+    pub ground_offset: f64,
+    /// Native image size W H when the calibration does not give it (object format without an image beside it).
+    #[arg(long, num_args = 2, value_names = ["W", "H"])]
+    pub native_size: Option<Vec<usize>>,
+    /// Output .npy (float32, H x W, metres).
+    #[arg(long)]
+    pub out: PathBuf,
+    /// Also write GroCo's 8-bit encoding floor(G'/M*255), M = --max-depth or 100 m.
+    #[arg(long)]
+    pub png: Option<PathBuf>,
+}
+
+/// What `groco ground` computed, for printing.
+pub struct GroundResult {
+    pub map: DepthMap,
+    pub camera_height_m: f64,
+    pub k_net: Intrinsics,
+}
+
+/// Computes the prior described by the arguments.
+pub fn compute(a: &GroundArgs) -> Result<GroundResult> {
+    crate::common::check_size(a.width, a.height)?;
+    let rotation = match &a.rotations {
+        Some(v) => Rotation::new(v[0], v[1], v[2]),
+        None => Rotation::default(),
+    };
+    if let Some(m) = a.max_depth {
+        if !(m > 0.0) {
+            bail!("--max-depth must be positive, got {m}");
+        }
+    }
+    let opts = GroundOptions { max_depth_m: a.max_depth, flip: a.flip };
+    // Network intrinsics and the rotation of the network camera relative to the native one.
+    let net = |k_native: &Intrinsics| -> Result<(Intrinsics, Matrix3<f64>)> {
+        if a.rotations.is_some() {
+            let warp = RotationWarp::new(k_native, rotation, a.width, a.height)
+                .with_context(|| format!("rotation {rotation:?}"))?;
+            Ok((warp.k_out, warp.rotation))
+        } else {
+            Ok((k_native.scaled_to(a.width, a.height), Matrix3::identity()))
+        }
+    };
+    if let Some(path) = &a.camera {
+        let cam = CameraFile::read(path)?;
+        let (k_net, r) = net(&cam.intrinsics)?;
+        let plane = cam.ground_plane();
+        let map = ground_prior(&plane_ground_form(&plane, &k_net, &r), &k_net, &opts);
+        return Ok(GroundResult { map, camera_height_m: plane.height_m, k_net });
+    }
+    let path = a.calib.as_ref().expect("clap requires --calib or --camera");
+    let calib = KittiCalib::load(path)?;
+    let k_native = crate::common::kitti_intrinsics(&calib, path, a.cam, a.native_size.clone())?;
+    let (k_net, r) = net(&k_native)?;
+    let a0 = calib.image_to_velo(a.cam)?;
+    let form = groco_ground_form(&a0, &k_native, &k_net, &r, a.ground_offset);
+    let map = ground_prior(&form, &k_net, &opts);
+    Ok(GroundResult { map, camera_height_m: groco_camera_height(&a0, a.ground_offset), k_net })
+}
+
+pub fn run(a: GroundArgs) -> Result<()> {
+    let res = compute(&a)?;
+    write_depth_npy(&a.out, &res.map)?;
+    if let Some(png) = &a.png {
+        let max = a.max_depth.unwrap_or(GROCO_MAX_DEPTH_M);
+        write_grey8_png(png, res.map.width, res.map.height, &ground_to_u8(&res.map, max))?;
+    }
+    let k = &res.k_net;
+    println!("{}", crate::common::describe("ground prior", &res.map));
+    println!("camera height above the plane: {:.4} m", res.camera_height_m);
+    println!("network intrinsics: fx={:.4} fy={:.4} cx={:.4} cy={:.4} ({}x{})", k.fx, k.fy, k.cx, k.cy, k.width, k.height);
+    match horizon_row(&res.map) {
+        Some(v) => println!("first row with ground: {v}"),
+        None => eprintln!("warning: the prior is empty: the camera sees no ground (looking up, or a wrong mount?)"),
+    }
+    println!("tau rule (5.5 m pathway): {:.4}", tau_rule(PATHWAY_WIDTH_M, res.camera_height_m, a.height, a.width));
+    println!("wrote {}", a.out.display());
+    if let Some(p) = &a.png {
+        println!("wrote {}", p.display());
+    }
+    Ok(())
+}

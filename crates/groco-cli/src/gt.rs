@@ -1,0 +1,110 @@
+//! `groco gt`: Velodyne → depth-map projection (Monodepth2-exact or corrected), for one scan or a
+//! whole split.
+
+use std::path::PathBuf;
+
+use anyhow::{bail, Context, Result};
+use clap::{Args, ValueEnum};
+use groco_core::calib::KittiCalib;
+use groco_core::gt::{velodyne_depth_map, DepthSource, GtMode};
+use groco_core::io::npy::write_depth_npy;
+use groco_core::kitti::{read_split, read_velodyne, velodyne_path, CalibCache};
+use indicatif::{ProgressBar, ProgressStyle};
+use rayon::prelude::*;
+
+#[derive(Copy, Clone, Debug, ValueEnum)]
+pub enum ModeArg {
+    /// Monodepth2's generate_depth_map bit for bit (round()-1 pixels, its duplicate handling).
+    Monodepth2,
+    /// Corrected: integer pixel centres, nearest point per pixel, camera z.
+    Exact,
+}
+
+#[derive(Args, Debug)]
+pub struct GtArgs {
+    /// KITTI raw calibration directory or object-benchmark calib file (single-scan form).
+    #[arg(long, requires = "velo", conflicts_with_all = ["data", "split"])]
+    pub calib: Option<PathBuf>,
+    /// Velodyne scan (.bin, float32 x y z r).
+    #[arg(long)]
+    pub velo: Option<PathBuf>,
+    /// KITTI raw root (split form): <root>/<date>/<drive>/velodyne_points/data/%010d.bin.
+    #[arg(long, requires = "split")]
+    pub data: Option<PathBuf>,
+    /// Split file in Monodepth2 format (one GT map per line, in list order).
+    #[arg(long)]
+    pub split: Option<PathBuf>,
+    /// Camera (2 = left colour, 3 = right colour); the split form uses each line's side.
+    #[arg(long, default_value_t = 2)]
+    pub cam: usize,
+    /// Use the LiDAR forward distance x as depth (Monodepth2's vel_depth=True, the Eigen export setting).
+    #[arg(long)]
+    pub vel_depth: bool,
+    #[arg(long, value_enum, default_value_t = ModeArg::Monodepth2)]
+    pub mode: ModeArg,
+    /// Native image size W H when an object-format calibration does not give it.
+    #[arg(long, num_args = 2, value_names = ["W", "H"])]
+    pub native_size: Option<Vec<usize>>,
+    /// Output: a .npy file (single scan) or a directory (split form: 0000000000.npy, ... in list order).
+    #[arg(long)]
+    pub out: PathBuf,
+}
+
+fn mode(a: &GtArgs) -> (GtMode, DepthSource) {
+    let m = match a.mode {
+        ModeArg::Monodepth2 => GtMode::Monodepth2,
+        ModeArg::Exact => GtMode::Exact,
+    };
+    (m, if a.vel_depth { DepthSource::VelodyneX } else { DepthSource::CameraZ })
+}
+
+pub fn run(a: GtArgs) -> Result<()> {
+    let (m, src) = mode(&a);
+    if let Some(calib_path) = &a.calib {
+        let velo = a.velo.as_ref().expect("clap requires --velo");
+        let calib = KittiCalib::load(calib_path)?;
+        let size = crate::common::native_size(&calib, calib_path, a.cam, a.native_size.clone())?;
+        let points = read_velodyne(velo)?;
+        let map = velodyne_depth_map(&calib, &points, a.cam, size, m, src)?;
+        write_depth_npy(&a.out, &map)?;
+        println!("{}", crate::common::describe("depth", &map));
+        println!("wrote {}", a.out.display());
+        return Ok(());
+    }
+    let (Some(root), Some(split)) = (&a.data, &a.split) else {
+        bail!("give either --calib CALIB --velo SCAN.bin, or --data KITTI_ROOT --split FILE");
+    };
+    let lines = read_split(split)?;
+    if lines.is_empty() {
+        bail!("{}: the split is empty", split.display());
+    }
+    // Check every input first so that nothing is half written on a bad split.
+    let cache = CalibCache::default();
+    let mut jobs = Vec::with_capacity(lines.len());
+    for l in &lines {
+        let calib = cache.get(root, l.date())?;
+        let cam = l.side.cam_index();
+        let size = calib.image_size(cam, None).with_context(|| format!("{}:{}", split.display(), l.line))?;
+        let velo = velodyne_path(root, &l.drive, l.frame);
+        if !velo.is_file() {
+            bail!("{}:{}: missing Velodyne scan {}", split.display(), l.line, velo.display());
+        }
+        jobs.push((calib, cam, size, velo));
+    }
+    std::fs::create_dir_all(&a.out).with_context(|| format!("creating {}", a.out.display()))?;
+    let bar = ProgressBar::new(jobs.len() as u64).with_style(
+        ProgressStyle::with_template("{msg} [{bar:40}] {pos}/{len} ({eta})").unwrap().progress_chars("=> "),
+    );
+    bar.set_message("gt");
+    let width = jobs.len().to_string().len().max(10);
+    jobs.par_iter().enumerate().try_for_each(|(i, (calib, cam, size, velo))| -> Result<()> {
+        let points = read_velodyne(velo)?;
+        let map = velodyne_depth_map(calib, &points, *cam, *size, m, src)?;
+        write_depth_npy(&a.out.join(format!("{i:0width$}.npy")), &map)?;
+        bar.inc(1);
+        Ok(())
+    })?;
+    bar.finish_and_clear();
+    println!("wrote {} depth maps to {}", jobs.len(), a.out.display());
+    Ok(())
+}

@@ -1,0 +1,59 @@
+//! `groco`: metric self-supervised monocular depth (GroCo) — command-line entry point.
+
+mod bench;
+mod common;
+mod demo;
+mod eval_depth;
+mod ground;
+mod gt;
+
+use clap::{Parser, Subcommand};
+
+#[derive(Parser)]
+#[command(name = "groco", version, about = "Metric monocular depth from camera height (GroCo, ECCV 2024)")]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Subcommand)]
+enum Command {
+    /// Compute the ground-depth prior G (metres, 0 = no ground) of a KITTI calibration or camera.toml.
+    Ground(ground::GroundArgs),
+    /// Project a Velodyne scan into a depth map, or export GT depth maps for a split.
+    Gt(gt::GtArgs),
+    /// Evaluate predicted depth maps (.npy) against GT (.npy or KITTI PNG).
+    EvalDepth(eval_depth::EvalDepthArgs),
+    /// Time groco's kernels (prints `median_ms=...` last).
+    #[command(subcommand)]
+    Bench(bench::BenchCommand),
+    /// Run the demo: the ground prior and LiDAR ground truth of the shared KITTI sample.
+    Demo(demo::DemoArgs),
+    /// Print versions, libtorch and CUDA availability.
+    Info,
+}
+
+fn main() {
+    let cli = Cli::parse();
+    let result = match cli.command {
+        Command::Ground(a) => ground::run(a),
+        Command::Gt(a) => gt::run(a),
+        Command::EvalDepth(a) => eval_depth::run(a),
+        Command::Bench(c) => bench::run(c),
+        Command::Demo(a) => demo::run(a),
+        Command::Info => info(),
+    };
+    if let Err(e) = result {
+        eprintln!("error: {e:#}");
+        std::process::exit(1);
+    }
+}
+
+fn info() -> anyhow::Result<()> {
+    let t = groco_nn::libtorch_info();
+    println!("groco {}", env!("CARGO_PKG_VERSION"));
+    println!("libtorch {}", t.version);
+    println!("cuda available: {} ({} devices)", t.cuda_available, t.cuda_device_count);
+    println!("threads: {}", t.num_threads);
+    Ok(())
+}
