@@ -7,11 +7,13 @@ Written from the spec (not copied from monodepth2). Only needs numpy. Run by han
     python tools/ref/md2_gt.py --calib ../shared/data/kitti_raw/2011_09_26 \
         --velo ../shared/data/kitti_object_000114/000114.bin --vel-depth \
         [--cam 2] [--out D.npy] [--compare REF.npy] [--iters N] [--impl loop|vectorized]
+        [--compute-only]
 
 `--impl loop` (default) resolves duplicates the way Monodepth2 does (a Counter over the buggy
 linear index, then one `np.where` per duplicated index), so its time is Monodepth2's cost;
-`--impl vectorized` gives the same map with np.unique (a fairer NumPy baseline). The last line
-printed is `median_ms=X`.
+`--impl vectorized` gives the same map with np.unique (a fairer NumPy baseline). By default each
+timed call also reads the calibration and the scan, as generate_depth_map does; `--compute-only`
+times the projection alone. The last line printed is `median_ms=X`.
 """
 
 import argparse
@@ -108,16 +110,21 @@ def main():
     ap.add_argument("--compare", help="reference .npy: print mask equality and max |diff|")
     ap.add_argument("--iters", type=int, default=20)
     ap.add_argument("--impl", choices=["loop", "vectorized"], default="loop")
+    ap.add_argument("--compute-only", action="store_true", help="time the projection only (files read once)")
     a = ap.parse_args()
 
-    # Files are read once; the timed part is the projection and duplicate pass (what groco's
-    # `velodyne_depth_map` does), including the float32 cast of the result.
+    # Timed: what one call of Monodepth2's generate_depth_map does (read both calibration files
+    # and the scan, project, resolve duplicates) plus the float32 cast; --compute-only reads the
+    # files once and times the projection and duplicate pass alone (groco's `velodyne_depth_map`).
     m, shape = velo_to_image(a.calib, a.cam)
     velo = load_velodyne(a.velo)
     times = []
     depth = None
     for _ in range(max(1, a.iters)):
         t = time.perf_counter()
+        if not a.compute_only:
+            m, shape = velo_to_image(a.calib, a.cam)
+            velo = load_velodyne(a.velo)
         depth = depth_map(m, shape, velo, a.vel_depth, a.impl).astype(np.float32)
         times.append((time.perf_counter() - t) * 1e3)
     print("shape=%s nonzero=%d" % (depth.shape, np.count_nonzero(depth)))

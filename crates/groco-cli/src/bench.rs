@@ -45,6 +45,9 @@ pub struct BenchGtArgs {
     pub vel_depth: bool,
     #[arg(long, default_value_t = 50)]
     pub iters: usize,
+    /// Time the projection alone (calibration and scan read once, outside the timing).
+    #[arg(long)]
+    pub projection_only: bool,
     /// Native image size W H for an object-format calibration.
     #[arg(long, num_args = 2, value_names = ["W", "H"])]
     pub native_size: Option<Vec<usize>>,
@@ -88,12 +91,21 @@ pub fn run(cmd: BenchCommand) -> Result<()> {
             let calib = KittiCalib::load(&a.calib)?;
             let size = crate::common::native_size(&calib, &a.calib, 2, a.native_size.clone())?;
             let src = if a.vel_depth { DepthSource::VelodyneX } else { DepthSource::CameraZ };
-            // Includes reading the scan, as Monodepth2's generate_depth_map does.
-            let ms = time_ms(a.iters, || {
-                let pts = read_velodyne(&a.velo).unwrap();
-                std::hint::black_box(velodyne_depth_map(&calib, &pts, 2, size, GtMode::Monodepth2, src).unwrap());
-            });
-            println!("velodyne projection (monodepth2 mode, {}x{})", size.0, size.1);
+            let points = read_velodyne(&a.velo)?;
+            let ms = if a.projection_only {
+                time_ms(a.iters, || {
+                    std::hint::black_box(velodyne_depth_map(&calib, &points, 2, size, GtMode::Monodepth2, src).unwrap());
+                })
+            } else {
+                // Includes reading the calibration and the scan, as Monodepth2's generate_depth_map does.
+                time_ms(a.iters, || {
+                    let calib = KittiCalib::load(&a.calib).unwrap();
+                    let pts = read_velodyne(&a.velo).unwrap();
+                    std::hint::black_box(velodyne_depth_map(&calib, &pts, 2, size, GtMode::Monodepth2, src).unwrap());
+                })
+            };
+            let what = if a.projection_only { "projection only" } else { "including file reads" };
+            println!("velodyne projection (monodepth2 mode, {}x{}, {what})", size.0, size.1);
             println!("median_ms={ms:.4}");
         }
     }

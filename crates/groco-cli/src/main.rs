@@ -9,6 +9,11 @@ mod gt;
 
 use clap::{Parser, Subcommand};
 
+/// mimalloc keeps freed multi-megabyte buffers (depth maps, scans) for reuse instead of returning
+/// them to the OS: glibc's mmap/munmap of each map cost more page faults than the projection itself.
+#[global_allocator]
+static GLOBAL: mimalloc::MiMalloc = mimalloc::MiMalloc;
+
 #[derive(Parser)]
 #[command(name = "groco", version, about = "Metric monocular depth from camera height (GroCo, ECCV 2024)")]
 struct Cli {

@@ -37,16 +37,36 @@ impl GroundForm {
     /// Evaluates the form over a `width`×`height` pixel grid into a float32 map.
     pub fn render(&self, width: usize, height: usize) -> DepthMap {
         let mut data = vec![0f32; width * height];
+        if width == 0 {
+            return DepthMap::from_vec(width, height, data);
+        }
         let f = *self;
-        data.par_chunks_mut(width.max(1)).enumerate().for_each(|(v, row)| {
-            let base = f.b * v as f64 + f.c;
-            for (u, out) in row.iter_mut().enumerate() {
-                let den = f.a * u as f64 + base;
-                // Guard the sign explicitly (no reliance on IEEE inf/NaN): den = 0 is invalid.
-                let g = if den != 0.0 { f.numerator / den } else { 0.0 };
-                *out = if g > 0.0 && g.is_finite() { g as f32 } else { 0.0 };
+        // The per-pixel arithmetic runs in f32 (4–8 lanes), from row and column terms computed in
+        // f64; the relative error stays below 1e-6 wherever G ≤ 100 m (tested against f64).
+        let au: Vec<f32> = (0..width).map(|u| (f.a * u as f64) as f32).collect();
+        let num = f.numerator as f32;
+        let render_rows = |v0: usize, rows: &mut [f32]| {
+            for (dv, row) in rows.chunks_mut(width).enumerate() {
+                let base = (f.b * (v0 + dv) as f64 + f.c) as f32;
+                for (out, au) in row.iter_mut().zip(&au) {
+                    // Branch-free so that it vectorises: a ray pointing away from the plane gives
+                    // g ≤ 0, den = 0 gives ±inf or NaN; both selects below reject them (NaN fails
+                    // `g > 0`).
+                    let g = num / (au + base);
+                    let g = if g > 0.0 { g } else { 0.0 };
+                    *out = if g < f32::INFINITY { g } else { 0.0 };
+                }
             }
-        });
+        };
+        // Parallel only where the work pays for the threads (≥ 128k pixels per task).
+        let rows_per_task = (131_072 / width).max(1);
+        if height > rows_per_task {
+            data.par_chunks_mut(width * rows_per_task)
+                .enumerate()
+                .for_each(|(t, rows)| render_rows(t * rows_per_task, rows));
+        } else {
+            render_rows(0, &mut data);
+        }
         DepthMap::from_vec(width, height, data)
     }
 
@@ -208,6 +228,29 @@ mod tests {
         assert_eq!(gf, g.flipped_horizontally());
         let enc = ground_to_u8(&DepthMap::from_vec(4, 1, vec![0.0, 50.0, 99.9, 100.5]), 100.0);
         assert_eq!(enc, vec![0, 127, 254, 0]);
+    }
+
+    #[test]
+    fn render_matches_f64_evaluation() {
+        let plane = CameraMount::Angles { height_m: 1.6, pitch_deg: 1.5, roll_deg: -2.0 }.ground_plane().unwrap();
+        let kk = Intrinsics::new(721.5, 721.5, 609.6, 172.9, 1242, 375).unwrap();
+        let f = plane_ground_form(&plane, &kk, &Matrix3::identity());
+        let g = f.render(1242, 375);
+        let mut worst = 0f64;
+        for v in 0..375 {
+            for u in 0..1242 {
+                let exact = f.at(u as f64, v as f64);
+                let ours = g.get(u, v) as f64;
+                if exact > 0.0 && exact <= 100.0 {
+                    worst = worst.max((ours - exact).abs() / exact);
+                } else if exact > 100.0 {
+                    assert!(ours > 50.0, "({u},{v}): {ours} vs {exact}");
+                } else {
+                    assert_eq!(ours, 0.0);
+                }
+            }
+        }
+        assert!(worst < 1e-6, "worst relative error {worst}");
     }
 
     #[test]

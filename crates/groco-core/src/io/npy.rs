@@ -57,7 +57,7 @@ pub fn parse_npy(bytes: &[u8], path: &Path) -> Result<NpyArray, NpyError> {
     let descr = header_value(header, "descr")
         .and_then(|r| {
             let q = r.chars().next()?;
-            let r = &r[1..];
+            let r = &r[q.len_utf8()..];
             r.find(q).map(|e| r[..e].to_string())
         })
         .ok_or_else(|| fmt("no 'descr' in header"))?;
@@ -75,17 +75,21 @@ pub fn parse_npy(bytes: &[u8], path: &Path) -> Result<NpyArray, NpyError> {
     for s in shape_txt.split(',').map(str::trim).filter(|s| !s.is_empty()) {
         shape.push(s.parse::<usize>().map_err(|_| fmt(&format!("bad shape entry {s:?}")))?);
     }
-    let n: usize = shape.iter().product();
+    let n = shape
+        .iter()
+        .try_fold(1usize, |acc, &d| acc.checked_mul(d))
+        .ok_or_else(|| fmt(&format!("shape {shape:?} is too large")))?;
     let body = &bytes[hstart + hlen..];
     let elem = match descr.as_str() {
         "<f4" | "<f8" | "<u2" => descr[2..].parse::<usize>().unwrap(),
         "|u1" | "<u1" | "|b1" => 1,
         _ => return Err(NpyError::Dtype { path: path.to_path_buf(), descr }),
     };
-    if body.len() < n * elem {
+    let nbytes = n.checked_mul(elem).ok_or_else(|| fmt(&format!("shape {shape:?} is too large")))?;
+    if body.len() < nbytes {
         return Err(fmt(&format!("data truncated: {} bytes for {} elements of {}", body.len(), n, descr)));
     }
-    let body = &body[..n * elem];
+    let body = &body[..nbytes];
     let data: Vec<f64> = match descr.as_str() {
         "<f4" => body.chunks_exact(4).map(|c| f32::from_le_bytes(c.try_into().unwrap()) as f64).collect(),
         "<f8" => body.chunks_exact(8).map(|c| f64::from_le_bytes(c.try_into().unwrap())).collect(),
@@ -161,6 +165,23 @@ mod tests {
         let h = std::str::from_utf8(&bytes[10..10 + u16::from_le_bytes([bytes[8], bytes[9]]) as usize]).unwrap();
         assert!(h.starts_with("{'descr': '<f4', 'fortran_order': False, 'shape': (2, 3), }"));
         assert!(h.ends_with('\n'));
+    }
+
+    #[test]
+    fn hostile_headers_do_not_panic() {
+        let p = Path::new("h.npy");
+        for header in [
+            "{'descr': \u{e9}<f4\u{e9}, 'fortran_order': False, 'shape': (2, 3), }",
+            "{'descr': '<f4', 'fortran_order': False, 'shape': (18446744073709551615, 3), }",
+            "{'descr': '<f8', 'fortran_order': False, 'shape': (4611686018427387904,), }",
+            "{'descr': '<f4', 'fortran_order': False, 'shape': (2, x), }",
+            "{'descr': '<f4'",
+        ] {
+            let mut b = b"\x93NUMPY\x01\x00".to_vec();
+            b.extend_from_slice(&(header.len() as u16).to_le_bytes());
+            b.extend_from_slice(header.as_bytes());
+            assert!(parse_npy(&b, p).is_err(), "{header}");
+        }
     }
 
     #[test]

@@ -1,0 +1,245 @@
+//! End-to-end tests of the `groco` binary on the shared real KITTI sample.
+
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output};
+
+use groco_core::io::depth_png::read_grey8_png;
+use groco_core::io::npy::{read_depth_npy, write_depth_npy};
+use groco_core::testing::shared_data;
+use groco_core::DepthMap;
+
+fn groco(args: &[&str]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_groco")).args(args).output().expect("running groco")
+}
+
+fn ok(args: &[&str]) -> String {
+    let o = groco(args);
+    assert!(o.status.success(), "groco {args:?} failed:\n{}", String::from_utf8_lossy(&o.stderr));
+    String::from_utf8_lossy(&o.stdout).into_owned()
+}
+
+fn fails(args: &[&str]) -> String {
+    let o = groco(args);
+    assert!(!o.status.success(), "groco {args:?} should have failed");
+    String::from_utf8_lossy(&o.stderr).into_owned()
+}
+
+fn s(p: &Path) -> &str {
+    p.to_str().unwrap()
+}
+
+fn calib_dir() -> PathBuf {
+    shared_data().join("kitti_raw/2011_09_26")
+}
+
+#[test]
+fn ground_reproduces_groco_png_through_the_cli() {
+    let dir = tempfile::tempdir().unwrap();
+    let (npy, png) = (dir.path().join("g.npy"), dir.path().join("g.png"));
+    let out = ok(&["ground", "--calib", s(&calib_dir()), "--width", "640", "--height", "192", "--out", s(&npy), "--png", s(&png)]);
+    assert!(out.contains("first row with ground: 89"), "{out}");
+    assert!(out.contains("1.5780 m"), "{out}");
+    let g = read_depth_npy(&npy).unwrap();
+    assert_eq!((g.width, g.height), (640, 192));
+    assert!((g.get(320, 191) - 5.907).abs() < 5e-4);
+    let (_, _, ours) = read_grey8_png(&png).unwrap();
+    let (_, _, theirs) = read_grey8_png(&shared_data().join("groco_example/ground.png")).unwrap();
+    assert_eq!(ours, theirs);
+    // --max-depth zeroes (not clamps); --flip mirrors.
+    let npy2 = dir.path().join("g2.npy");
+    ok(&["ground", "--calib", s(&calib_dir()), "--width", "640", "--height", "192", "--max-depth", "100", "--flip", "--out", s(&npy2)]);
+    let g2 = read_depth_npy(&npy2).unwrap();
+    for v in 0..192 {
+        for u in 0..640 {
+            let x = g.get(639 - u, v);
+            assert_eq!(g2.get(u, v), if x > 100.0 { 0.0 } else { x });
+        }
+    }
+}
+
+#[test]
+fn ground_camera_mode_matches_kitti_mode_and_rotations_change_the_prior() {
+    let dir = tempfile::tempdir().unwrap();
+    let calib = groco_core::calib::KittiCalib::load(&calib_dir()).unwrap();
+    let plane = calib.ground_plane(2, 1.65).unwrap();
+    let n = plane.normal_cam;
+    let toml = format!(
+        "[intrinsics]\nfx = 721.5377\nfy = 721.5377\ncx = 609.5593\ncy = 172.854\nwidth = 1242\nheight = 375\n\n[mount]\nground_normal = [{:?}, {:?}, {:?}]\nheight_m = {:?}\n",
+        n.x, n.y, n.z, plane.height_m
+    );
+    let cam = dir.path().join("camera.toml");
+    std::fs::write(&cam, toml).unwrap();
+    let kitti = calib_dir();
+    for rot in [None, Some(["-5", "0", "0"]), Some(["0", "15", "0"])] {
+        let (a, b) = (dir.path().join("a.npy"), dir.path().join("b.npy"));
+        let mut common = vec!["--width", "640", "--height", "192"];
+        if let Some(r) = &rot {
+            common.extend(["--rotations", r[0], r[1], r[2]]);
+        }
+        let mut args = vec!["ground", "--calib", s(&kitti), "--out", s(&a)];
+        args.extend(&common);
+        ok(&args);
+        let mut args = vec!["ground", "--camera", s(&cam), "--out", s(&b)];
+        args.extend(&common);
+        ok(&args);
+        let (ga, gb) = (read_depth_npy(&a).unwrap(), read_depth_npy(&b).unwrap());
+        for (x, y) in ga.data_m.iter().zip(&gb.data_m) {
+            assert_eq!(*x > 0.0, *y > 0.0);
+            if *x > 0.0 && *x < 200.0 {
+                assert!(((x - y) / x).abs() < 1e-5, "{x} vs {y} under {rot:?}");
+            }
+        }
+    }
+    // Pitching the camera down (−5°) brings the horizon up: more ground.
+    let (a, b) = (dir.path().join("a.npy"), dir.path().join("b.npy"));
+    ok(&["ground", "--camera", s(&cam), "--width", "640", "--height", "192", "--out", s(&a)]);
+    ok(&["ground", "--camera", s(&cam), "--width", "640", "--height", "192", "--rotations", "-5", "0", "0", "--out", s(&b)]);
+    assert!(read_depth_npy(&b).unwrap().count_valid() > read_depth_npy(&a).unwrap().count_valid() + 640 * 10);
+}
+
+#[test]
+fn gt_reproduces_monodepth2_references_through_the_cli() {
+    let dir = tempfile::tempdir().unwrap();
+    let obj = shared_data().join("kitti_object_000114");
+    let bin = obj.join("000114.bin");
+    for (flag, reference) in [(true, "000114_md2gt_cam2_veldepthTrue.npy"), (false, "000114_md2gt_cam2_veldepthFalse.npy")] {
+        for calib in [calib_dir(), obj.join("000114_calib.txt")] {
+            let out = dir.path().join("d.npy");
+            let mut args = vec!["gt", "--calib", s(&calib), "--velo", s(&bin), "--out", s(&out)];
+            if flag {
+                args.push("--vel-depth");
+            }
+            ok(&args);
+            let (ours, theirs) = (read_depth_npy(&out).unwrap(), read_depth_npy(&obj.join(reference)).unwrap());
+            assert_eq!((ours.width, ours.height), (1242, 375));
+            assert_eq!(ours.count_valid(), 19464);
+            for (a, b) in ours.data_m.iter().zip(&theirs.data_m) {
+                assert_eq!(*a > 0.0, *b > 0.0);
+                assert!((a - b).abs() <= 1e-4);
+            }
+        }
+    }
+}
+
+/// A minimal KITTI raw tree in a temp dir: the real 2011_09_26 calibration and the 000114 scan
+/// as frames 0..3 of one drive.
+fn fake_kitti_tree(root: &Path) -> &'static str {
+    let date = root.join("2011_09_26");
+    let drive = date.join("2011_09_26_drive_0001_sync");
+    std::fs::create_dir_all(drive.join("velodyne_points/data")).unwrap();
+    std::fs::create_dir_all(drive.join("image_02/data")).unwrap();
+    for f in ["calib_cam_to_cam.txt", "calib_velo_to_cam.txt", "calib_imu_to_velo.txt"] {
+        std::fs::copy(calib_dir().join(f), date.join(f)).unwrap();
+    }
+    for i in 0..4 {
+        std::fs::copy(
+            shared_data().join("kitti_object_000114/000114.bin"),
+            drive.join(format!("velodyne_points/data/{i:010}.bin")),
+        )
+        .unwrap();
+    }
+    "2011_09_26/2011_09_26_drive_0001_sync"
+}
+
+#[test]
+fn gt_split_form_and_eval_depth_end_to_end() {
+    let dir = tempfile::tempdir().unwrap();
+    let root = dir.path().join("kitti");
+    let drive = fake_kitti_tree(&root);
+    let split = dir.path().join("test_files.txt");
+    std::fs::write(&split, format!("{drive} 0000000001 l\n{drive} 2 l\n")).unwrap();
+    let gt_dir = dir.path().join("gt");
+    ok(&["gt", "--data", s(&root), "--split", s(&split), "--out", s(&gt_dir)]);
+    let reference = read_depth_npy(&shared_data().join("kitti_object_000114/000114_md2gt_cam2_veldepthFalse.npy")).unwrap();
+    for name in ["0000000000.npy", "0000000001.npy"] {
+        let m = read_depth_npy(&gt_dir.join(name)).unwrap();
+        assert_eq!(m.count_valid(), reference.count_valid());
+    }
+    // Prediction = GT: every error 0, every δ 1.
+    let pred = dir.path().join("pred");
+    std::fs::create_dir_all(&pred).unwrap();
+    for name in ["0000000000.npy", "0000000001.npy"] {
+        std::fs::copy(gt_dir.join(name), pred.join(name)).unwrap();
+    }
+    let json = dir.path().join("m.json");
+    let out = ok(&["eval-depth", "--pred", s(&pred), "--gt", s(&gt_dir), "--eigen-crop", "--json", s(&json)]);
+    let v: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
+    for k in ["abs_rel", "sq_rel", "rmse", "rmse_log"] {
+        assert!(v["mean"][k].as_f64().unwrap().abs() < 1e-9, "{k}: {out}");
+    }
+    for k in ["a1", "a2", "a3"] {
+        assert_eq!(v["mean"][k].as_f64().unwrap(), 1.0);
+    }
+    // Prediction = 1.1·GT: AbsRel 0.1; median scaling restores it.
+    for name in ["0000000000.npy", "0000000001.npy"] {
+        let mut m = read_depth_npy(&gt_dir.join(name)).unwrap();
+        m.data_m.iter_mut().for_each(|d| *d *= 1.1);
+        write_depth_npy(&pred.join(name), &m).unwrap();
+    }
+    // (GT reaches 76.7 m: the prediction clamp at --max-depth must not cut 1.1·76.7 m.)
+    ok(&["eval-depth", "--pred", s(&pred), "--gt", s(&gt_dir), "--max-depth", "90", "--json", s(&json)]);
+    let v: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
+    assert!((v["mean"]["abs_rel"].as_f64().unwrap() - 0.1).abs() < 1e-6);
+    ok(&["eval-depth", "--pred", s(&pred), "--gt", s(&gt_dir), "--json", s(&json)]);
+    let v: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
+    let clamped = v["mean"]["abs_rel"].as_f64().unwrap();
+    assert!(clamped < 0.1 && clamped > 0.099, "{clamped}");
+    let out = ok(&["eval-depth", "--pred", s(&pred), "--gt", s(&gt_dir), "--median-scaling", "--json", s(&json)]);
+    let v: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
+    assert!(v["mean"]["abs_rel"].as_f64().unwrap() < 1e-6, "{out}");
+    assert!((v["ratio_median"].as_f64().unwrap() - 1.0 / 1.1).abs() < 1e-5);
+    // A smaller prediction is resized to the GT size.
+    let small = DepthMap::from_vec(4, 2, vec![10.0; 8]);
+    for name in ["0000000000.npy", "0000000001.npy"] {
+        write_depth_npy(&pred.join(name), &small).unwrap();
+    }
+    ok(&["eval-depth", "--pred", s(&pred), "--gt", s(&gt_dir)]);
+    // Bad split lines: a missing scan and an unknown side, each named.
+    std::fs::write(&split, format!("{drive} 7 l\n")).unwrap();
+    let e = fails(&["gt", "--data", s(&root), "--split", s(&split), "--out", s(&dir.path().join("x"))]);
+    assert!(e.contains("test_files.txt:1") && e.contains("0000000007.bin"), "{e}");
+    assert!(!dir.path().join("x").exists(), "nothing may be written for a bad split");
+    std::fs::write(&split, format!("{drive} 1 l\n{drive} 1 x\n")).unwrap();
+    let e = fails(&["gt", "--data", s(&root), "--split", s(&split), "--out", s(&dir.path().join("x"))]);
+    assert!(e.contains("test_files.txt:2") && e.contains("unknown side \"x\""), "{e}");
+}
+
+#[test]
+fn bad_inputs_give_clear_errors() {
+    let dir = tempfile::tempdir().unwrap();
+    // Missing calibration key.
+    let bad = dir.path().join("calib");
+    std::fs::create_dir_all(&bad).unwrap();
+    let c2c = std::fs::read_to_string(calib_dir().join("calib_cam_to_cam.txt")).unwrap();
+    let c2c: String = c2c.lines().filter(|l| !l.starts_with("P_rect_02")).map(|l| format!("{l}\n")).collect();
+    std::fs::write(bad.join("calib_cam_to_cam.txt"), &c2c).unwrap();
+    std::fs::copy(calib_dir().join("calib_velo_to_cam.txt"), bad.join("calib_velo_to_cam.txt")).unwrap();
+    let out = dir.path().join("g.npy");
+    let e = fails(&["ground", "--calib", s(&bad), "--width", "640", "--height", "192", "--out", s(&out)]);
+    assert!(e.contains("P_rect_02") && e.contains("calib_cam_to_cam.txt"), "{e}");
+    // Malformed number, with its line.
+    let c2c2 = std::fs::read_to_string(calib_dir().join("calib_cam_to_cam.txt")).unwrap().replace("7.215377e+02 0.000000e+00 6.095593e+02 4.485728e+01", "7.215377e+02 0.0.0 6.095593e+02 4.485728e+01");
+    std::fs::write(bad.join("calib_cam_to_cam.txt"), &c2c2).unwrap();
+    let e = fails(&["ground", "--calib", s(&bad), "--width", "640", "--height", "192", "--out", s(&out)]);
+    assert!(e.contains("calib_cam_to_cam.txt:") && e.contains("0.0.0"), "{e}");
+    assert!(!out.exists());
+    // Short .bin.
+    let short = dir.path().join("short.bin");
+    std::fs::write(&short, [0u8; 17]).unwrap();
+    let e = fails(&["gt", "--calib", s(&calib_dir()), "--velo", s(&short), "--out", s(&out)]);
+    assert!(e.contains("short.bin") && e.contains("17"), "{e}");
+    // Missing calibration directory; camera.toml with a non-positive focal length.
+    let e = fails(&["ground", "--calib", "/nonexistent/calib", "--width", "64", "--height", "32", "--out", s(&out)]);
+    assert!(e.contains("/nonexistent/calib"), "{e}");
+    let cam = dir.path().join("camera.toml");
+    std::fs::write(&cam, "[intrinsics]\nfx = 0.0\nfy = 1.0\ncx = 1.0\ncy = 1.0\nwidth = 4\nheight = 4\n[mount]\nheight_m = 1.0\npitch_deg = 0.0\nroll_deg = 0.0\n").unwrap();
+    let e = fails(&["ground", "--camera", s(&cam), "--width", "64", "--height", "32", "--out", s(&out)]);
+    assert!(e.contains("camera.toml") && e.contains("fx"), "{e}");
+    // eval-depth with mismatched counts.
+    let (p, g) = (dir.path().join("p"), dir.path().join("gg"));
+    std::fs::create_dir_all(&p).unwrap();
+    std::fs::create_dir_all(&g).unwrap();
+    write_depth_npy(&p.join("a.npy"), &DepthMap::from_vec(1, 1, vec![1.0])).unwrap();
+    let e = fails(&["eval-depth", "--pred", s(&p), "--gt", s(&g)]);
+    assert!(e.contains("1 predictions") && e.contains("0 GT"), "{e}");
+}

@@ -1,0 +1,32 @@
+#!/usr/bin/env bash
+# Benchmarks groco's core kernels side by side with their numpy references (tools/ref/) on this
+# machine and prints the speed-up ratios. Usage: bash scripts/bench.sh  (needs ../shared/data)
+set -euo pipefail
+cd "$(dirname "$0")/.."
+DATA=${GROCO_SHARED_DATA:-../shared/data}
+CALIB="$DATA/kitti_raw/2011_09_26"
+VELO="$DATA/kitti_object_000114/000114.bin"
+bash scripts/setup.sh --python-ref >/dev/null
+cargo build --release -q -p groco-cli
+G=target/release/groco
+PY=.venv/bin/python
+last() { tail -n 1 | sed 's/^median_ms=//'; }
+ratio() { awk -v a="$1" -v b="$2" 'BEGIN { printf "%.1fx", a / b }'; }
+echo "machine: $(nproc) cores; numpy $($PY -c 'import numpy; print(numpy.__version__)')"
+printf '| kernel | numpy ms | groco ms | speed-up |\n|---|---|---|---|\n'
+for threads in 1 0; do
+  targs=(); label="all cores"
+  if [ "$threads" = 1 ]; then targs=(--threads 1); label="1 thread"; fi
+  py=$($PY tools/ref/groco_ground.py --calib "$CALIB" --width 640 --height 192 --iters 200 | last)
+  rs=$($G bench ground --calib "$CALIB" --width 640 --height 192 --iters 200 "${targs[@]}" | last)
+  printf '| ground prior 640x192 (%s) | %s | %s | %s |\n' "$label" "$py" "$rs" "$(ratio "$py" "$rs")"
+  py=$($PY tools/ref/groco_ground.py --calib "$CALIB" --width 1242 --height 375 --iters 100 | last)
+  rs=$($G bench ground --calib "$CALIB" --width 1242 --height 375 --iters 100 "${targs[@]}" | last)
+  printf '| ground prior 1242x375 (%s) | %s | %s | %s |\n' "$label" "$py" "$rs" "$(ratio "$py" "$rs")"
+done
+py=$($PY tools/ref/md2_gt.py --calib "$CALIB" --velo "$VELO" --iters 50 | last)
+rs=$($G bench gt --calib "$CALIB" --velo "$VELO" --iters 50 | last)
+printf '| velodyne -> depth 1242x375, monodepth2 mode, incl. reading calib + scan | %s | %s | %s |\n' "$py" "$rs" "$(ratio "$py" "$rs")"
+py=$($PY tools/ref/md2_gt.py --calib "$CALIB" --velo "$VELO" --iters 50 --compute-only | last)
+rs=$($G bench gt --calib "$CALIB" --velo "$VELO" --iters 50 --projection-only | last)
+printf '| velodyne -> depth, projection only (files read once) | %s | %s | %s |\n' "$py" "$rs" "$(ratio "$py" "$rs")"
