@@ -81,7 +81,8 @@ pub fn run(cmd: BenchCommand) -> Result<()> {
             // Includes the per-sample matrix work GroCo does (inverse, product) and the render.
             let ms = time_ms(a.iters, || {
                 let a0 = calib.image_to_velo(2).unwrap();
-                let f = groco_ground_form(&a0, &k_native, &k_net, &Matrix3::identity(), GROCO_GROUND_OFFSET_BELOW_LIDAR_M);
+                let f =
+                    groco_ground_form(&a0, &k_native, &k_net, &Matrix3::identity(), GROCO_GROUND_OFFSET_BELOW_LIDAR_M);
                 std::hint::black_box(ground_prior(&f, &k_net, &GroundOptions::default()));
             });
             println!("ground prior {}x{}: threads={}", a.width, a.height, rayon::current_num_threads());
@@ -94,7 +95,9 @@ pub fn run(cmd: BenchCommand) -> Result<()> {
             let points = read_velodyne(&a.velo)?;
             let ms = if a.projection_only {
                 time_ms(a.iters, || {
-                    std::hint::black_box(velodyne_depth_map(&calib, &points, 2, size, GtMode::Monodepth2, src).unwrap());
+                    std::hint::black_box(
+                        velodyne_depth_map(&calib, &points, 2, size, GtMode::Monodepth2, src).unwrap(),
+                    );
                 })
             } else {
                 // Includes reading the calibration and the scan, as Monodepth2's generate_depth_map does.

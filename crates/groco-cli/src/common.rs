@@ -9,7 +9,12 @@ use groco_core::camera::Intrinsics;
 /// Native (full-resolution) image size of camera `cam`: the explicit value, else `S_rect_0cam`, else
 /// the size of the image next to an object-benchmark calibration file (`<id>_calib.txt` →
 /// `<id>_image.png`, or `calib/<id>.txt` → `image_2/<id>.png`).
-pub fn native_size(calib: &KittiCalib, path: &Path, cam: usize, explicit: Option<Vec<usize>>) -> Result<(usize, usize)> {
+pub fn native_size(
+    calib: &KittiCalib,
+    path: &Path,
+    cam: usize,
+    explicit: Option<Vec<usize>>,
+) -> Result<(usize, usize)> {
     if let Some(v) = explicit {
         return Ok((v[0], v[1]));
     }
@@ -18,7 +23,8 @@ pub fn native_size(calib: &KittiCalib, path: &Path, cam: usize, explicit: Option
     }
     for candidate in sibling_images(path, cam) {
         if candidate.is_file() {
-            return groco_core::io::rgb_png::png_size(&candidate).with_context(|| format!("reading the image size of {}", candidate.display()));
+            return groco_core::io::rgb_png::png_size(&candidate)
+                .with_context(|| format!("reading the image size of {}", candidate.display()));
         }
     }
     bail!(
@@ -42,7 +48,12 @@ fn sibling_images(path: &Path, cam: usize) -> Vec<PathBuf> {
 }
 
 /// Native intrinsics of camera `cam` of a KITTI calibration.
-pub fn kitti_intrinsics(calib: &KittiCalib, path: &Path, cam: usize, explicit: Option<Vec<usize>>) -> Result<Intrinsics> {
+pub fn kitti_intrinsics(
+    calib: &KittiCalib,
+    path: &Path,
+    cam: usize,
+    explicit: Option<Vec<usize>>,
+) -> Result<Intrinsics> {
     let size = native_size(calib, path, cam, explicit)?;
     Ok(calib.intrinsics(cam, size)?)
 }

@@ -89,8 +89,14 @@ pub fn run(a: DemoArgs) -> Result<()> {
     write_grey8_png(&out.join("ground_640x192.png"), 640, 192, &enc)?;
     println!("== GroCo ground prior, KITTI 2011_09_26 camera 2, 640x192");
     println!("{}", crate::common::describe("prior", &g));
-    println!("camera height above the plane (h_c): {:.4} m", groco_camera_height(&a0, GROCO_GROUND_OFFSET_BELOW_LIDAR_M));
-    println!("first row with ground: {:?}; bottom-centre depth: {:.3} m", horizon_row(&g), g.get(320, 191));
+    println!(
+        "camera height above the plane (h_c): {:.4} m",
+        groco_camera_height(&a0, GROCO_GROUND_OFFSET_BELOW_LIDAR_M)
+    );
+    match horizon_row(&g) {
+        Some(v) => println!("first row with ground: {v}; bottom-centre depth: {:.3} m", g.get(320, 191)),
+        None => println!("the prior is empty"),
+    }
     let released = data.join("groco_example/ground.png");
     if let Ok((w, h, theirs)) = read_grey8_png(&released) {
         let same = enc.iter().zip(&theirs).filter(|(x, y)| x == y).count();
@@ -120,15 +126,28 @@ pub fn run(a: DemoArgs) -> Result<()> {
     }
     let m = compute_depth_metrics(&gv, &pv)?;
     println!();
-    print_metrics("== The flat-ground prior alone vs LiDAR, where the prior is valid (road, and objects standing on it)", &m, gv.len());
+    print_metrics(
+        "== The flat-ground prior alone vs LiDAR, where the prior is valid (road, and objects standing on it)",
+        &m,
+        gv.len(),
+    );
     let near: Vec<usize> = (0..gv.len()).filter(|&i| (pv[i] - gv[i]).abs() / gv[i] < 0.1).collect();
-    println!("  {:.1}% of those LiDAR points are within 10% of the prior: the road; the rest are cars, walls, poles —", 100.0 * near.len() as f64 / gv.len() as f64);
+    println!(
+        "  {:.1}% of those LiDAR points are within 10% of the prior: the road; the rest are cars, walls, poles —",
+        100.0 * near.len() as f64 / gv.len() as f64
+    );
     println!("  what the depth network must learn (issue #4).");
 
     // 4. Pictures.
     let img = read_rgb8_png(&sample.join("000114_image.png"))?;
     if (img.width, img.height) != native {
-        anyhow::bail!("000114_image.png is {}x{}, the calibration says {}x{}", img.width, img.height, native.0, native.1);
+        anyhow::bail!(
+            "000114_image.png is {}x{}, the calibration says {}x{}",
+            img.width,
+            img.height,
+            native.0,
+            native.1
+        );
     }
     let prior_rgb = depth_to_magma_rgb(&g_native, 0.95);
     let gt_rgb = depth_to_magma_rgb(&dilate(&gt, 1), 0.95);
@@ -140,6 +159,10 @@ pub fn run(a: DemoArgs) -> Result<()> {
     sheet.extend_from_slice(&gt_rgb);
     let sheet_path = out.join("demo.png");
     write_rgb8_png(&sheet_path, native.0, native.1 * 3, &sheet)?;
-    println!("\nwrote {} (image / ground prior / LiDAR GT) and the .npy/.png maps in {}", sheet_path.display(), out.display());
+    println!(
+        "\nwrote {} (image / ground prior / LiDAR GT) and the .npy/.png maps in {}",
+        sheet_path.display(),
+        out.display()
+    );
     Ok(())
 }

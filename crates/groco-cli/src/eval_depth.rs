@@ -84,13 +84,15 @@ pub fn run(a: EvalDepthArgs) -> Result<()> {
         let pred = read_map(p)?;
         let gt = read_map(g)?;
         let name = p.file_name().unwrap().to_string_lossy().to_string();
-        let e = evaluate_image(&gt, &pred, &opts).with_context(|| format!("evaluating {} against {}", p.display(), g.display()))?;
+        let e = evaluate_image(&gt, &pred, &opts)
+            .with_context(|| format!("evaluating {} against {}", p.display(), g.display()))?;
         per_image.push((name, e));
     }
     let summary = summarize(per_image, &opts)?;
     print!("{summary}");
     if let Some(j) = &a.json {
-        groco_core::io::write_atomic(j, summary.to_json().as_bytes()).with_context(|| format!("writing {}", j.display()))?;
+        groco_core::io::write_atomic(j, summary.to_json().as_bytes())
+            .with_context(|| format!("writing {}", j.display()))?;
         println!("wrote {}", j.display());
     }
     Ok(())

@@ -111,7 +111,10 @@ pub fn run(a: GroundArgs) -> Result<()> {
     let k = &res.k_net;
     println!("{}", crate::common::describe("ground prior", &res.map));
     println!("camera height above the plane: {:.4} m", res.camera_height_m);
-    println!("network intrinsics: fx={:.4} fy={:.4} cx={:.4} cy={:.4} ({}x{})", k.fx, k.fy, k.cx, k.cy, k.width, k.height);
+    println!(
+        "network intrinsics: fx={:.4} fy={:.4} cx={:.4} cy={:.4} ({}x{})",
+        k.fx, k.fy, k.cx, k.cy, k.width, k.height
+    );
     match horizon_row(&res.map) {
         Some(v) => println!("first row with ground: {v}"),
         None => eprintln!("warning: the prior is empty: the camera sees no ground (looking up, or a wrong mount?)"),

@@ -36,7 +36,19 @@ fn calib_dir() -> PathBuf {
 fn ground_reproduces_groco_png_through_the_cli() {
     let dir = tempfile::tempdir().unwrap();
     let (npy, png) = (dir.path().join("g.npy"), dir.path().join("g.png"));
-    let out = ok(&["ground", "--calib", s(&calib_dir()), "--width", "640", "--height", "192", "--out", s(&npy), "--png", s(&png)]);
+    let out = ok(&[
+        "ground",
+        "--calib",
+        s(&calib_dir()),
+        "--width",
+        "640",
+        "--height",
+        "192",
+        "--out",
+        s(&npy),
+        "--png",
+        s(&png),
+    ]);
     assert!(out.contains("first row with ground: 89"), "{out}");
     assert!(out.contains("1.5780 m"), "{out}");
     let g = read_depth_npy(&npy).unwrap();
@@ -47,7 +59,20 @@ fn ground_reproduces_groco_png_through_the_cli() {
     assert_eq!(ours, theirs);
     // --max-depth zeroes (not clamps); --flip mirrors.
     let npy2 = dir.path().join("g2.npy");
-    ok(&["ground", "--calib", s(&calib_dir()), "--width", "640", "--height", "192", "--max-depth", "100", "--flip", "--out", s(&npy2)]);
+    ok(&[
+        "ground",
+        "--calib",
+        s(&calib_dir()),
+        "--width",
+        "640",
+        "--height",
+        "192",
+        "--max-depth",
+        "100",
+        "--flip",
+        "--out",
+        s(&npy2),
+    ]);
     let g2 = read_depth_npy(&npy2).unwrap();
     for v in 0..192 {
         for u in 0..640 {
@@ -93,7 +118,21 @@ fn ground_camera_mode_matches_kitti_mode_and_rotations_change_the_prior() {
     // Pitching the camera down (−5°) brings the horizon up: more ground.
     let (a, b) = (dir.path().join("a.npy"), dir.path().join("b.npy"));
     ok(&["ground", "--camera", s(&cam), "--width", "640", "--height", "192", "--out", s(&a)]);
-    ok(&["ground", "--camera", s(&cam), "--width", "640", "--height", "192", "--rotations", "-5", "0", "0", "--out", s(&b)]);
+    ok(&[
+        "ground",
+        "--camera",
+        s(&cam),
+        "--width",
+        "640",
+        "--height",
+        "192",
+        "--rotations",
+        "-5",
+        "0",
+        "0",
+        "--out",
+        s(&b),
+    ]);
     assert!(read_depth_npy(&b).unwrap().count_valid() > read_depth_npy(&a).unwrap().count_valid() + 640 * 10);
 }
 
@@ -102,7 +141,9 @@ fn gt_reproduces_monodepth2_references_through_the_cli() {
     let dir = tempfile::tempdir().unwrap();
     let obj = shared_data().join("kitti_object_000114");
     let bin = obj.join("000114.bin");
-    for (flag, reference) in [(true, "000114_md2gt_cam2_veldepthTrue.npy"), (false, "000114_md2gt_cam2_veldepthFalse.npy")] {
+    for (flag, reference) in
+        [(true, "000114_md2gt_cam2_veldepthTrue.npy"), (false, "000114_md2gt_cam2_veldepthFalse.npy")]
+    {
         for calib in [calib_dir(), obj.join("000114_calib.txt")] {
             let out = dir.path().join("d.npy");
             let mut args = vec!["gt", "--calib", s(&calib), "--velo", s(&bin), "--out", s(&out)];
@@ -150,7 +191,8 @@ fn gt_split_form_and_eval_depth_end_to_end() {
     std::fs::write(&split, format!("{drive} 0000000001 l\n{drive} 2 l\n")).unwrap();
     let gt_dir = dir.path().join("gt");
     ok(&["gt", "--data", s(&root), "--split", s(&split), "--out", s(&gt_dir)]);
-    let reference = read_depth_npy(&shared_data().join("kitti_object_000114/000114_md2gt_cam2_veldepthFalse.npy")).unwrap();
+    let reference =
+        read_depth_npy(&shared_data().join("kitti_object_000114/000114_md2gt_cam2_veldepthFalse.npy")).unwrap();
     for name in ["0000000000.npy", "0000000001.npy"] {
         let m = read_depth_npy(&gt_dir.join(name)).unwrap();
         assert_eq!(m.count_valid(), reference.count_valid());
@@ -218,7 +260,9 @@ fn bad_inputs_give_clear_errors() {
     let e = fails(&["ground", "--calib", s(&bad), "--width", "640", "--height", "192", "--out", s(&out)]);
     assert!(e.contains("P_rect_02") && e.contains("calib_cam_to_cam.txt"), "{e}");
     // Malformed number, with its line.
-    let c2c2 = std::fs::read_to_string(calib_dir().join("calib_cam_to_cam.txt")).unwrap().replace("7.215377e+02 0.000000e+00 6.095593e+02 4.485728e+01", "7.215377e+02 0.0.0 6.095593e+02 4.485728e+01");
+    let c2c2 = std::fs::read_to_string(calib_dir().join("calib_cam_to_cam.txt"))
+        .unwrap()
+        .replace("7.215377e+02 0.000000e+00 6.095593e+02 4.485728e+01", "7.215377e+02 0.0.0 6.095593e+02 4.485728e+01");
     std::fs::write(bad.join("calib_cam_to_cam.txt"), &c2c2).unwrap();
     let e = fails(&["ground", "--calib", s(&bad), "--width", "640", "--height", "192", "--out", s(&out)]);
     assert!(e.contains("calib_cam_to_cam.txt:") && e.contains("0.0.0"), "{e}");

@@ -115,7 +115,13 @@ impl KeyValues {
             token: t.clone(),
         })?;
         if v.len() != n {
-            return Err(CalibError::WrongCount { path: self.path.clone(), line: e.line, key: key.into(), got: v.len(), expected: n });
+            return Err(CalibError::WrongCount {
+                path: self.path.clone(),
+                line: e.line,
+                key: key.into(),
+                got: v.len(),
+                expected: n,
+            });
         }
         Ok(v.clone())
     }
@@ -233,11 +239,7 @@ impl KittiCalib {
 
     /// `P_rect_0cam` (3×4).
     pub fn p_rect(&self, cam: usize) -> Result<Matrix3x4<f64>, CalibError> {
-        self.p_rect
-            .get(cam)
-            .copied()
-            .flatten()
-            .ok_or_else(|| CalibError::NoCamera { path: self.source.clone(), cam })
+        self.p_rect.get(cam).copied().flatten().ok_or_else(|| CalibError::NoCamera { path: self.source.clone(), cam })
     }
 
     /// Rectified image size (width, height) of camera `cam` (`S_rect_0cam`), or `fallback`.
@@ -270,9 +272,7 @@ impl KittiCalib {
 
     /// GroCo's `cam_to_world`: `A0 = M⁻¹`, mapping `[u·z, v·z, z, 1]` to velodyne xyz1.
     pub fn image_to_velo(&self, cam: usize) -> Result<Matrix4<f64>, CalibError> {
-        self.velo_to_image(cam)?
-            .try_inverse()
-            .ok_or_else(|| CalibError::Singular { path: self.source.clone() })
+        self.velo_to_image(cam)?.try_inverse().ok_or_else(|| CalibError::Singular { path: self.source.clone() })
     }
 
     /// Transform velodyne → rectified camera-`cam` frame (metric, origin at that camera's centre).
@@ -339,7 +339,11 @@ mod tests {
 
     #[test]
     fn text_values_are_skipped_numbers_parsed() {
-        let kv = KeyValues::parse("calib_time: 09-Jan-2012 13:57:47\nR: 1 0 0 0 1 0 0 0 1\nT: 1.5e-1 -2 3\n\n", Path::new("c.txt")).unwrap();
+        let kv = KeyValues::parse(
+            "calib_time: 09-Jan-2012 13:57:47\nR: 1 0 0 0 1 0 0 0 1\nT: 1.5e-1 -2 3\n\n",
+            Path::new("c.txt"),
+        )
+        .unwrap();
         assert!(!kv.has("calib_time"));
         assert_eq!(kv.numbers("T", 3).unwrap(), vec![0.15, -2.0, 3.0]);
     }
@@ -374,7 +378,12 @@ mod tests {
             source: "mem".into(),
         };
         let (a, b) = raw_calib_texts(&calib);
-        let back = KittiCalib::from_raw(&KeyValues::parse(&a, Path::new("a")).unwrap(), &KeyValues::parse(&b, Path::new("b")).unwrap(), Path::new("mem")).unwrap();
+        let back = KittiCalib::from_raw(
+            &KeyValues::parse(&a, Path::new("a")).unwrap(),
+            &KeyValues::parse(&b, Path::new("b")).unwrap(),
+            Path::new("mem"),
+        )
+        .unwrap();
         assert_eq!(back, calib);
     }
 }

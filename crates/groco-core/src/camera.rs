@@ -41,7 +41,10 @@ impl Intrinsics {
             return Err(CameraError::Intrinsics(format!("cx, cy must be finite, got {}, {}", self.cx, self.cy)));
         }
         if self.width == 0 || self.height == 0 {
-            return Err(CameraError::Intrinsics(format!("image size must be positive, got {}x{}", self.width, self.height)));
+            return Err(CameraError::Intrinsics(format!(
+                "image size must be positive, got {}x{}",
+                self.width, self.height
+            )));
         }
         Ok(())
     }
@@ -53,11 +56,7 @@ impl Intrinsics {
 
     /// `K⁻¹` in closed form.
     pub fn inverse_matrix(&self) -> Matrix3<f64> {
-        Matrix3::new(
-            1.0 / self.fx, 0.0, -self.cx / self.fx,
-            0.0, 1.0 / self.fy, -self.cy / self.fy,
-            0.0, 0.0, 1.0,
-        )
+        Matrix3::new(1.0 / self.fx, 0.0, -self.cx / self.fx, 0.0, 1.0 / self.fy, -self.cy / self.fy, 0.0, 0.0, 1.0)
     }
 
     /// From the upper-left 3×3 of a projection matrix (skew must be 0).
@@ -156,7 +155,9 @@ impl GroundPlane {
     pub fn new(normal_cam: Vector3<f64>, height_m: f64) -> Result<Self, CameraError> {
         let n = normal_cam.norm();
         if !(n.is_finite() && n > 1e-9) {
-            return Err(CameraError::Mount(format!("ground_normal must be a non-zero finite vector, got {normal_cam:?}")));
+            return Err(CameraError::Mount(format!(
+                "ground_normal must be a non-zero finite vector, got {normal_cam:?}"
+            )));
         }
         if !(height_m.is_finite() && height_m > 0.0) {
             return Err(CameraError::Mount(format!("height_m must be a finite positive number, got {height_m}")));
@@ -202,9 +203,7 @@ impl CameraMount {
                 let r = Rotation::new(pitch_deg, 0.0, roll_deg).matrix();
                 GroundPlane::new(r.transpose() * Vector3::new(0.0, 1.0, 0.0), height_m)
             }
-            CameraMount::Plane { ground_normal, height_m } => {
-                GroundPlane::new(Vector3::from(ground_normal), height_m)
-            }
+            CameraMount::Plane { ground_normal, height_m } => GroundPlane::new(Vector3::from(ground_normal), height_m),
         }
     }
 }

@@ -75,14 +75,15 @@ pub struct CameraFile {
 impl CameraFile {
     /// Parses TOML text; `path` names the file in errors.
     pub fn parse(text: &str, path: &Path) -> Result<Self, CameraFileError> {
-        let raw: RawFile = toml::from_str(text).map_err(|e| CameraFileError::Parse {
-            path: path.into(),
-            message: e.to_string().trim_end().to_string(),
-        })?;
+        let raw: RawFile = toml::from_str(text)
+            .map_err(|e| CameraFileError::Parse { path: path.into(), message: e.to_string().trim_end().to_string() })?;
         let invalid = |message: String| CameraFileError::Invalid { path: path.into(), message };
         let i = raw.intrinsics;
         if i.width <= 0 || i.height <= 0 {
-            return Err(invalid(format!("[intrinsics] width and height must be positive, got {} x {}", i.width, i.height)));
+            return Err(invalid(format!(
+                "[intrinsics] width and height must be positive, got {} x {}",
+                i.width, i.height
+            )));
         }
         let intrinsics = Intrinsics::new(i.fx, i.fy, i.cx, i.cy, i.width as usize, i.height as usize)
             .map_err(|e| invalid(format!("[intrinsics] {e}")))?;
@@ -94,7 +95,9 @@ impl CameraFile {
                 }
                 CameraMount::Plane { ground_normal: [n[0], n[1], n[2]], height_m: m.height_m }
             }
-            (None, Some(pitch_deg), Some(roll_deg)) => CameraMount::Angles { height_m: m.height_m, pitch_deg, roll_deg },
+            (None, Some(pitch_deg), Some(roll_deg)) => {
+                CameraMount::Angles { height_m: m.height_m, pitch_deg, roll_deg }
+            }
             (Some(_), _, _) => {
                 return Err(invalid("[mount] give either ground_normal or pitch_deg + roll_deg, not both".into()))
             }
@@ -143,10 +146,20 @@ impl CameraFile {
              [intrinsics]\nfx = {:?}\nfy = {:?}\ncx = {:?}\ncy = {:?}\nwidth = {}\nheight = {}\n\n\
              [mount]\n# height_m = {:.6}, pitch_deg = {:.6}, roll_deg = {:.6}{}\n\
              ground_normal = [{:?}, {:?}, {:?}]\nheight_m = {:?}\n",
-            k.fx, k.fy, k.cx, k.cy, k.width, k.height,
-            p.height_m, pitch, roll,
+            k.fx,
+            k.fy,
+            k.cx,
+            k.cy,
+            k.width,
+            k.height,
+            p.height_m,
+            pitch,
+            roll,
             self.yaw_deg.map(|y| format!(", yaw_deg = {y:.6}")).unwrap_or_default(),
-            p.normal_cam.x, p.normal_cam.y, p.normal_cam.z, p.height_m,
+            p.normal_cam.x,
+            p.normal_cam.y,
+            p.normal_cam.z,
+            p.height_m,
         )
     }
 }

@@ -74,7 +74,11 @@ impl GroundForm {
     pub fn at(&self, u: f64, v: f64) -> f64 {
         let den = self.a * u + self.b * v + self.c;
         let g = if den != 0.0 { self.numerator / den } else { 0.0 };
-        if g > 0.0 && g.is_finite() { g } else { 0.0 }
+        if g > 0.0 && g.is_finite() {
+            g
+        } else {
+            0.0
+        }
     }
 }
 
@@ -145,7 +149,11 @@ pub fn ground_to_u8(map: &DepthMap, max_depth_m: f64) -> Vec<u8> {
         .iter()
         .map(|&g| {
             let g = g as f64;
-            if g > 0.0 && g <= max_depth_m { (g / max_depth_m * 255.0).floor() as u8 } else { 0 }
+            if g > 0.0 && g <= max_depth_m {
+                (g / max_depth_m * 255.0).floor() as u8
+            } else {
+                0
+            }
         })
         .collect()
 }

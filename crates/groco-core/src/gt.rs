@@ -56,14 +56,21 @@ pub fn velodyne_depth_map(
 ) -> Result<DepthMap, GtError> {
     let m = calib.velo_to_image(cam)?;
     project_velodyne(&m, points, image_size, mode, source).map_err(|e| match e {
-        GtError::ImageSize { width, height, .. } => GtError::ImageSize { source_path: calib.source.clone(), width, height },
+        GtError::ImageSize { width, height, .. } => {
+            GtError::ImageSize { source_path: calib.source.clone(), width, height }
+        }
         e => e,
     })
 }
 
 /// Monodepth2's `generate_depth_map(calib_dir, velo_filename, cam, vel_depth)` from files: the
 /// image size is `S_rect_02` whatever `cam` is, as in Monodepth2.
-pub fn generate_depth_map(calib_dir: &Path, velo_file: &Path, cam: usize, vel_depth: bool) -> Result<DepthMap, GtError> {
+pub fn generate_depth_map(
+    calib_dir: &Path,
+    velo_file: &Path,
+    cam: usize,
+    vel_depth: bool,
+) -> Result<DepthMap, GtError> {
     let calib = KittiCalib::load(calib_dir)?;
     let size = calib.image_size(2, None)?;
     let points = read_velodyne(velo_file)?;
@@ -178,7 +185,13 @@ fn md2_pixel<const VEL_X: bool>(m: &[f64; 12], p: &[f32; 4], w: usize, h: usize)
 
 /// Calls `f(point index, u, v, depth)` for each point Monodepth2 keeps, in point order.
 #[inline(always)]
-fn scan_md2<const VEL_X: bool>(m: &[f64; 12], points: &[[f32; 4]], w: usize, h: usize, mut f: impl FnMut(usize, usize, usize, f64)) {
+fn scan_md2<const VEL_X: bool>(
+    m: &[f64; 12],
+    points: &[[f32; 4]],
+    w: usize,
+    h: usize,
+    mut f: impl FnMut(usize, usize, usize, f64),
+) {
     #[cfg(target_arch = "x86_64")]
     let start = sse2::scan_md2_pairs::<VEL_X>(m, points, w, h, &mut f);
     #[cfg(not(target_arch = "x86_64"))]
@@ -188,7 +201,14 @@ fn scan_md2<const VEL_X: bool>(m: &[f64; 12], points: &[[f32; 4]], w: usize, h: 
 
 /// The scalar scan of `points[start..]` (the whole scan off x86-64).
 #[inline(always)]
-fn scan_md2_scalar<const VEL_X: bool>(m: &[f64; 12], points: &[[f32; 4]], start: usize, w: usize, h: usize, mut f: impl FnMut(usize, usize, usize, f64)) {
+fn scan_md2_scalar<const VEL_X: bool>(
+    m: &[f64; 12],
+    points: &[[f32; 4]],
+    start: usize,
+    w: usize,
+    h: usize,
+    mut f: impl FnMut(usize, usize, usize, f64),
+) {
     for (i, p) in points.iter().enumerate().skip(start) {
         if let Some((u, v, d)) = md2_pixel::<VEL_X>(m, p, w, h) {
             f(i, u, v, d);
@@ -248,7 +268,8 @@ mod sse2 {
                 let z = _mm_cvtps_pd(_mm_unpackhi_ps(pa, pb));
                 let q2 = row(m, 2, x, y, z);
                 let q0 = row(m, 0, x, y, z);
-                let outside = _mm_or_pd(_mm_cmplt_pd(q0, _mm_mul_pd(quarter, q2)), _mm_cmpgt_pd(q0, _mm_mul_pd(right, q2)));
+                let outside =
+                    _mm_or_pd(_mm_cmplt_pd(q0, _mm_mul_pd(quarter, q2)), _mm_cmpgt_pd(q0, _mm_mul_pd(right, q2)));
                 let culled = _mm_and_pd(_mm_cmpgt_pd(q2, zero), outside);
                 let keep = _mm_movemask_pd(_mm_andnot_pd(culled, forward));
                 if keep == 0 {
@@ -480,7 +501,10 @@ mod tests {
 
     fn md2(m: &Matrix4<f64>, pts: &[[f32; 4]], w: usize, h: usize) -> (DepthMap, DepthMap) {
         let a = rows(m);
-        (monodepth2_dense(&a, pts, w, h, DepthSource::CameraZ), monodepth2_reference(&a, pts, w, h, DepthSource::CameraZ))
+        (
+            monodepth2_dense(&a, pts, w, h, DepthSource::CameraZ),
+            monodepth2_reference(&a, pts, w, h, DepthSource::CameraZ),
+        )
     }
 
     #[test]
@@ -494,7 +518,7 @@ mod tests {
         assert_eq!(d, r);
         assert_eq!(d.get(3, 0), 3.0); // the first point's pixel gets the group minimum
         assert_eq!(d.get(0, 1), 3.0); // B keeps its own (last) value
-        // B first: A keeps its last write (9), B gets min(3, 5, 9).
+                                      // B first: A keeps its last write (9), B gets min(3, 5, 9).
         let pts = [at(0.0, 1.0, 4.0), at(3.0, 0.0, 5.0), at(3.0, 0.0, 9.0)];
         let (d, r) = md2(&m, &pts, 4, 3);
         assert_eq!(d, r);
@@ -521,8 +545,27 @@ mod tests {
 
     #[test]
     fn round_half_even_matches_std() {
-        let special = [0.5, 1.5, 2.5, -0.5, -1.5, -2.5, 0.49999999999999994, -0.49999999999999994, 4503599627370495.5,
-            4503599627370497.0, 9007199254740993.0, 1e300, -1e300, 0.0, -0.0, f64::INFINITY, f64::NEG_INFINITY, 1241.5, 374.5];
+        let special = [
+            0.5,
+            1.5,
+            2.5,
+            -0.5,
+            -1.5,
+            -2.5,
+            0.49999999999999994,
+            -0.49999999999999994,
+            4503599627370495.5,
+            4503599627370497.0,
+            9007199254740993.0,
+            1e300,
+            -1e300,
+            0.0,
+            -0.0,
+            f64::INFINITY,
+            f64::NEG_INFINITY,
+            1241.5,
+            374.5,
+        ];
         for x in special {
             assert_eq!(round_half_even(x).to_bits(), x.round_ties_even().to_bits(), "{x}");
         }

@@ -24,7 +24,9 @@ pub enum KittiError {
     FrameOutOfRange { split: SplitLine, frame: u32, offset: i64 },
     #[error("split {split}: frame {frame} (offset {offset:+}) is missing: neither {png} nor its .jpg exists")]
     MissingFrame { split: SplitLine, frame: u32, offset: i64, png: PathBuf },
-    #[error("{path}: {bytes} bytes is not a whole number of velodyne points (16 bytes each: float32 x, y, z, reflectance)")]
+    #[error(
+        "{path}: {bytes} bytes is not a whole number of velodyne points (16 bytes each: float32 x, y, z, reflectance)"
+    )]
     VelodyneSize { path: PathBuf, bytes: usize },
     #[error(transparent)]
     Calib(#[from] CalibError),
@@ -140,8 +142,11 @@ pub fn parse_split(text: &str, path: &Path) -> Result<Vec<SplitLine>, KittiError
             .ok()
             .filter(|_| fields[1].bytes().all(|b| b.is_ascii_digit()))
             .ok_or_else(|| KittiError::BadFrame { path: path.into(), line, token: fields[1].to_string() })?;
-        let side = Side::from_token(fields[2])
-            .ok_or_else(|| KittiError::BadSide { path: path.into(), line, token: fields[2].to_string() })?;
+        let side = Side::from_token(fields[2]).ok_or_else(|| KittiError::BadSide {
+            path: path.into(),
+            line,
+            token: fields[2].to_string(),
+        })?;
         out.push(SplitLine { drive: drive.to_string(), frame, side, line });
     }
     Ok(out)
@@ -336,7 +341,8 @@ mod tests {
 
     #[test]
     fn paths() {
-        let l = SplitLine { drive: "2011_09_26/2011_09_26_drive_0002_sync".into(), frame: 69, side: Side::Right, line: 1 };
+        let l =
+            SplitLine { drive: "2011_09_26/2011_09_26_drive_0002_sync".into(), frame: 69, side: Side::Right, line: 1 };
         let r = Path::new("/k");
         assert_eq!(
             image_path(r, &l, -1, "png").unwrap(),

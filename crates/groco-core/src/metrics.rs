@@ -46,9 +46,7 @@ pub enum MetricsError {
     LengthMismatch { gt: usize, pred: usize },
     #[error("metrics: no value to compute the metrics over")]
     Empty,
-    #[error(
-        "metrics: {which}[{index}] = {value}; depths given to the metrics must be finite and > 0"
-    )]
+    #[error("metrics: {which}[{index}] = {value}; depths given to the metrics must be finite and > 0")]
     InvalidDepth { which: &'static str, index: usize, value: f64 },
     #[error("{which} map claims {width}x{height} but holds {len} values")]
     MalformedMap { which: &'static str, width: usize, height: usize, len: usize },
@@ -64,9 +62,7 @@ pub enum MetricsError {
     InvalidOptions(String),
     #[error("no image was evaluated")]
     NoImages,
-    #[error(
-        "{with_ratio} of {images} images have a median-scaling ratio; all or none must have one"
-    )]
+    #[error("{with_ratio} of {images} images have a median-scaling ratio; all or none must have one")]
     MixedScaling { with_ratio: usize, images: usize },
     #[error("image {index} ({name}): {source}")]
     InImage {
@@ -154,15 +150,7 @@ impl DepthMetrics {
 
     /// Inverse of [`DepthMetrics::to_array`].
     pub fn from_array(v: [f64; 7]) -> Self {
-        Self {
-            abs_rel: v[0],
-            sq_rel: v[1],
-            rmse: v[2],
-            rmse_log: v[3],
-            a1: v[4],
-            a2: v[5],
-            a3: v[6],
-        }
+        Self { abs_rel: v[0], sq_rel: v[1], rmse: v[2], rmse_log: v[3], a1: v[4], a2: v[5], a3: v[6] }
     }
 
     /// Column-wise arithmetic mean (Monodepth2 `np.array(errors).mean(0)`); error when empty.
@@ -311,13 +299,7 @@ pub struct EvalOptions {
 
 impl Default for EvalOptions {
     fn default() -> Self {
-        Self {
-            min_depth: 1e-3,
-            max_depth: 80.0,
-            gt_mask: GtMask::Range,
-            eigen_crop: false,
-            median_scaling: false,
-        }
+        Self { min_depth: 1e-3, max_depth: 80.0, gt_mask: GtMask::Range, eigen_crop: false, median_scaling: false }
     }
 }
 
@@ -335,10 +317,7 @@ impl EvalOptions {
     /// `0 < min_depth < max_depth`, both finite.
     pub fn validate(&self) -> Result<(), MetricsError> {
         if !(self.min_depth.is_finite() && self.min_depth > 0.0) {
-            return Err(MetricsError::InvalidOptions(format!(
-                "min_depth = {} must be finite and > 0",
-                self.min_depth
-            )));
+            return Err(MetricsError::InvalidOptions(format!("min_depth = {} must be finite and > 0", self.min_depth)));
         }
         if !(self.max_depth.is_finite() && self.max_depth > self.min_depth) {
             return Err(MetricsError::InvalidOptions(format!(
@@ -403,12 +382,7 @@ pub struct ImageEval {
 
 fn check_map(which: &'static str, m: &DepthMap) -> Result<(), MetricsError> {
     if m.width.checked_mul(m.height) != Some(m.data_m.len()) {
-        return Err(MetricsError::MalformedMap {
-            which,
-            width: m.width,
-            height: m.height,
-            len: m.data_m.len(),
-        });
+        return Err(MetricsError::MalformedMap { which, width: m.width, height: m.height, len: m.data_m.len() });
     }
     Ok(())
 }
@@ -419,17 +393,12 @@ fn check_map(which: &'static str, m: &DepthMap) -> Result<(), MetricsError> {
 /// `pred` may have any non-empty size. Errors on invalid options, malformed maps, an empty
 /// prediction, no valid pixel, a NaN prediction at a valid pixel, or a degenerate median ratio.
 /// Wrap with [`MetricsError::in_image`] (as [`Evaluator`] does) to name the image.
-pub fn evaluate_image(
-    gt: &DepthMap,
-    pred: &DepthMap,
-    opts: &EvalOptions,
-) -> Result<ImageEval, MetricsError> {
+pub fn evaluate_image(gt: &DepthMap, pred: &DepthMap, opts: &EvalOptions) -> Result<ImageEval, MetricsError> {
     opts.validate()?;
     check_map("gt", gt)?;
     check_map("pred", pred)?;
     let (w, h) = (gt.width, gt.height);
-    let no_valid =
-        || MetricsError::NoValidPixel { width: w, height: h, mask: opts.describe_mask(h, w) };
+    let no_valid = || MetricsError::NoValidPixel { width: w, height: h, mask: opts.describe_mask(h, w) };
     if w == 0 || h == 0 {
         return Err(no_valid());
     }
@@ -509,10 +478,7 @@ pub struct EvalSummary {
 
 /// Builds the summary from per-image results (e.g. computed in parallel with [`evaluate_image`]).
 /// Errors when empty, or when only some images carry a median-scaling ratio.
-pub fn summarize(
-    per_image: Vec<(String, ImageEval)>,
-    opts: &EvalOptions,
-) -> Result<EvalSummary, MetricsError> {
+pub fn summarize(per_image: Vec<(String, ImageEval)>, opts: &EvalOptions) -> Result<EvalSummary, MetricsError> {
     if per_image.is_empty() {
         return Err(MetricsError::NoImages);
     }
@@ -522,10 +488,7 @@ pub fn summarize(
     let (ratio_median, ratio_std) = if ratios.is_empty() {
         (None, None)
     } else if ratios.len() != per_image.len() {
-        return Err(MetricsError::MixedScaling {
-            with_ratio: ratios.len(),
-            images: per_image.len(),
-        });
+        return Err(MetricsError::MixedScaling { with_ratio: ratios.len(), images: per_image.len() });
     } else {
         let med = median_in_place(&mut ratios.clone()).ok_or(MetricsError::Empty)?;
         let scaled: Vec<f64> = ratios.iter().map(|r| r / med).collect();
@@ -541,9 +504,7 @@ impl EvalSummary {
     /// Monodepth2's ratio line `" Scaling ratios | med: {:0.3f} | std: {:0.3f}"` (with median scaling).
     pub fn ratio_line(&self) -> Option<String> {
         match (self.ratio_median, self.ratio_std) {
-            (Some(med), Some(std)) => {
-                Some(format!(" Scaling ratios | med: {med:.3} | std: {std:.3}"))
-            }
+            (Some(med), Some(std)) => Some(format!(" Scaling ratios | med: {med:.3} | std: {std:.3}")),
             _ => None,
         }
     }
@@ -607,12 +568,7 @@ impl From<EvalSummary> for SummaryJson {
             per_image: s
                 .per_image
                 .into_iter()
-                .map(|(name, e)| ImageJson {
-                    name,
-                    valid_pixels: e.valid_pixels,
-                    ratio: e.ratio,
-                    metrics: e.metrics,
-                })
+                .map(|(name, e)| ImageJson { name, valid_pixels: e.valid_pixels, ratio: e.ratio, metrics: e.metrics })
                 .collect(),
         }
     }
@@ -622,27 +578,14 @@ impl TryFrom<SummaryJson> for EvalSummary {
     type Error = String;
     fn try_from(j: SummaryJson) -> Result<Self, Self::Error> {
         if j.num_images != j.per_image.len() {
-            return Err(format!(
-                "num_images = {} but per_image has {} entries",
-                j.num_images,
-                j.per_image.len()
-            ));
+            return Err(format!("num_images = {} but per_image has {} entries", j.num_images, j.per_image.len()));
         }
         Ok(EvalSummary {
             mean: j.mean,
             per_image: j
                 .per_image
                 .into_iter()
-                .map(|i| {
-                    (
-                        i.name,
-                        ImageEval {
-                            metrics: i.metrics,
-                            ratio: i.ratio,
-                            valid_pixels: i.valid_pixels,
-                        },
-                    )
-                })
+                .map(|i| (i.name, ImageEval { metrics: i.metrics, ratio: i.ratio, valid_pixels: i.valid_pixels }))
                 .collect(),
             ratio_median: j.ratio_median,
             ratio_std: j.ratio_std,
@@ -673,17 +616,11 @@ impl Evaluator {
     /// Evaluates and records one image. A failure is returned as [`MetricsError::InImage`] with
     /// the 0-based index of this call and the name; the image is then not recorded (the caller
     /// decides whether to go on).
-    pub fn add(
-        &mut self,
-        name: impl Into<String>,
-        gt: &DepthMap,
-        pred: &DepthMap,
-    ) -> Result<&ImageEval, MetricsError> {
+    pub fn add(&mut self, name: impl Into<String>, gt: &DepthMap, pred: &DepthMap) -> Result<&ImageEval, MetricsError> {
         let name = name.into();
         let index = self.seen;
         self.seen += 1;
-        let eval =
-            evaluate_image(gt, pred, &self.opts).map_err(|e| e.in_image(index, name.clone()))?;
+        let eval = evaluate_image(gt, pred, &self.opts).map_err(|e| e.in_image(index, name.clone()))?;
         self.per_image.push((name, eval));
         Ok(&self.per_image.last().expect("just pushed").1)
     }
@@ -749,15 +686,8 @@ mod tests {
 
     #[test]
     fn markdown_tables() {
-        let m = DepthMetrics {
-            abs_rel: 0.1,
-            sq_rel: 0.5,
-            rmse: 3.8149,
-            rmse_log: 0.134,
-            a1: 0.91,
-            a2: 0.984,
-            a3: 0.995,
-        };
+        let m =
+            DepthMetrics { abs_rel: 0.1, sq_rel: 0.5, rmse: 3.8149, rmse_log: 0.134, a1: 0.91, a2: 0.984, a3: 0.995 };
         assert_eq!(
             m.to_markdown(),
             "| abs_rel | sq_rel | rmse | rmse_log | a1 | a2 | a3 |\n|---:|---:|---:|---:|---:|---:|---:|\n\
@@ -774,30 +704,15 @@ mod tests {
     #[test]
     fn options_validation_and_parsing() {
         assert!(EvalOptions::default().validate().is_ok());
-        for (min, max) in [
-            (0.0, 80.0),
-            (-1.0, 80.0),
-            (f64::NAN, 80.0),
-            (1.0, 1.0),
-            (1.0, 0.5),
-            (1e-3, f64::INFINITY),
-        ] {
+        for (min, max) in [(0.0, 80.0), (-1.0, 80.0), (f64::NAN, 80.0), (1.0, 1.0), (1.0, 0.5), (1e-3, f64::INFINITY)] {
             let o = EvalOptions { min_depth: min, max_depth: max, ..EvalOptions::default() };
             assert!(matches!(o.validate(), Err(MetricsError::InvalidOptions(_))), "{min} {max}");
         }
         assert_eq!("range".parse::<GtMask>().unwrap(), GtMask::Range);
         assert_eq!("positive".parse::<GtMask>().unwrap(), GtMask::Positive);
         assert!("cap".parse::<GtMask>().is_err());
-        let o: EvalOptions =
-            serde_json::from_str(r#"{"gt_mask":"positive","median_scaling":true}"#).unwrap();
-        assert_eq!(
-            o,
-            EvalOptions {
-                gt_mask: GtMask::Positive,
-                median_scaling: true,
-                ..EvalOptions::default()
-            }
-        );
+        let o: EvalOptions = serde_json::from_str(r#"{"gt_mask":"positive","median_scaling":true}"#).unwrap();
+        assert_eq!(o, EvalOptions { gt_mask: GtMask::Positive, median_scaling: true, ..EvalOptions::default() });
         assert!(serde_json::from_str::<EvalOptions>(r#"{"cap_gt":true}"#).is_err());
         assert_eq!(
             EvalOptions::eigen().describe_mask(375, 1242),

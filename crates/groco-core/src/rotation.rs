@@ -34,7 +34,9 @@ pub enum RotationError {
     NotARotation(Matrix3<f64>),
     #[error("rotation too large: image corner ({u}, {v}) maps behind the rotated camera")]
     CornerBehindCamera { u: f64, v: f64 },
-    #[error("rotation too large: the symmetric crop (x {crop_x}, y {crop_y}) leaves nothing of the {width}x{height} image")]
+    #[error(
+        "rotation too large: the symmetric crop (x {crop_x}, y {crop_y}) leaves nothing of the {width}x{height} image"
+    )]
     EmptyCrop { crop_x: usize, crop_y: usize, width: usize, height: usize },
     #[error("{what} is {got_width}x{got_height}, the warp expects {width}x{height}")]
     SizeMismatch { what: &'static str, got_width: usize, got_height: usize, width: usize, height: usize },
@@ -71,7 +73,12 @@ pub struct RotationWarp {
 impl RotationWarp {
     /// The warp of GroCo's `--rotations PITCH YAW ROLL` for a native image with intrinsics
     /// `k_native`, producing `out_width`×`out_height` images.
-    pub fn new(k_native: &Intrinsics, rotation: Rotation, out_width: usize, out_height: usize) -> Result<Self, RotationError> {
+    pub fn new(
+        k_native: &Intrinsics,
+        rotation: Rotation,
+        out_width: usize,
+        out_height: usize,
+    ) -> Result<Self, RotationError> {
         if !(rotation.pitch_deg.is_finite() && rotation.yaw_deg.is_finite() && rotation.roll_deg.is_finite()) {
             return Err(RotationError::NonFiniteAngles(rotation));
         }
@@ -229,7 +236,9 @@ impl RotationWarp {
         check_size("RGB image", width, height, self.k_native.width, self.k_native.height)?;
         let expected = width * height * 3;
         if rgb.len() != expected {
-            return Err(RotationError::BufferLength { what: "RGB8 image (width·height·3)", got: rgb.len(), expected });
+            return Err(RotationError::BufferLength {
+                what: "RGB8 image (width·height·3)", got: rgb.len(), expected
+            });
         }
         let mut out = vec![0u8; self.out_width * self.out_height * 3];
         for v in 0..self.out_height {

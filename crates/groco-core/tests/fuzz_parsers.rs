@@ -24,7 +24,8 @@ R: 7.533745e-03 -9.999714e-01 -6.166020e-04 1.480249e-02 7.280733e-04 -9.998902e
 T: -4.069766e-03 -7.631618e-02 -2.717806e-01\n\
 delta_f: 0.000000e+00 0.000000e+00\n";
 
-const OBJECT: &str = "P2: 7.215377e+02 0 6.095593e+02 4.485728e+01 0 7.215377e+02 1.728540e+02 2.163791e-01 0 0 1 2.745884e-03\n\
+const OBJECT: &str =
+    "P2: 7.215377e+02 0 6.095593e+02 4.485728e+01 0 7.215377e+02 1.728540e+02 2.163791e-01 0 0 1 2.745884e-03\n\
 R0_rect: 1 0 0 0 1 0 0 0 1\n\
 Tr_velo_to_cam: 0 -1 0 0 0 0 -1 0 1 0 0 0\n\n";
 
@@ -48,7 +49,10 @@ fn mutate(text: &str, edits: &[(usize, u8, char)]) -> String {
 /// Characters that matter to the parsers, plus arbitrary ones.
 fn interesting_char() -> impl Strategy<Value = char> {
     prop_oneof![
-        prop::sample::select(vec![' ', '\t', '\n', '\r', ':', '/', '.', 'e', 'E', '+', '-', '0', '9', 'l', 'r', '2', '3', 'x', 'é', '\u{0}', '\u{feff}']),
+        prop::sample::select(vec![
+            ' ', '\t', '\n', '\r', ':', '/', '.', 'e', 'E', '+', '-', '0', '9', 'l', 'r', '2', '3', 'x', 'é', '\u{0}',
+            '\u{feff}'
+        ]),
         any::<char>(),
     ]
 }

@@ -16,7 +16,10 @@ fn kitti_prior(width: usize, height: usize) -> (groco_core::DepthMap, f64) {
     let k_net = k_native.scaled_to(width, height);
     let a0 = calib.image_to_velo(2).unwrap();
     let form = groco_ground_form(&a0, &k_native, &k_net, &Matrix3::identity(), GROCO_GROUND_OFFSET_BELOW_LIDAR_M);
-    (ground_prior(&form, &k_net, &GroundOptions::default()), groco_camera_height(&a0, GROCO_GROUND_OFFSET_BELOW_LIDAR_M))
+    (
+        ground_prior(&form, &k_net, &GroundOptions::default()),
+        groco_camera_height(&a0, GROCO_GROUND_OFFSET_BELOW_LIDAR_M),
+    )
 }
 
 #[test]
@@ -26,8 +29,14 @@ fn reproduces_groco_example_ground_png_exactly() {
     assert_eq!((w, h), (640, 192));
     let ours = ground_to_u8(&g, GROCO_MAX_DEPTH_M);
     let diff: Vec<usize> = (0..ours.len()).filter(|&i| ours[i] != png[i]).collect();
-    assert!(diff.is_empty(), "{} pixels differ, first at {:?}: ours {} theirs {}", diff.len(),
-        diff.first().map(|&i| (i % w, i / w)), ours[diff[0]], png[diff[0]]);
+    assert!(
+        diff.is_empty(),
+        "{} pixels differ, first at {:?}: ours {} theirs {}",
+        diff.len(),
+        diff.first().map(|&i| (i % w, i / w)),
+        ours[diff[0]],
+        png[diff[0]]
+    );
     // Facts from the data README.
     assert_eq!(horizon_row(&g), Some(89));
     assert!((g.get(320, 191) as f64 - 5.907).abs() < 5e-4, "bottom centre {}", g.get(320, 191));
@@ -50,7 +59,11 @@ fn camera_mode_agrees_with_groco_mode_on_the_same_plane() {
     for rot in [Rotation::default(), Rotation::new(-5.0, 0.0, 0.0), Rotation::new(0.0, 15.0, 3.0)] {
         let r = rot.matrix();
         let k_net = k_native.scaled_to(640, 192);
-        let g1 = ground_prior(&groco_ground_form(&a0, &k_native, &k_net, &r, GROCO_GROUND_OFFSET_BELOW_LIDAR_M), &k_net, &GroundOptions::default());
+        let g1 = ground_prior(
+            &groco_ground_form(&a0, &k_native, &k_net, &r, GROCO_GROUND_OFFSET_BELOW_LIDAR_M),
+            &k_net,
+            &GroundOptions::default(),
+        );
         let g2 = ground_prior(&plane_ground_form(&plane, &k_net, &r), &k_net, &GroundOptions::default());
         let mut worst = 0f64;
         for (a, b) in g1.data_m.iter().zip(&g2.data_m) {
@@ -68,7 +81,13 @@ fn object_calibration_gives_the_same_prior() {
     let obj = KittiCalib::load(&shared_data().join("kitti_object_000114/000114_calib.txt")).unwrap();
     let k_native = obj.intrinsics(2, obj.image_size(2, Some((1242, 375))).unwrap()).unwrap();
     let k_net = k_native.scaled_to(640, 192);
-    let form = groco_ground_form(&obj.image_to_velo(2).unwrap(), &k_native, &k_net, &Matrix3::identity(), GROCO_GROUND_OFFSET_BELOW_LIDAR_M);
+    let form = groco_ground_form(
+        &obj.image_to_velo(2).unwrap(),
+        &k_native,
+        &k_net,
+        &Matrix3::identity(),
+        GROCO_GROUND_OFFSET_BELOW_LIDAR_M,
+    );
     let (g, _) = kitti_prior(640, 192);
     assert_eq!(ground_prior(&form, &k_net, &GroundOptions::default()), g);
 }

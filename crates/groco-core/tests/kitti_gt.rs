@@ -33,7 +33,12 @@ fn compare(ours: &DepthMap, theirs: &DepthMap, what: &str) -> (f32, usize) {
         max = max.max((a - b).abs());
         same += usize::from(a.to_bits() == b.to_bits());
     }
-    assert!(mask_diff.is_empty(), "{what}: {} mask differences, first (u, v, ours, theirs) {:?}", mask_diff.len(), &mask_diff[..mask_diff.len().min(5)]);
+    assert!(
+        mask_diff.is_empty(),
+        "{what}: {} mask differences, first (u, v, ours, theirs) {:?}",
+        mask_diff.len(),
+        &mask_diff[..mask_diff.len().min(5)]
+    );
     (max, same)
 }
 
@@ -46,18 +51,26 @@ fn reproduces_monodepth2_generate_depth_map_from_raw_and_object_calibration() {
     let size = raw.image_size(2, None).unwrap();
     assert_eq!(size, (1242, 375));
     for vel_depth in [true, false] {
-        let theirs = read_depth_npy(&obj(&format!("000114_md2gt_cam2_veldepth{}.npy", if vel_depth { "True" } else { "False" }))).unwrap();
+        let theirs = read_depth_npy(&obj(&format!(
+            "000114_md2gt_cam2_veldepth{}.npy",
+            if vel_depth { "True" } else { "False" }
+        )))
+        .unwrap();
         assert_eq!(theirs.count_valid(), 19464);
         let source = if vel_depth { DepthSource::VelodyneX } else { DepthSource::CameraZ };
         for (name, calib, size) in [("raw", &raw, size), ("object", &object, (1242, 375))] {
             let ours = velodyne_depth_map(calib, &points, 2, size, GtMode::Monodepth2, source).unwrap();
             assert_eq!(ours.count_valid(), 19464, "{name} vel_depth={vel_depth}");
             let (max, same) = compare(&ours, &theirs, &format!("{name} vel_depth={vel_depth}"));
-            println!("md2 gt {name} calib, vel_depth={vel_depth}: max |diff| = {max:e} m, bit-identical pixels {same}/{}", ours.data_m.len());
+            println!(
+                "md2 gt {name} calib, vel_depth={vel_depth}: max |diff| = {max:e} m, bit-identical pixels {same}/{}",
+                ours.data_m.len()
+            );
             assert!(max <= 1e-4, "{name} vel_depth={vel_depth}: max diff {max}");
         }
         // The file-level convenience (calibration directory + .bin) gives the same map.
-        let ours = generate_depth_map(&shared_data().join("kitti_raw/2011_09_26"), &obj("000114.bin"), 2, vel_depth).unwrap();
+        let ours =
+            generate_depth_map(&shared_data().join("kitti_raw/2011_09_26"), &obj("000114.bin"), 2, vel_depth).unwrap();
         assert!(compare(&ours, &theirs, "generate_depth_map").0 <= 1e-4);
     }
 }
@@ -141,14 +154,23 @@ fn exact_mode_known_values() {
         assert_eq!(d.get(60, 45), 5.0);
     }
     // Behind the camera, outside the image, NaN: dropped.
-    let pts = [from_cam(0.0, 0.0, -5.0), from_cam(10.0, 0.0, 1.0), [f32::NAN, 0.0, 0.0, 0.0], [f32::INFINITY, 1.0, 1.0, 0.0]];
+    let pts =
+        [from_cam(0.0, 0.0, -5.0), from_cam(10.0, 0.0, 1.0), [f32::NAN, 0.0, 0.0, 0.0], [f32::INFINITY, 1.0, 1.0, 0.0]];
     for mode in [GtMode::Exact, GtMode::Monodepth2] {
         let d = velodyne_depth_map(&c, &pts, 2, (100, 80), mode, DepthSource::CameraZ).unwrap();
         assert_eq!(d.count_valid(), 0, "{mode:?}");
     }
     // Pixel centre convention: u = 0.49 → 0, u = 99.4 → 99; 99.6 leaves the image.
     let at_u = |u: f32| from_cam((u - 50.0) / 100.0 * 10.0, 0.0, 10.0);
-    let d = velodyne_depth_map(&c, &[at_u(0.49), at_u(99.4), at_u(99.6)], 2, (100, 80), GtMode::Exact, DepthSource::CameraZ).unwrap();
+    let d = velodyne_depth_map(
+        &c,
+        &[at_u(0.49), at_u(99.4), at_u(99.6)],
+        2,
+        (100, 80),
+        GtMode::Exact,
+        DepthSource::CameraZ,
+    )
+    .unwrap();
     assert_eq!((d.count_valid(), d.get(0, 40), d.get(99, 40)), (2, 10.0, 10.0));
     // A calibration without the requested camera is an error, not a panic.
     assert!(velodyne_depth_map(&c, &[], 3, (100, 80), GtMode::Exact, DepthSource::CameraZ).is_err());
@@ -170,7 +192,11 @@ fn short_velodyne_file_is_a_clear_error() {
     std::fs::write(&f, &bytes).unwrap();
     let pts = read_velodyne(&f).unwrap();
     assert_eq!(pts.len(), 5000);
-    let same = pts.iter().flatten().zip(parse_velodyne(&bytes, &f).unwrap().iter().flatten()).all(|(a, b)| a.to_bits() == b.to_bits());
+    let same = pts
+        .iter()
+        .flatten()
+        .zip(parse_velodyne(&bytes, &f).unwrap().iter().flatten())
+        .all(|(a, b)| a.to_bits() == b.to_bits());
     assert!(same);
     let mut longer = bytes.clone();
     longer.extend_from_slice(&[1, 2, 3, 4, 5]);
@@ -244,7 +270,8 @@ fn calib_cache_loads_each_date_once() {
     assert_eq!(cache.len(), 1);
     assert_eq!(cache.image_size(&root, "2011_09_26", 2).unwrap(), (1242, 375));
     assert_eq!(cache.image_size(&root, "2011_09_26", 3).unwrap(), (1242, 375));
-    let line = SplitLine { drive: "2011_09_26/2011_09_26_drive_0002_sync".into(), frame: 69, side: Side::Left, line: 1 };
+    let line =
+        SplitLine { drive: "2011_09_26/2011_09_26_drive_0002_sync".into(), frame: 69, side: Side::Left, line: 1 };
     assert!(Arc::ptr_eq(&cache.for_line(&root, &line).unwrap(), &a));
     let e = cache.get(&root, "2011_09_30").unwrap_err().to_string();
     assert!(e.contains("2011_09_30"), "{e}");
@@ -258,7 +285,11 @@ fn calib_cache_loads_each_date_once() {
 fn bench_monodepth2_gt() {
     let points = read_velodyne(&obj("000114.bin")).unwrap();
     let raw = raw_calib();
-    for (mode, source) in [(GtMode::Monodepth2, DepthSource::VelodyneX), (GtMode::Monodepth2, DepthSource::CameraZ), (GtMode::Exact, DepthSource::CameraZ)] {
+    for (mode, source) in [
+        (GtMode::Monodepth2, DepthSource::VelodyneX),
+        (GtMode::Monodepth2, DepthSource::CameraZ),
+        (GtMode::Exact, DepthSource::CameraZ),
+    ] {
         let mut times = Vec::new();
         for _ in 0..50 {
             let t = std::time::Instant::now();

@@ -37,8 +37,7 @@ fn hand_example_every_metric() {
     //          = sqrt((0.0090840 + 0.0111008 + 0.0497930) / 3) = sqrt(0.0233259) = 0.1527284…
     // thresh   = [1.1, 1.111…, 1.25]; 1.25 < 1.25 is false ⇒ a1 = 2/3; a2 = a3 = 1
     let m = compute_depth_metrics(&[1.0, 2.0, 4.0], &[1.1, 1.8, 5.0]).unwrap();
-    let rmse_log =
-        ((1.1f64.ln().powi(2) + (10.0f64 / 9.0).ln().powi(2) + 1.25f64.ln().powi(2)) / 3.0).sqrt();
+    let rmse_log = ((1.1f64.ln().powi(2) + (10.0f64 / 9.0).ln().powi(2) + 1.25f64.ln().powi(2)) / 3.0).sqrt();
     assert!(close(rmse_log, 0.1527284225, 1e-9));
     assert_metrics(&m, [0.15, 0.28 / 3.0, 0.35f64.sqrt(), rmse_log, 2.0 / 3.0, 1.0, 1.0], 1e-12);
     // NumPy (tools/ref/metrics_ref.py): 0.15000000000000002 0.09333333333333334 0.5916079783099616
@@ -58,13 +57,11 @@ fn delta_thresholds_are_strict_and_symmetric() {
     //   a2: < 1.5625   → {1.1, 1.25, 1.5}      = 3/5 = 0.6   (1.5 comes from gt/pred, pred < gt)
     //   a3: < 1.953125 → {…, 1.9}              = 4/5 = 0.8
     // abs_rel = (0.1 + 1/4 + 1/3 + 9/10 + 3/2) / 5 = 3.083333… / 5 = 0.6166666…
-    let m =
-        compute_depth_metrics(&[1.0, 4.0, 3.0, 10.0, 2.0], &[1.1, 5.0, 2.0, 19.0, 5.0]).unwrap();
+    let m = compute_depth_metrics(&[1.0, 4.0, 3.0, 10.0, 2.0], &[1.1, 5.0, 2.0, 19.0, 5.0]).unwrap();
     assert_eq!((m.a1, m.a2, m.a3), (0.2, 0.6, 0.8));
     assert!(close(m.abs_rel, (0.1 + 0.25 + 1.0 / 3.0 + 0.9 + 1.5) / 5.0, 1e-12));
     // Swapping gt and pred leaves the δ's unchanged.
-    let s =
-        compute_depth_metrics(&[1.1, 5.0, 2.0, 19.0, 5.0], &[1.0, 4.0, 3.0, 10.0, 2.0]).unwrap();
+    let s = compute_depth_metrics(&[1.1, 5.0, 2.0, 19.0, 5.0], &[1.0, 4.0, 3.0, 10.0, 2.0]).unwrap();
     assert_eq!((s.a1, s.a2, s.a3), (0.2, 0.6, 0.8));
 }
 
@@ -72,18 +69,7 @@ fn delta_thresholds_are_strict_and_symmetric() {
 fn identical_prediction_is_perfect() {
     let gt = [0.5, 1.0, 3.0, 79.0, 12.25];
     let m = compute_depth_metrics(&gt, &gt).unwrap();
-    assert_eq!(
-        m,
-        DepthMetrics {
-            abs_rel: 0.0,
-            sq_rel: 0.0,
-            rmse: 0.0,
-            rmse_log: 0.0,
-            a1: 1.0,
-            a2: 1.0,
-            a3: 1.0
-        }
-    );
+    assert_eq!(m, DepthMetrics { abs_rel: 0.0, sq_rel: 0.0, rmse: 0.0, rmse_log: 0.0, a1: 1.0, a2: 1.0, a3: 1.0 });
 }
 
 #[test]
@@ -98,10 +84,7 @@ fn ten_percent_overestimate() {
 
 #[test]
 fn slice_errors() {
-    assert_eq!(
-        compute_depth_metrics(&[1.0, 2.0], &[1.0]),
-        Err(MetricsError::LengthMismatch { gt: 2, pred: 1 })
-    );
+    assert_eq!(compute_depth_metrics(&[1.0, 2.0], &[1.0]), Err(MetricsError::LengthMismatch { gt: 2, pred: 1 }));
     assert_eq!(compute_depth_metrics(&[], &[]), Err(MetricsError::Empty));
     assert!(matches!(
         compute_depth_metrics(&[1.0, 0.0], &[1.0, 1.0]),
@@ -176,8 +159,7 @@ fn masks_range_and_positive() {
     let r = evaluate_image(&gt, &pred, &opts()).unwrap();
     assert_eq!(r.valid_pixels, 2);
     assert!(r.metrics.abs_rel < 1e-12);
-    let p =
-        evaluate_image(&gt, &pred, &EvalOptions { gt_mask: GtMask::Positive, ..opts() }).unwrap();
+    let p = evaluate_image(&gt, &pred, &EvalOptions { gt_mask: GtMask::Positive, ..opts() }).unwrap();
     assert_eq!(p.valid_pixels, 6);
     // pred clamped to [1e-3, 80]: 0.0005 → 0.001 (gt 0.0005: |Δ|/gt = 1), 85 → 80 (5/85); others 0
     // (0.001 f32 vs 1e-3 differ by 4.7e-11). abs_rel = (1 + 5/85) / 6.
@@ -193,8 +175,7 @@ fn clamping_of_the_prediction() {
     // abs_rel = (79/1 + 0.999/1 + 10/90) / 3
     let gt = map(3, 1, &[1.0, 1.0, 90.0]);
     let pred = map(3, 1, &[100.0, 0.0, 95.0]);
-    let r =
-        evaluate_image(&gt, &pred, &EvalOptions { gt_mask: GtMask::Positive, ..opts() }).unwrap();
+    let r = evaluate_image(&gt, &pred, &EvalOptions { gt_mask: GtMask::Positive, ..opts() }).unwrap();
     assert!(close(r.metrics.abs_rel, (79.0 + 0.999 + 10.0 / 90.0) / 3.0, 1e-12));
     // custom bounds: clamp to [0.5, 50] (Range mask keeps gt = 1, 1 only)
     let o = EvalOptions { min_depth: 0.5, max_depth: 50.0, ..opts() };
@@ -219,22 +200,10 @@ fn pipeline_known_values() {
     let r = evaluate_image(&gt, &pred, &opts()).unwrap();
     assert_eq!((r.valid_pixels, r.ratio), (4, None));
     let rl = ((l2 * l2 + l10 * l10 + 9.0 * l10 * l10) / 4.0).sqrt();
-    assert_metrics(
-        &r.metrics,
-        [2.62475, 162.37450025, 1296.49950025f64.sqrt(), rl, 0.25, 0.25, 0.25],
-        1e-9,
-    );
+    assert_metrics(&r.metrics, [2.62475, 162.37450025, 1296.49950025f64.sqrt(), rl, 0.25, 0.25, 0.25], 1e-9);
     // NumPy's float32 pipeline gives 2.6247499999881256 162.37450024997628 36.00693683514298
     // 3.6571653456776008 (its clamp bound is float32(1e-3) = 0.0010000000475 ⇒ ~1e-8 relative apart).
-    let numpy = [
-        2.6247499999881256,
-        162.37450024997628,
-        36.00693683514298,
-        3.6571653456776008,
-        0.25,
-        0.25,
-        0.25,
-    ];
+    let numpy = [2.6247499999881256, 162.37450024997628, 36.00693683514298, 3.6571653456776008, 0.25, 0.25, 0.25];
     assert_metrics(&r.metrics, numpy, 1e-7);
 
     // + median scaling: median(gt) = median[1,2,4,8] = (2+4)/2 = 3; median(pred before clamp)
@@ -249,8 +218,7 @@ fn pipeline_known_values() {
     // Positive: gt [2, 4, 90, 8, 1], pred → [1, 4, 70, 80, 0.001]
     // abs_rel = (0.5 + 0 + 20/90 + 9 + 0.999) / 5 = 2.1442444…; thresh [2, 1, 1.286, 10, 1000]
     // ⇒ a1 = 1/5, a2 = 2/5, a3 = 2/5.
-    let r =
-        evaluate_image(&gt, &pred, &EvalOptions { gt_mask: GtMask::Positive, ..opts() }).unwrap();
+    let r = evaluate_image(&gt, &pred, &EvalOptions { gt_mask: GtMask::Positive, ..opts() }).unwrap();
     assert_eq!(r.valid_pixels, 5);
     assert!(close(r.metrics.abs_rel, (10.499 + 20.0 / 90.0) / 5.0, 1e-9));
     assert_eq!((r.metrics.a1, r.metrics.a2, r.metrics.a3), (0.2, 0.4, 0.4));
@@ -292,10 +260,7 @@ fn prediction_is_resized_to_the_gt_size() {
     let small = map(2, 2, &[2.0, 4.0, 6.0, 8.0]);
     let big = small.resized_bilinear(6, 4);
     let gt = map(6, 4, &[5.0; 24]);
-    assert_eq!(
-        evaluate_image(&gt, &small, &opts()).unwrap(),
-        evaluate_image(&gt, &big, &opts()).unwrap()
-    );
+    assert_eq!(evaluate_image(&gt, &small, &opts()).unwrap(), evaluate_image(&gt, &big, &opts()).unwrap());
 }
 
 // ---------------------------------------------------------------- errors
@@ -313,40 +278,20 @@ fn image_errors() {
     let tiny = map(1, 1, &[5.0]);
     let e = evaluate_image(&tiny, &tiny, &EvalOptions::eigen()).unwrap_err();
     assert!(e.to_string().contains("Garg crop rows 0..0"), "{e}");
-    assert!(matches!(
-        evaluate_image(&DepthMap::zeros(0, 0), &tiny, &o),
-        Err(MetricsError::NoValidPixel { .. })
-    ));
+    assert!(matches!(evaluate_image(&DepthMap::zeros(0, 0), &tiny, &o), Err(MetricsError::NoValidPixel { .. })));
     // empty prediction cannot be resized
-    assert!(matches!(
-        evaluate_image(&tiny, &DepthMap::zeros(0, 3), &o),
-        Err(MetricsError::EmptyPrediction { .. })
-    ));
+    assert!(matches!(evaluate_image(&tiny, &DepthMap::zeros(0, 3), &o), Err(MetricsError::EmptyPrediction { .. })));
     // malformed map (public fields)
     let bad = DepthMap { width: 3, height: 3, data_m: vec![1.0; 4] };
-    assert!(matches!(
-        evaluate_image(&bad, &tiny, &o),
-        Err(MetricsError::MalformedMap { which: "gt", .. })
-    ));
-    assert!(matches!(
-        evaluate_image(&tiny, &bad, &o),
-        Err(MetricsError::MalformedMap { which: "pred", .. })
-    ));
+    assert!(matches!(evaluate_image(&bad, &tiny, &o), Err(MetricsError::MalformedMap { which: "gt", .. })));
+    assert!(matches!(evaluate_image(&tiny, &bad, &o), Err(MetricsError::MalformedMap { which: "pred", .. })));
     // NaN prediction at a valid pixel (NaN at an invalid pixel is ignored)
     let gt = map(2, 1, &[0.0, 3.0]);
     assert!(evaluate_image(&gt, &map(2, 1, &[f32::NAN, 3.0]), &o).is_ok());
-    assert_eq!(
-        evaluate_image(&gt, &map(2, 1, &[1.0, f32::NAN]), &o),
-        Err(MetricsError::NanPrediction { u: 1, v: 0 })
-    );
+    assert_eq!(evaluate_image(&gt, &map(2, 1, &[1.0, f32::NAN]), &o), Err(MetricsError::NanPrediction { u: 1, v: 0 }));
     // degenerate median ratio: pred median 0
     let gt = map(3, 1, &[1.0, 2.0, 3.0]);
-    let e = evaluate_image(
-        &gt,
-        &map(3, 1, &[0.0, 0.0, 1.0]),
-        &EvalOptions { median_scaling: true, ..o },
-    )
-    .unwrap_err();
+    let e = evaluate_image(&gt, &map(3, 1, &[0.0, 0.0, 1.0]), &EvalOptions { median_scaling: true, ..o }).unwrap_err();
     assert!(matches!(e, MetricsError::DegenerateRatio { .. }), "{e}");
     // invalid options
     let e = evaluate_image(&gt, &gt, &EvalOptions { min_depth: 0.0, ..o }).unwrap_err();
@@ -358,8 +303,7 @@ fn evaluator_names_the_failing_image() {
     let mut ev = Evaluator::new(EvalOptions::eigen_benchmark()).unwrap();
     let ok = map(2, 1, &[1.0, 2.0]);
     ev.add("2011_09_26_drive_0002_sync 0000000069", &ok, &ok).unwrap();
-    let e =
-        ev.add("2011_09_26_drive_0002_sync 0000000070", &DepthMap::zeros(2, 1), &ok).unwrap_err();
+    let e = ev.add("2011_09_26_drive_0002_sync 0000000070", &DepthMap::zeros(2, 1), &ok).unwrap_err();
     match &e {
         MetricsError::InImage { index, name, source } => {
             assert_eq!(*index, 1);
@@ -369,50 +313,36 @@ fn evaluator_names_the_failing_image() {
         other => panic!("unexpected {other:?}"),
     }
     let msg = e.to_string();
-    assert!(
-        msg.starts_with("image 1 (2011_09_26_drive_0002_sync 0000000070): no valid pixel"),
-        "{msg}"
-    );
+    assert!(msg.starts_with("image 1 (2011_09_26_drive_0002_sync 0000000070): no valid pixel"), "{msg}");
     assert!(std::error::Error::source(&e).is_some());
     // the failing image is not recorded; the index keeps counting calls
     assert_eq!(ev.len(), 1);
     let e = ev.add("c", &ok, &DepthMap::zeros(0, 0)).unwrap_err();
     assert!(matches!(e, MetricsError::InImage { index: 2, .. }));
     assert_eq!(ev.finish().unwrap().per_image.len(), 1);
-    assert!(matches!(
-        Evaluator::new(EvalOptions { max_depth: 0.0, ..opts() }),
-        Err(MetricsError::InvalidOptions(_))
-    ));
+    assert!(matches!(Evaluator::new(EvalOptions { max_depth: 0.0, ..opts() }), Err(MetricsError::InvalidOptions(_))));
     assert_eq!(Evaluator::new(opts()).unwrap().finish(), Err(MetricsError::NoImages));
 }
 
 // ---------------------------------------------------------------- summary
 
 fn ie(abs_rel: f64, ratio: Option<f64>) -> ImageEval {
-    ImageEval {
-        metrics: DepthMetrics::from_array([abs_rel, 0.0, 0.0, 0.0, 1.0, 1.0, 1.0]),
-        ratio,
-        valid_pixels: 1,
-    }
+    ImageEval { metrics: DepthMetrics::from_array([abs_rel, 0.0, 0.0, 0.0, 1.0, 1.0, 1.0]), ratio, valid_pixels: 1 }
 }
 
 #[test]
 fn summary_ratio_median_and_std() {
     // ratios [1, 2, 3, 4]: med = 2.5 (NumPy even median); ratios/med = [.4, .8, 1.2, 1.6], mean 1,
     // population var = (.36 + .04 + .04 + .36)/4 = 0.2 ⇒ std = sqrt(0.2) = 0.4472135955
-    let per: Vec<(String, ImageEval)> = [1.0, 2.0, 3.0, 4.0]
-        .iter()
-        .enumerate()
-        .map(|(i, &r)| (format!("img{i}"), ie(0.1, Some(r))))
-        .collect();
+    let per: Vec<(String, ImageEval)> =
+        [1.0, 2.0, 3.0, 4.0].iter().enumerate().map(|(i, &r)| (format!("img{i}"), ie(0.1, Some(r)))).collect();
     let s = summarize(per, &EvalOptions { median_scaling: true, ..opts() }).unwrap();
     assert_eq!(s.ratio_median, Some(2.5));
     assert!(close(s.ratio_std.unwrap(), 0.2f64.sqrt(), 1e-15));
     assert_eq!(s.ratio_line().unwrap(), " Scaling ratios | med: 2.500 | std: 0.447");
     // ratios [0.5, 1, 2]: med = 1; mean = 3.5/3; deviations −2/3, −1/6, 5/6 ⇒ var = (4/9 + 1/36 + 25/36)/3
     // = (42/36)/3 = 7/18 ⇒ std = sqrt(7/18) = 0.6236095645 (NumPy: 0.6236095644623235)
-    let per: Vec<(String, ImageEval)> =
-        [0.5, 1.0, 2.0].iter().map(|&r| ("x".to_string(), ie(0.1, Some(r)))).collect();
+    let per: Vec<(String, ImageEval)> = [0.5, 1.0, 2.0].iter().map(|&r| ("x".to_string(), ie(0.1, Some(r)))).collect();
     let s = summarize(per, &opts()).unwrap();
     assert_eq!(s.ratio_median, Some(1.0));
     assert!(close(s.ratio_std.unwrap(), (7.0f64 / 18.0).sqrt(), 1e-15));
@@ -431,10 +361,7 @@ fn summary_ratio_median_and_std() {
     // errors
     assert_eq!(summarize(vec![], &opts()), Err(MetricsError::NoImages));
     let mixed = vec![("a".into(), ie(0.1, None)), ("b".into(), ie(0.1, Some(1.0)))];
-    assert_eq!(
-        summarize(mixed, &opts()),
-        Err(MetricsError::MixedScaling { with_ratio: 1, images: 2 })
-    );
+    assert_eq!(summarize(mixed, &opts()), Err(MetricsError::MixedScaling { with_ratio: 1, images: 2 }));
 }
 
 #[test]
@@ -453,9 +380,7 @@ fn summary_mean_is_over_images_not_pixels() {
 
 #[test]
 fn summary_json_and_printing() {
-    let mut ev =
-        Evaluator::new(EvalOptions { median_scaling: true, ..EvalOptions::eigen_benchmark() })
-            .unwrap();
+    let mut ev = Evaluator::new(EvalOptions { median_scaling: true, ..EvalOptions::eigen_benchmark() }).unwrap();
     ev.add("a", &map(2, 1, &[2.0, 4.0]), &map(2, 1, &[1.0, 2.0])).unwrap();
     ev.add("b", &map(2, 1, &[3.0, 3.0]), &map(2, 1, &[1.0, 1.0])).unwrap();
     let s = ev.finish().unwrap();
@@ -485,14 +410,8 @@ fn summary_json_and_printing() {
     let text = s.to_string();
     let lines: Vec<&str> = text.lines().collect();
     assert_eq!(lines[0], " Scaling ratios | med: 2.500 | std: 0.200");
-    assert_eq!(
-        lines[1],
-        "   abs_rel |   sq_rel |     rmse | rmse_log |       a1 |       a2 |       a3 | "
-    );
-    assert_eq!(
-        lines[2],
-        "&   0.000  &   0.000  &   0.000  &   0.000  &   1.000  &   1.000  &   1.000  \\\\"
-    );
+    assert_eq!(lines[1], "   abs_rel |   sq_rel |     rmse | rmse_log |       a1 |       a2 |       a3 | ");
+    assert_eq!(lines[2], "&   0.000  &   0.000  &   0.000  &   0.000  &   1.000  &   1.000  &   1.000  \\\\");
     assert!(s.to_markdown().starts_with("| abs_rel | sq_rel |"));
     assert!(s.to_markdown().contains("med 2.500, std 0.200"));
 }

@@ -78,7 +78,12 @@ fn crop_removes_the_black_borders() {
         let mut border = vec![];
         for i in 0..=100 {
             let t = i as f64 / 100.0;
-            border.extend([(x0 + t * (x1 - x0), y0), (x0 + t * (x1 - x0), y1), (x0, y0 + t * (y1 - y0)), (x1, y0 + t * (y1 - y0))]);
+            border.extend([
+                (x0 + t * (x1 - x0), y0),
+                (x0 + t * (x1 - x0), y1),
+                (x0, y0 + t * (y1 - y0)),
+                (x1, y0 + t * (y1 - y0)),
+            ]);
         }
         for (u, v) in border {
             let (un, vn) = w.unwarp_point(u, v).unwrap();
@@ -524,7 +529,13 @@ fn sampler_picks_one_axis_a_third_of_the_time() {
         let nonzero = [r.pitch_deg, r.yaw_deg, r.roll_deg].map(|a| a != 0.0);
         assert!(nonzero.iter().filter(|&&b| b).count() <= 1);
         assert!(r.pitch_deg.abs() <= 5.0 && r.yaw_deg.abs() <= 15.0 && r.roll_deg.abs() <= 5.0);
-        let axis = if u_axis < 1.0 / 3.0 { 0 } else if u_axis < 2.0 / 3.0 { 1 } else { 2 };
+        let axis = if u_axis < 1.0 / 3.0 {
+            0
+        } else if u_axis < 2.0 / 3.0 {
+            1
+        } else {
+            2
+        };
         counts[axis] += 1;
         // Each sampled rotation is a valid warp for KITTI 640x192 without upscaling.
         if i % 100 == 0 {

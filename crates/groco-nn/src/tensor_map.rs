@@ -47,11 +47,7 @@ pub fn tensor_to_depth_map(t: &Tensor) -> Result<DepthMap, TensorMapError> {
         return Err(TensorMapError::BadKind(kind));
     }
     let (h, w) = (h as usize, w as usize);
-    let flat = t
-        .f_to_device(Device::Cpu)?
-        .f_to_kind(Kind::Float)?
-        .f_contiguous()?
-        .f_reshape([-1])?;
+    let flat = t.f_to_device(Device::Cpu)?.f_to_kind(Kind::Float)?.f_contiguous()?.f_reshape([-1])?;
     let mut data_m = vec![0f32; h * w];
     flat.f_copy_data(&mut data_m, h * w)?;
     Ok(DepthMap::from_vec(w, h, data_m))

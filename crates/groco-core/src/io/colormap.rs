@@ -30,15 +30,7 @@ pub fn depth_to_magma_rgb(map: &DepthMap, percentile: f64) -> Vec<u8> {
 
 /// Writes interleaved RGB8 pixels as a PNG, atomically.
 pub fn write_rgb8_png(path: &Path, width: usize, height: usize, rgb: &[u8]) -> Result<(), PngError> {
-    let mut out = Vec::new();
-    {
-        let mut enc = png::Encoder::new(&mut out, width as u32, height as u32);
-        enc.set_color(png::ColorType::Rgb);
-        enc.set_depth(png::BitDepth::Eight);
-        let err = |e: png::EncodingError| PngError::Encode { path: path.into(), reason: e.to_string() };
-        let mut w = enc.write_header().map_err(err)?;
-        w.write_image_data(rgb).map_err(err)?;
-    }
+    let out = super::depth_png::encode(path, width, height, png::ColorType::Rgb, png::BitDepth::Eight, rgb)?;
     super::write_atomic(path, &out).map_err(|source| PngError::Io { path: path.into(), source })
 }
 

@@ -30,10 +30,15 @@ fn decode_grey(path: &Path) -> Result<Grey, PngError> {
     dec.set_transformations(png::Transformations::IDENTITY);
     let mut reader = dec.read_info().map_err(|e| PngError::Decode { path: path.into(), reason: e.to_string() })?;
     let mut buf = vec![0; reader.output_buffer_size()];
-    let info = reader.next_frame(&mut buf).map_err(|e| PngError::Decode { path: path.into(), reason: e.to_string() })?;
+    let info =
+        reader.next_frame(&mut buf).map_err(|e| PngError::Decode { path: path.into(), reason: e.to_string() })?;
     let (w, h) = (info.width as usize, info.height as usize);
     if info.color_type != png::ColorType::Grayscale {
-        return Err(PngError::Layout { path: path.into(), expected: 16, got: format!("{:?} {:?}", info.color_type, info.bit_depth) });
+        return Err(PngError::Layout {
+            path: path.into(),
+            expected: 16,
+            got: format!("{:?} {:?}", info.color_type, info.bit_depth),
+        });
     }
     let data = match info.bit_depth {
         png::BitDepth::Sixteen => buf[..w * h * 2].chunks_exact(2).map(|c| u16::from_be_bytes([c[0], c[1]])).collect(),
@@ -62,11 +67,19 @@ pub fn read_grey8_png(path: &Path) -> Result<(usize, usize, Vec<u8>), PngError> 
     Ok((g.width, g.height, g.data.iter().map(|&x| x as u8).collect()))
 }
 
-fn encode(path: &Path, width: usize, height: usize, depth: png::BitDepth, data: &[u8]) -> Result<Vec<u8>, PngError> {
+/// Encodes raw samples as PNG bytes; `path` names the file in errors.
+pub(crate) fn encode(
+    path: &Path,
+    width: usize,
+    height: usize,
+    color: png::ColorType,
+    depth: png::BitDepth,
+    data: &[u8],
+) -> Result<Vec<u8>, PngError> {
     let mut out = Vec::new();
     {
         let mut enc = png::Encoder::new(&mut out, width as u32, height as u32);
-        enc.set_color(png::ColorType::Grayscale);
+        enc.set_color(color);
         enc.set_depth(depth);
         let err = |e: png::EncodingError| PngError::Encode { path: path.into(), reason: e.to_string() };
         let mut w = enc.write_header().map_err(err)?;
@@ -90,13 +103,13 @@ pub fn write_depth_png(path: &Path, map: &DepthMap) -> Result<(), PngError> {
     for &d in &map.data_m {
         bytes.extend_from_slice(&depth_to_kitti_u16(d).to_be_bytes());
     }
-    let png = encode(path, map.width, map.height, png::BitDepth::Sixteen, &bytes)?;
+    let png = encode(path, map.width, map.height, png::ColorType::Grayscale, png::BitDepth::Sixteen, &bytes)?;
     super::write_atomic(path, &png).map_err(|source| PngError::Io { path: path.into(), source })
 }
 
 /// Writes 8-bit grey pixels, atomically.
 pub fn write_grey8_png(path: &Path, width: usize, height: usize, data: &[u8]) -> Result<(), PngError> {
-    let png = encode(path, width, height, png::BitDepth::Eight, data)?;
+    let png = encode(path, width, height, png::ColorType::Grayscale, png::BitDepth::Eight, data)?;
     super::write_atomic(path, &png).map_err(|source| PngError::Io { path: path.into(), source })
 }
 
@@ -108,10 +121,10 @@ mod tests {
     fn depth_png_round_trip_and_quantisation() {
         let dir = tempfile::tempdir().unwrap();
         let p = dir.path().join("d.png");
-        let m = DepthMap::from_vec(3, 2, vec![0.0, 1.0, 80.5, 255.99609375, -3.0, f32::NAN]);
+        let m = DepthMap::from_vec(3, 2, vec![0.0, 1.0, 80.5, 65535.0 / 256.0, -3.0, f32::NAN]);
         write_depth_png(&p, &m).unwrap();
         let r = read_depth_png(&p).unwrap();
-        assert_eq!(r.data_m, vec![0.0, 1.0, 80.5, 255.99609375, 0.0, 0.0]);
+        assert_eq!(r.data_m, vec![0.0, 1.0, 80.5, 65535.0 / 256.0, 0.0, 0.0]);
         assert_eq!(depth_to_kitti_u16(10.0), 2560);
         assert_eq!(depth_to_kitti_u16(1e9), 65535);
         // An 8-bit PNG is not a depth PNG.

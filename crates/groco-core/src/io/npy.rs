@@ -50,9 +50,7 @@ pub fn parse_npy(bytes: &[u8], path: &Path) -> Result<NpyArray, NpyError> {
         }
         v => return Err(fmt(&format!("unknown format version {v}"))),
     };
-    let header = bytes
-        .get(hstart..hstart + hlen)
-        .ok_or_else(|| fmt("truncated header"))?;
+    let header = bytes.get(hstart..hstart + hlen).ok_or_else(|| fmt("truncated header"))?;
     let header = std::str::from_utf8(header).map_err(|_| fmt("header is not text"))?;
     let descr = header_value(header, "descr")
         .and_then(|r| {

@@ -29,7 +29,8 @@ pub fn read_rgb8_png(path: &Path) -> Result<Rgb8, PngError> {
     dec.set_transformations(png::Transformations::EXPAND | png::Transformations::STRIP_16);
     let mut reader = dec.read_info().map_err(|e| PngError::Decode { path: path.into(), reason: e.to_string() })?;
     let mut buf = vec![0; reader.output_buffer_size()];
-    let info = reader.next_frame(&mut buf).map_err(|e| PngError::Decode { path: path.into(), reason: e.to_string() })?;
+    let info =
+        reader.next_frame(&mut buf).map_err(|e| PngError::Decode { path: path.into(), reason: e.to_string() })?;
     let (w, h) = (info.width as usize, info.height as usize);
     let ch = match info.color_type {
         png::ColorType::Grayscale => 1,
