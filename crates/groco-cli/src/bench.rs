@@ -18,6 +18,23 @@ pub enum BenchCommand {
     Ground(BenchGroundArgs),
     /// Velodyne → depth projection of one scan (Monodepth2 mode).
     Gt(BenchGtArgs),
+    /// One synthetic frame with its dense depth (ray casting), KITTI preset size by default.
+    Synth(BenchSynthArgs),
+}
+
+#[derive(Args)]
+pub struct BenchSynthArgs {
+    #[arg(long, default_value_t = 1242)]
+    pub width: usize,
+    #[arg(long, default_value_t = 375)]
+    pub height: usize,
+    #[arg(long, default_value_t = 20)]
+    pub iters: usize,
+    /// Also time the LiDAR scan (64 beams x 4000 columns).
+    #[arg(long)]
+    pub lidar: bool,
+    #[arg(long)]
+    pub threads: Option<usize>,
 }
 
 #[derive(Args)]
@@ -87,6 +104,31 @@ pub fn run(cmd: BenchCommand) -> Result<()> {
             });
             println!("ground prior {}x{}: threads={}", a.width, a.height, rayon::current_num_threads());
             println!("median_ms={ms:.4}");
+        }
+        BenchCommand::Synth(a) => {
+            if let Some(n) = a.threads {
+                rayon::ThreadPoolBuilder::new().num_threads(n).build_global().ok();
+            }
+            let mut rig = groco_synth::rig::Preset::Kitti.rig();
+            rig.intrinsics = rig.intrinsics.scaled_to(a.width, a.height);
+            let drive = groco_synth::world::Drive::generate(&groco_synth::world::DriveParams { frames: 64, ..Default::default() });
+            let mut f = 0usize;
+            let ms = time_ms(a.iters, || {
+                f = (f + 1) % 64;
+                let pose = drive.world_from_vehicle(f) * rig.vehicle_from_camera(2);
+                std::hint::black_box(drive.render(f, &pose, &rig.intrinsics));
+            });
+            if a.lidar {
+                let spec = groco_synth::lidar::LidarSpec::default();
+                let lms = time_ms(a.iters.max(3) / 3, || {
+                    f = (f + 1) % 64;
+                    let pose = drive.world_from_vehicle(f) * rig.vehicle_from_velodyne();
+                    std::hint::black_box(groco_synth::lidar::scan(&drive, f, &pose, &spec));
+                });
+                println!("lidar scan: {lms:.2} ms");
+            }
+            println!("synthetic frame {}x{} (image + dense depth + classes), threads={}", a.width, a.height, rayon::current_num_threads());
+            println!("median_ms={ms:.3}");
         }
         BenchCommand::Gt(a) => {
             let calib = KittiCalib::load(&a.calib)?;

@@ -6,6 +6,7 @@ mod demo;
 mod eval_depth;
 mod ground;
 mod gt;
+mod synth;
 
 use clap::{Parser, Subcommand};
 
@@ -27,6 +28,8 @@ enum Command {
     Ground(ground::GroundArgs),
     /// Project a Velodyne scan into a depth map, or export GT depth maps for a split.
     Gt(gt::GtArgs),
+    /// Generate the built-in synthetic driving world in KITTI raw layout (images, dense GT, LiDAR, splits).
+    Synth(synth::SynthArgs),
     /// Evaluate predicted depth maps (.npy) against GT (.npy or KITTI PNG).
     EvalDepth(eval_depth::EvalDepthArgs),
     /// Time groco's kernels (prints `median_ms=...` last).
@@ -44,6 +47,7 @@ fn main() {
         Command::Ground(a) => ground::run(a),
         Command::Gt(a) => gt::run(a),
         Command::EvalDepth(a) => eval_depth::run(a),
+        Command::Synth(a) => synth::run(a),
         Command::Bench(c) => bench::run(c),
         Command::Demo(a) => demo::run(a),
         Command::Info => info(),

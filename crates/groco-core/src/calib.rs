@@ -305,30 +305,41 @@ impl KittiCalib {
     }
 }
 
-/// Serialises a calibration as KITTI raw `calib_cam_to_cam.txt` / `calib_velo_to_cam.txt` text
-/// (only the keys groco reads, plus `calib_time`); used by the synthetic world and tests.
-pub fn raw_calib_texts(calib: &KittiCalib) -> (String, String) {
-    let fmt = |v: &[f64]| v.iter().map(|x| format!("{x:.6e}")).collect::<Vec<_>>().join(" ");
-    let mut c2c = String::from("calib_time: 01-Jan-2026 00:00:00\ncorner_dist: 9.950000e-02\n");
-    let r0: Vec<f64> = calib.r_rect_00.transpose().iter().copied().collect();
+/// Serialises a calibration as KITTI raw `calib_cam_to_cam.txt` / `calib_velo_to_cam.txt` text with
+/// every key of the real files (`S_0c`, `K_0c`, `D_0c`, `R_0c`, `T_0c`, `S_rect_0c`, `R_rect_0c`,
+/// `P_rect_0c` per camera; undistorted cameras, `R_0c = I`, `T_0c = K⁻¹·P_rect_0c[:, 3]`), numbers in
+/// `%.12e` so that what is read back equals what was written to ~1e-12.
+pub fn raw_calib_texts(calib: &KittiCalib, calib_time: &str) -> (String, String) {
+    let fmt = |v: &[f64]| v.iter().map(|x| format!("{x:.12e}")).collect::<Vec<_>>().join(" ");
+    let mut c2c = format!("calib_time: {calib_time}\ncorner_dist: {}\n", fmt(&[9.95e-2]));
     for c in 0..4 {
-        if let Some((w, h)) = calib.image_size[c] {
-            c2c.push_str(&format!("S_rect_0{c}: {}\n", fmt(&[w as f64, h as f64])));
+        let Some(p) = calib.p_rect[c] else { continue };
+        let k: Matrix3<f64> = p.fixed_view::<3, 3>(0, 0).into_owned();
+        let t = k.try_inverse().map(|ki| ki * p.fixed_view::<3, 1>(0, 3).into_owned()).unwrap_or_else(Vector3::zeros);
+        let size = calib.image_size[c].map(|(w, h)| [w as f64, h as f64]);
+        let r_rect = if c == 0 { calib.r_rect_00 } else { Matrix3::identity() };
+        let row_major3 = |m: &Matrix3<f64>| m.transpose().as_slice().to_vec();
+        if let Some(sz) = size {
+            c2c.push_str(&format!("S_0{c}: {}\n", fmt(&sz)));
         }
-        if c == 0 {
-            c2c.push_str(&format!("R_rect_00: {}\n", fmt(&r0)));
+        c2c.push_str(&format!("K_0{c}: {}\n", fmt(&row_major3(&k))));
+        c2c.push_str(&format!("D_0{c}: {}\n", fmt(&[0.0; 5])));
+        c2c.push_str(&format!("R_0{c}: {}\n", fmt(&row_major3(&Matrix3::identity()))));
+        c2c.push_str(&format!("T_0{c}: {}\n", fmt(t.as_slice())));
+        if let Some(sz) = size {
+            c2c.push_str(&format!("S_rect_0{c}: {}\n", fmt(&sz)));
         }
-        if let Some(p) = calib.p_rect[c] {
-            let v: Vec<f64> = p.transpose().iter().copied().collect();
-            c2c.push_str(&format!("P_rect_0{c}: {}\n", fmt(&v)));
-        }
+        c2c.push_str(&format!("R_rect_0{c}: {}\n", fmt(&row_major3(&r_rect))));
+        c2c.push_str(&format!("P_rect_0{c}: {}\n", fmt(p.transpose().as_slice())));
     }
-    let r: Vec<f64> = calib.velo_to_cam.fixed_view::<3, 3>(0, 0).transpose().iter().copied().collect();
-    let t: Vec<f64> = calib.velo_to_cam.fixed_view::<3, 1>(0, 3).iter().copied().collect();
+    let r: Matrix3<f64> = calib.velo_to_cam.fixed_view::<3, 3>(0, 0).into_owned();
+    let t: Vector3<f64> = calib.velo_to_cam.fixed_view::<3, 1>(0, 3).into_owned();
     let v2c = format!(
-        "calib_time: 01-Jan-2026 00:00:00\nR: {}\nT: {}\ndelta_f: 0.000000e+00 0.000000e+00\ndelta_c: 0.000000e+00 0.000000e+00\n",
-        fmt(&r),
-        fmt(&t)
+        "calib_time: {calib_time}\nR: {}\nT: {}\ndelta_f: {}\ndelta_c: {}\n",
+        fmt(r.transpose().as_slice()),
+        fmt(t.as_slice()),
+        fmt(&[0.0, 0.0]),
+        fmt(&[0.0, 0.0])
     );
     (c2c, v2c)
 }
@@ -377,7 +388,8 @@ mod tests {
             image_size: [Some((1200, 360)), None, Some((1200, 360)), None],
             source: "mem".into(),
         };
-        let (a, b) = raw_calib_texts(&calib);
+        let (a, b) = raw_calib_texts(&calib, "01-Jan-2026 00:00:00");
+        assert!(a.contains("K_02: ") && a.contains("D_02: ") && a.contains("T_00: ") && !a.contains("P_rect_01"));
         let back = KittiCalib::from_raw(
             &KeyValues::parse(&a, Path::new("a")).unwrap(),
             &KeyValues::parse(&b, Path::new("b")).unwrap(),

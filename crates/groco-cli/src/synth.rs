@@ -1,0 +1,154 @@
+//! `groco synth`: the built-in synthetic driving world, written in KITTI raw layout.
+
+use std::path::PathBuf;
+
+use anyhow::{bail, Result};
+use clap::{Args, ValueEnum};
+use groco_core::Intrinsics;
+use groco_synth::rig::Preset;
+use groco_synth::world::DriveParams;
+use groco_synth::writer::{write_world, SynthConfig};
+use indicatif::{ProgressBar, ProgressStyle};
+
+#[derive(Copy, Clone, Debug, ValueEnum)]
+pub enum PresetArg {
+    /// KITTI camera 2: 1242x375, f=721.5377, 1.65 m, level.
+    Kitti,
+    /// DDAD front camera: 1936x1216, f=2180, 1.55 m.
+    Ddad,
+    /// KITTI intrinsics at 2.2 m, pitched down 3 degrees.
+    Highcam,
+}
+
+#[derive(Args, Debug)]
+pub struct SynthArgs {
+    /// Output directory (KITTI raw layout). Must be absent or empty unless --force.
+    #[arg(long)]
+    pub out: PathBuf,
+    #[arg(long, value_enum, default_value_t = PresetArg::Kitti)]
+    pub preset: PresetArg,
+    /// Number of drives (the last 20% are held out as the test split).
+    #[arg(long, default_value_t = 4)]
+    pub drives: usize,
+    /// Frames per drive (split lists use frames 1..N-2, so each has both neighbours).
+    #[arg(long, default_value_t = 40)]
+    pub frames: usize,
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+    /// Image width; without --fx.. the preset's intrinsics are scaled to the new size.
+    #[arg(long, requires = "height")]
+    pub width: Option<usize>,
+    #[arg(long, requires = "width")]
+    pub height: Option<usize>,
+    #[arg(long)]
+    pub fx: Option<f64>,
+    #[arg(long)]
+    pub fy: Option<f64>,
+    #[arg(long)]
+    pub cx: Option<f64>,
+    #[arg(long)]
+    pub cy: Option<f64>,
+    /// Camera height above the ground, metres.
+    #[arg(long)]
+    pub camera_height: Option<f64>,
+    /// Camera pitch in degrees (> 0 looks up).
+    #[arg(long, allow_negative_numbers = true)]
+    pub pitch: Option<f64>,
+    /// Camera roll in degrees (> 0 clockwise seen from behind).
+    #[arg(long, allow_negative_numbers = true)]
+    pub roll: Option<f64>,
+    /// Camera yaw relative to the vehicle in degrees (> 0 right).
+    #[arg(long, allow_negative_numbers = true)]
+    pub yaw: Option<f64>,
+    /// Draw each drive's camera height uniformly from [A, B].
+    #[arg(long, num_args = 2, value_names = ["A", "B"], allow_negative_numbers = true)]
+    pub camera_height_range: Option<Vec<f64>>,
+    #[arg(long, num_args = 2, value_names = ["A", "B"], allow_negative_numbers = true)]
+    pub pitch_range: Option<Vec<f64>>,
+    #[arg(long, num_args = 2, value_names = ["A", "B"], allow_negative_numbers = true)]
+    pub roll_range: Option<Vec<f64>>,
+    /// Also simulate a 64-beam spinning LiDAR (velodyne_points/data/*.bin).
+    #[arg(long)]
+    pub lidar: bool,
+    /// Also render the right camera (image_03, 0.54 m baseline).
+    #[arg(long)]
+    pub stereo: bool,
+    /// Replace a non-empty --out.
+    #[arg(long)]
+    pub force: bool,
+}
+
+/// The configuration the arguments describe.
+pub fn config(a: &SynthArgs) -> Result<SynthConfig> {
+    let mut rig = match a.preset {
+        PresetArg::Kitti => Preset::Kitti,
+        PresetArg::Ddad => Preset::Ddad,
+        PresetArg::Highcam => Preset::Highcam,
+    }
+    .rig();
+    if let (Some(w), Some(h)) = (a.width, a.height) {
+        if w == 0 || h == 0 {
+            bail!("--width and --height must be positive, got {w}x{h}");
+        }
+        rig.intrinsics = rig.intrinsics.scaled_to(w, h);
+    }
+    let k = rig.intrinsics;
+    rig.intrinsics = Intrinsics::new(
+        a.fx.unwrap_or(k.fx),
+        a.fy.unwrap_or(k.fy),
+        a.cx.unwrap_or(k.cx),
+        a.cy.unwrap_or(k.cy),
+        k.width,
+        k.height,
+    )?;
+    rig.height_m = a.camera_height.unwrap_or(rig.height_m);
+    rig.pitch_deg = a.pitch.unwrap_or(rig.pitch_deg);
+    rig.roll_deg = a.roll.unwrap_or(rig.roll_deg);
+    rig.yaw_deg = a.yaw.unwrap_or(rig.yaw_deg);
+    let range = |v: &Option<Vec<f64>>| v.as_ref().map(|v| (v[0], v[1]));
+    Ok(SynthConfig {
+        rig,
+        drives: a.drives,
+        frames: a.frames,
+        seed: a.seed,
+        height_range: range(&a.camera_height_range),
+        pitch_range: range(&a.pitch_range),
+        roll_range: range(&a.roll_range),
+        lidar: a.lidar,
+        stereo: a.stereo,
+        drive_params: DriveParams::default(),
+    })
+}
+
+pub fn run(a: SynthArgs) -> Result<()> {
+    let cfg = config(&a)?;
+    let total = (cfg.drives * cfg.frames) as u64;
+    let bar = ProgressBar::new(total).with_style(
+        ProgressStyle::with_template("synth [{bar:40}] {pos}/{len} frames ({per_sec}, eta {eta})")
+            .unwrap()
+            .progress_chars("=> "),
+    );
+    let started = std::time::Instant::now();
+    let ext = write_world(&cfg, &a.out, a.force, &|done| bar.set_position(done))?;
+    bar.finish_and_clear();
+    let k = cfg.rig.intrinsics;
+    println!(
+        "wrote {} drives x {} frames ({}x{}{}{}) to {} in {:.1} s",
+        cfg.drives,
+        cfg.frames,
+        k.width,
+        k.height,
+        if cfg.lidar { ", LiDAR" } else { "" },
+        if cfg.stereo { ", stereo" } else { "" },
+        a.out.display(),
+        started.elapsed().as_secs_f64()
+    );
+    for (name, d) in &ext.drives {
+        println!(
+            "  {name}: {} split, camera {:.3} m, pitch {:.2}°, roll {:.2}°, {} moving cars",
+            d.split, d.camera_height_m, d.pitch_deg, d.roll_deg, d.moving_cars
+        );
+    }
+    println!("splits in {}/splits, per-drive camera.toml, extrinsics.json, contact_sheet.png", a.out.display());
+    Ok(())
+}

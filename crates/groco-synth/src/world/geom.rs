@@ -1,0 +1,190 @@
+//! Ray primitives: yaw-oriented boxes (local frame x along the yaw direction, y to its left,
+//! z up), local axis-aligned boxes (slab test) and vertical cylinders.
+
+/// A ray in some frame: origin, unit direction, precomputed reciprocal direction.
+#[derive(Clone, Copy, Debug)]
+pub struct Ray {
+    pub o: [f64; 3],
+    pub d: [f64; 3],
+    pub inv: [f64; 3],
+}
+
+impl Ray {
+    #[inline]
+    pub fn new(o: [f64; 3], d: [f64; 3]) -> Self {
+        Self { o, d, inv: [1.0 / d[0], 1.0 / d[1], 1.0 / d[2]] }
+    }
+
+    #[inline]
+    pub fn at(&self, t: f64) -> [f64; 3] {
+        [self.o[0] + t * self.d[0], self.o[1] + t * self.d[1], self.o[2] + t * self.d[2]]
+    }
+}
+
+/// A horizontal frame: origin `(cx, cy)` on the ground, yaw `(c, s)` = (cos, sin).
+#[derive(Clone, Copy, Debug)]
+pub struct Frame2 {
+    pub cx: f64,
+    pub cy: f64,
+    pub c: f64,
+    pub s: f64,
+}
+
+impl Frame2 {
+    pub fn new(cx: f64, cy: f64, yaw: f64) -> Self {
+        let (s, c) = yaw.sin_cos();
+        Self { cx, cy, c, s }
+    }
+
+    /// The world ray in this frame's local coordinates.
+    #[inline]
+    pub fn local_ray(&self, r: &Ray) -> Ray {
+        let (dx, dy) = (r.o[0] - self.cx, r.o[1] - self.cy);
+        let o = [self.c * dx + self.s * dy, -self.s * dx + self.c * dy, r.o[2]];
+        let d = [self.c * r.d[0] + self.s * r.d[1], -self.s * r.d[0] + self.c * r.d[1], r.d[2]];
+        Ray::new(o, d)
+    }
+
+    /// A local direction in world coordinates.
+    #[inline]
+    pub fn world_dir(&self, v: [f64; 3]) -> [f64; 3] {
+        [self.c * v[0] - self.s * v[1], self.s * v[0] + self.c * v[1], v[2]]
+    }
+
+    /// A local point in world coordinates.
+    #[inline]
+    pub fn world_point(&self, x: f64, y: f64) -> (f64, f64) {
+        (self.cx + self.c * x - self.s * y, self.cy + self.s * x + self.c * y)
+    }
+}
+
+/// Local axis-aligned box.
+#[derive(Clone, Copy, Debug)]
+pub struct Aabb {
+    pub lo: [f64; 3],
+    pub hi: [f64; 3],
+}
+
+impl Aabb {
+    pub fn new(lo: [f64; 3], hi: [f64; 3]) -> Self {
+        Self { lo, hi }
+    }
+
+    pub fn union(&self, o: &Aabb) -> Aabb {
+        Aabb {
+            lo: [self.lo[0].min(o.lo[0]), self.lo[1].min(o.lo[1]), self.lo[2].min(o.lo[2])],
+            hi: [self.hi[0].max(o.hi[0]), self.hi[1].max(o.hi[1]), self.hi[2].max(o.hi[2])],
+        }
+    }
+
+    /// Entry distance in `(tmin, tmax)` and the entry face (`axis·2 + (normal > 0)`), by the slab
+    /// method. Rays starting inside give no hit.
+    #[inline]
+    pub fn hit(&self, r: &Ray, tmin: f64, tmax: f64) -> Option<(f64, u8)> {
+        let mut t0 = f64::NEG_INFINITY;
+        let mut t1 = f64::INFINITY;
+        let mut face = 0u8;
+        for a in 0..3 {
+            let (lo, hi) = ((self.lo[a] - r.o[a]) * r.inv[a], (self.hi[a] - r.o[a]) * r.inv[a]);
+            if r.d[a] == 0.0 {
+                if r.o[a] < self.lo[a] || r.o[a] > self.hi[a] {
+                    return None;
+                }
+                continue;
+            }
+            // Entering through the low face when moving up the axis (its normal points down it).
+            let (near, far, f) = if r.d[a] > 0.0 { (lo, hi, 2 * a as u8) } else { (hi, lo, 2 * a as u8 + 1) };
+            if near > t0 {
+                t0 = near;
+                face = f;
+            }
+            if far < t1 {
+                t1 = far;
+            }
+        }
+        if t0 <= t1 && t0 > tmin && t0 < tmax {
+            Some((t0, face))
+        } else {
+            None
+        }
+    }
+}
+
+/// Outward unit normal of a box face `axis·2 + (normal > 0)`, local coordinates.
+#[inline]
+pub fn face_normal(face: u8) -> [f64; 3] {
+    let mut n = [0.0; 3];
+    n[(face >> 1) as usize] = if face & 1 == 1 { 1.0 } else { -1.0 };
+    n
+}
+
+/// Vertical cylinder `(x − cx)² + (y − cy)² ≤ r²`, `z ∈ [z0, z1]`: entry distance and whether the
+/// top cap was hit.
+#[inline]
+pub fn cylinder_hit(r: &Ray, cx: f64, cy: f64, rad: f64, z0: f64, z1: f64, tmin: f64, tmax: f64) -> Option<(f64, bool)> {
+    let (ox, oy) = (r.o[0] - cx, r.o[1] - cy);
+    let a = r.d[0] * r.d[0] + r.d[1] * r.d[1];
+    let mut best: Option<(f64, bool)> = None;
+    if a > 1e-18 {
+        let b = ox * r.d[0] + oy * r.d[1];
+        let c = ox * ox + oy * oy - rad * rad;
+        let disc = b * b - a * c;
+        if disc < 0.0 {
+            return None;
+        }
+        let t = (-b - disc.sqrt()) / a;
+        if t > tmin && t < tmax {
+            let z = r.o[2] + t * r.d[2];
+            if z >= z0 && z <= z1 {
+                best = Some((t, false));
+            }
+        }
+    }
+    // Top cap (seen from above).
+    if r.d[2] < 0.0 && r.o[2] > z1 {
+        let t = (z1 - r.o[2]) * r.inv[2];
+        if t > tmin && t < tmax && best.map_or(true, |(bt, _)| t < bt) {
+            let (x, y) = (ox + t * r.d[0], oy + t * r.d[1]);
+            if x * x + y * y <= rad * rad {
+                best = Some((t, true));
+            }
+        }
+    }
+    best
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn box_entry_and_faces() {
+        let b = Aabb::new([-1.0, -1.0, 0.0], [1.0, 1.0, 2.0]);
+        let r = Ray::new([-5.0, 0.0, 1.0], [1.0, 0.0, 0.0]);
+        let (t, f) = b.hit(&r, 0.0, 100.0).unwrap();
+        assert!((t - 4.0).abs() < 1e-12 && f == 0 && face_normal(f) == [-1.0, 0.0, 0.0]);
+        let r = Ray::new([0.0, 0.0, 5.0], [0.0, 0.0, -1.0]);
+        let (t, f) = b.hit(&r, 0.0, 100.0).unwrap();
+        assert!((t - 3.0).abs() < 1e-12 && f == 5);
+        assert!(b.hit(&Ray::new([-5.0, 3.0, 1.0], [1.0, 0.0, 0.0]), 0.0, 100.0).is_none());
+        assert!(b.hit(&r, 0.0, 2.0).is_none());
+        // Oriented frame round trip.
+        let fr = Frame2::new(10.0, 5.0, 0.7);
+        let (x, y) = fr.world_point(1.0, 2.0);
+        let lr = fr.local_ray(&Ray::new([x, y, 0.0], [1.0, 0.0, 0.0]));
+        assert!((lr.o[0] - 1.0).abs() < 1e-12 && (lr.o[1] - 2.0).abs() < 1e-12);
+        let w = fr.world_dir(lr.d);
+        assert!((w[0] - 1.0).abs() < 1e-12 && w[1].abs() < 1e-12);
+    }
+
+    #[test]
+    fn cylinder_side_and_cap() {
+        let r = Ray::new([-5.0, 0.0, 1.0], [1.0, 0.0, 0.0]);
+        let (t, cap) = cylinder_hit(&r, 0.0, 0.0, 0.5, 0.0, 3.0, 0.0, 100.0).unwrap();
+        assert!((t - 4.5).abs() < 1e-12 && !cap);
+        let r = Ray::new([0.1, 0.0, 5.0], [0.0, 0.0, -1.0]);
+        let (t, cap) = cylinder_hit(&r, 0.0, 0.0, 0.5, 0.0, 3.0, 0.0, 100.0).unwrap();
+        assert!((t - 2.0).abs() < 1e-12 && cap);
+        assert!(cylinder_hit(&Ray::new([-5.0, 0.0, 4.0], [1.0, 0.0, 0.0]), 0.0, 0.0, 0.5, 0.0, 3.0, 0.0, 100.0).is_none());
+    }
+}

@@ -1,0 +1,871 @@
+//! The procedural driving world and its ray caster.
+//!
+//! A [`Drive`] is a street generated from [`DriveParams`] (deterministically: same parameters,
+//! identical drive, bit-identical renders on any number of threads): an infinite flat ground
+//! `z = 0` carrying a road that follows an arc-length-parametrised centre line (lanes, dashed and
+//! solid markings, parking strips, raised curbs, sidewalks, terrain beyond), building facades on
+//! both sides (windows, doors, shops, bricks/panels/plaster, gaps, a second row behind), parked
+//! cars, street lamps, signs, and moving cars whose positions depend on the frame. The vehicle
+//! drives along its lane with a smoothly varying speed.
+//!
+//! Frames (`docs/conventions.md`): world W and vehicle V are x forward, y left, z up (metres; the
+//! ground is z = 0; V's origin is on the ground and its rotation a pure yaw); cameras are x right,
+//! y down, z forward, pixel `(u, v)` seeing `((u − cx)/fx, (v − cy)/fy, 1)`; depth is z in the
+//! camera, 0 for sky.
+//!
+//! Speed: static objects sit in a 2-D uniform grid over x–y traversed by a DDA (with empty-space
+//! skipping) that stops at the ground hit; textures are hash-based value noise and box-filtered
+//! patterns, shaded only for the nearest hit; moving cars are culled per pixel by their projected
+//! bounding box; rows are rendered in parallel with rayon.
+
+mod geom;
+mod grid;
+mod objects;
+mod rng;
+mod road;
+mod texture;
+
+use groco_core::camera::Intrinsics;
+use groco_core::DepthMap;
+use nalgebra::{Isometry3, Point3, Translation3, UnitQuaternion, Vector3};
+use rayon::prelude::*;
+
+use geom::{Frame2, Ray};
+use grid::Grid;
+use objects::{Building, Car, CarModel, ObjHit, Object, Pole, Sign};
+use rng::{Rng, Smooth};
+use road::{curb_hit, Layout, RoadCurve};
+use texture::{fbm, mix, smoothstep, Rgb};
+
+/// Scene parameters of one drive. `Default` is a KITTI-like residential drive.
+#[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct DriveParams {
+    pub seed: u64,
+    pub frames: usize,
+    /// Per-frame displacement of the vehicle (m), varied smoothly along the drive within this range.
+    pub speed_range_m: (f64, f64),
+    /// Largest road curvature (1/m); 0 = straight. Each drive uses a random share of it (some none).
+    pub max_curvature: f64,
+    /// Amplitude of the vehicle's slow heading wander relative to the road tangent (degrees).
+    pub yaw_drift_deg: f64,
+    /// Multiplier for parked cars, poles, signs and building gaps.
+    pub object_density: f64,
+    /// Number of moving cars; `None` = drawn from the seed (0..=4). At most 64 are used.
+    pub moving_cars: Option<usize>,
+}
+
+impl Default for DriveParams {
+    fn default() -> Self {
+        Self {
+            seed: 0,
+            frames: 200,
+            speed_range_m: (0.5, 1.5),
+            max_curvature: 1.0 / 300.0,
+            yaw_drift_deg: 1.0,
+            object_density: 1.0,
+            moving_cars: None,
+        }
+    }
+}
+
+/// Semantic class of a surface (per-pixel `u8` in [`RenderedFrame::class`]).
+#[repr(u8)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, PartialOrd, Ord, serde::Serialize, serde::Deserialize)]
+pub enum SurfaceClass {
+    Sky = 0,
+    Road = 1,
+    LaneMarking = 2,
+    Sidewalk = 3,
+    Curb = 4,
+    Building = 5,
+    Car = 6,
+    Pole = 7,
+    Sign = 8,
+}
+
+impl SurfaceClass {
+    pub const ALL: [SurfaceClass; 9] = [
+        SurfaceClass::Sky,
+        SurfaceClass::Road,
+        SurfaceClass::LaneMarking,
+        SurfaceClass::Sidewalk,
+        SurfaceClass::Curb,
+        SurfaceClass::Building,
+        SurfaceClass::Car,
+        SurfaceClass::Pole,
+        SurfaceClass::Sign,
+    ];
+
+    /// True exactly for surfaces lying on the plane z = 0 (road, markings, sidewalk and the
+    /// terrain beyond it). Curbs are raised and are not ground.
+    pub fn is_ground(self) -> bool {
+        matches!(self, SurfaceClass::Road | SurfaceClass::LaneMarking | SurfaceClass::Sidewalk)
+    }
+
+    pub fn from_u8(v: u8) -> Option<Self> {
+        Self::ALL.get(v as usize).copied()
+    }
+
+    pub fn name(self) -> &'static str {
+        match self {
+            SurfaceClass::Sky => "sky",
+            SurfaceClass::Road => "road",
+            SurfaceClass::LaneMarking => "lane_marking",
+            SurfaceClass::Sidewalk => "sidewalk",
+            SurfaceClass::Curb => "curb",
+            SurfaceClass::Building => "building",
+            SurfaceClass::Car => "car",
+            SurfaceClass::Pole => "pole",
+            SurfaceClass::Sign => "sign",
+        }
+    }
+}
+
+/// The nearest surface along a ray.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Hit {
+    /// Distance along the unit direction.
+    pub t: f64,
+    pub point_w: Point3<f64>,
+    /// Unit surface normal facing the ray's origin side.
+    pub normal_w: Vector3<f64>,
+    pub class: SurfaceClass,
+    /// Shaded colour in [0, 1].
+    pub rgb: [f32; 3],
+}
+
+/// A pixel's hit and its depth (z in the camera frame), in f64.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct PixelHit {
+    pub hit: Hit,
+    pub depth: f64,
+}
+
+/// One rendered camera frame.
+#[derive(Clone, Debug, PartialEq)]
+pub struct RenderedFrame {
+    /// Interleaved RGB8, row-major.
+    pub rgb: Vec<u8>,
+    /// z in the camera frame (m), 0 = sky.
+    pub depth: DepthMap,
+    /// [`SurfaceClass`] as `u8` per pixel, row-major.
+    pub class: Vec<u8>,
+}
+
+/// How a moving car advances.
+#[derive(Clone, Debug)]
+enum Motion {
+    /// `s(f) = s0 + v·f` (v < 0 for oncoming traffic).
+    Constant { s0: f64, v: f64 },
+    /// Ahead of the ego vehicle in its lane: `s(f) = s_ego(f) + gap(f)`.
+    Lead { base: f64, amp: f64, g: Smooth },
+}
+
+#[derive(Clone, Debug)]
+struct Mover {
+    model: CarModel,
+    d: f64,
+    /// +1 drives towards +s, −1 oncoming.
+    dir: f64,
+    motion: Motion,
+}
+
+#[derive(Clone, Debug)]
+struct Sky {
+    horizon: Rgb,
+    zenith: Rgb,
+    cloud_cover: f32,
+    seed: u32,
+}
+
+/// A generated drive: the static world, the vehicle's trajectory, moving cars and illumination.
+#[derive(Clone, Debug)]
+pub struct Drive {
+    params: DriveParams,
+    curve: RoadCurve,
+    layout: Layout,
+    ego_s: Vec<f64>,
+    poses: Vec<Isometry3<f64>>,
+    objects: Vec<Object>,
+    grid: Grid,
+    movers: Vec<Mover>,
+    /// `mover_frames[f·movers + i]`: pose of mover i at frame f.
+    mover_frames: Vec<Frame2>,
+    sun: [f64; 3],
+    ambient: f32,
+    sun_k: f32,
+    illum: Vec<f32>,
+    sky: Sky,
+}
+
+/// Per-frame state used while tracing.
+struct FrameCtx<'a> {
+    movers: &'a [Frame2],
+    illum: f32,
+}
+
+/// Which surface won along a ray.
+enum Winner {
+    Ground { s: f64, d: f64, tx: f64, ty: f64 },
+    Curb(road::CurbHit),
+    Static(u32, ObjHit),
+    Mover(usize, ObjHit),
+}
+
+const T_MIN: f64 = 1e-6;
+/// Grid cell size (m).
+const CELL: f64 = 4.0;
+/// Buildings and furniture extend this far ahead of the last pose (and the road 100 m more).
+const AHEAD_M: f64 = 320.0;
+const BEHIND_M: f64 = 60.0;
+
+impl Drive {
+    /// Generates the drive (deterministic in `params`).
+    pub fn generate(params: &DriveParams) -> Drive {
+        let seed = params.seed;
+        let frames = params.frames.max(1);
+        let (lo, hi) = {
+            let (a, b) = params.speed_range_m;
+            let (a, b) = (a.max(0.0), b.max(0.0));
+            (a.min(b), a.max(b))
+        };
+        let layout = Layout::generate(&mut Rng::stream(seed, 2));
+        let mut traj = Rng::stream(seed, 3);
+        let wander = Smooth::new(&mut traj, 80.0, 250.0);
+        let wander_amp = 0.15;
+        let ego_d = |s: f64| layout.ego_d + wander_amp * wander.eval(s);
+        let s_reach = frames as f64 * hi * 1.02 + AHEAD_M + 120.0;
+        let curve = RoadCurve::generate(
+            &mut Rng::stream(seed, 1),
+            params.max_curvature,
+            -(BEHIND_M + 100.0),
+            s_reach,
+            (0.0, -ego_d(0.0)),
+        );
+        // The vehicle's path: lane centre + a slow lateral wander; per-frame chord lengths follow
+        // a smooth speed profile strictly inside speed_range_m.
+        let path = |s: f64| curve.at(s).offset(ego_d(s));
+        let speed = Smooth::new(&mut traj, 60.0, 300.0);
+        let drift = Smooth::new(&mut traj, 40.0, 200.0);
+        let (lo_in, hi_in) = (lo + 0.01 * (hi - lo), hi - 0.01 * (hi - lo));
+        let mut ego_s = Vec::with_capacity(frames);
+        ego_s.push(0.0);
+        for f in 1..frames {
+            let s = ego_s[f - 1];
+            let target = lo_in + (hi_in - lo_in) * (0.5 + 0.5 * speed.eval(f as f64));
+            let p0 = path(s);
+            let mut s1 = s + target;
+            for _ in 0..6 {
+                let p1 = path(s1);
+                let chord = ((p1.0 - p0.0).powi(2) + (p1.1 - p0.1).powi(2)).sqrt();
+                if chord < 1e-12 {
+                    break;
+                }
+                s1 = s + (s1 - s) * target / chord;
+            }
+            ego_s.push(s1);
+        }
+        let poses: Vec<Isometry3<f64>> = ego_s
+            .iter()
+            .enumerate()
+            .map(|(f, &s)| {
+                let (x, y) = path(s);
+                let (xa, ya) = path(s - 0.25);
+                let (xb, yb) = path(s + 0.25);
+                let yaw = (yb - ya).atan2(xb - xa) + params.yaw_drift_deg.to_radians() * drift.eval(f as f64);
+                Isometry3::from_parts(Translation3::new(x, y, 0.0), UnitQuaternion::from_axis_angle(&Vector3::z_axis(), yaw))
+            })
+            .collect();
+        let s_end = *ego_s.last().unwrap_or(&0.0);
+        let (s_from, s_to) = (-BEHIND_M, s_end + AHEAD_M);
+
+        let density = params.object_density.max(0.0);
+        let mut objects = Vec::new();
+        gen_buildings(&mut Rng::stream(seed, 4), &curve, &layout, s_from, s_to, density, &mut objects);
+        gen_parked(&mut Rng::stream(seed, 5), &curve, &layout, s_from + 20.0, s_to - 60.0, density, &mut objects);
+        gen_furniture(&mut Rng::stream(seed, 6), &curve, &layout, s_from, s_to - 40.0, density, &mut objects);
+        let boxes: Vec<(f64, f64, f64, f64, f64)> = objects
+            .iter()
+            .map(|o| {
+                let b = o.aabb_xy();
+                (b.0, b.1, b.2, b.3, o.zmax())
+            })
+            .collect();
+        let grid = Grid::build(&boxes, CELL);
+
+        let movers = gen_movers(&mut Rng::stream(seed, 7), params, &layout, &ego_s);
+        let mut mover_frames = Vec::with_capacity(frames * movers.len());
+        for f in 0..frames {
+            for m in &movers {
+                mover_frames.push(mover_pose(&curve, m, f, &ego_s));
+            }
+        }
+
+        let mut light = Rng::stream(seed, 8);
+        let az = light.range(0.0, std::f64::consts::TAU);
+        let el = light.range(25f64.to_radians(), 60f64.to_radians());
+        let sun = [el.cos() * az.cos(), el.cos() * az.sin(), el.sin()];
+        let ill = Smooth::new(&mut light, 80.0, 300.0);
+        let illum = (0..frames).map(|f| (1.0 + 0.035 * ill.eval(f as f64)) as f32).collect();
+        let haze = light.range(0.0, 1.0) as f32;
+        let sky = Sky {
+            horizon: mix([0.80, 0.86, 0.93], [0.86, 0.87, 0.88], haze),
+            zenith: mix([0.30, 0.50, 0.82], [0.52, 0.62, 0.76], haze),
+            cloud_cover: light.range(0.0, 0.8) as f32,
+            seed: light.next_u64() as u32,
+        };
+        Drive {
+            params: DriveParams { frames, ..params.clone() },
+            curve,
+            layout,
+            ego_s,
+            poses,
+            objects,
+            grid,
+            movers,
+            mover_frames,
+            sun,
+            ambient: 0.52,
+            sun_k: 0.6,
+            illum,
+            sky,
+        }
+    }
+
+    pub fn params(&self) -> &DriveParams {
+        &self.params
+    }
+
+    pub fn num_frames(&self) -> usize {
+        self.poses.len()
+    }
+
+    /// Pose of the vehicle at `frame` (origin on the ground, pure yaw). Panics if `frame ≥ num_frames()`.
+    pub fn world_from_vehicle(&self, frame: usize) -> Isometry3<f64> {
+        self.poses[self.check_frame(frame)]
+    }
+
+    pub fn moving_car_count(&self) -> usize {
+        self.movers.len()
+    }
+
+    /// Arc length of the road centre line abreast of the vehicle at `frame`.
+    pub fn vehicle_arc_length(&self, frame: usize) -> f64 {
+        self.ego_s[self.check_frame(frame)]
+    }
+
+    /// Ground-level centre of moving car `i` at `frame` and its heading (rad).
+    pub fn moving_car_position(&self, frame: usize, i: usize) -> (Point3<f64>, f64) {
+        let fr = self.mover_frames[self.check_frame(frame) * self.movers.len() + i];
+        (Point3::new(fr.cx, fr.cy, 0.0), fr.s.atan2(fr.c))
+    }
+
+    /// Unit vector towards the sun (world frame).
+    pub fn sun_direction(&self) -> Vector3<f64> {
+        Vector3::new(self.sun[0], self.sun[1], self.sun[2])
+    }
+
+    /// Lane width and the ego lane's lateral offset from the centre line (m, left positive).
+    pub fn lane_geometry(&self) -> (f64, f64) {
+        (self.layout.lane_w, self.layout.ego_d)
+    }
+
+    fn check_frame(&self, frame: usize) -> usize {
+        assert!(frame < self.poses.len(), "frame {frame} out of range (drive has {} frames)", self.poses.len());
+        frame
+    }
+
+    fn frame_ctx(&self, frame: usize) -> FrameCtx<'_> {
+        let f = self.check_frame(frame);
+        let n = self.movers.len();
+        FrameCtx { movers: &self.mover_frames[f * n..(f + 1) * n], illum: self.illum[f] }
+    }
+
+    /// Nearest surface along the ray `origin_w + t·dir_w` (dir normalised here) at `frame`, for
+    /// `t < max_t`; `footprint` = ray spread (rad) for texture filtering. `None` = sky.
+    pub fn cast(&self, frame: usize, origin_w: &Point3<f64>, dir_w: &Vector3<f64>, footprint: f64, max_t: f64) -> Option<Hit> {
+        let fc = self.frame_ctx(frame);
+        let n = dir_w.norm();
+        if !(n > 0.0) || !n.is_finite() {
+            return None;
+        }
+        let d = dir_w / n;
+        self.trace(&fc, &[origin_w.x, origin_w.y, origin_w.z], &[d.x, d.y, d.z], footprint, max_t, u64::MAX)
+    }
+
+    /// The hit and f64 depth of pixel `(u, v)` of the camera `world_from_cam` with intrinsics
+    /// `k`, exactly as [`Drive::render`] computes it.
+    pub fn cast_pixel(&self, frame: usize, world_from_cam: &Isometry3<f64>, k: &Intrinsics, u: f64, v: f64) -> Option<PixelHit> {
+        let fc = self.frame_ctx(frame);
+        let cam = CamSetup::new(world_from_cam, k);
+        cam.pixel(self, &fc, u, v, u64::MAX).map(|(hit, depth)| PixelHit { hit, depth })
+    }
+
+    /// Renders the pinhole camera `world_from_cam` (x right, y down, z forward) with intrinsics
+    /// `k` at `frame`: colour, depth (z in the camera, 0 = sky) and classes. Multi-threaded over
+    /// rows; bit-identical for any thread count.
+    pub fn render(&self, frame: usize, world_from_cam: &Isometry3<f64>, k: &Intrinsics) -> RenderedFrame {
+        let fc = self.frame_ctx(frame);
+        let (w, h) = (k.width, k.height);
+        let cam = CamSetup::new(world_from_cam, k);
+        let boxes = self.mover_screen_boxes(&fc, world_from_cam, k);
+        let mut rgb = vec![0u8; w * h * 3];
+        let mut depth = vec![0f32; w * h];
+        let mut class = vec![0u8; w * h];
+        rgb.par_chunks_mut(w * 3)
+            .zip(depth.par_chunks_mut(w))
+            .zip(class.par_chunks_mut(w))
+            .enumerate()
+            .for_each(|(v, ((rgb_row, depth_row), class_row))| {
+                let vf = v as f64;
+                let mut row_mask = 0u64;
+                for (i, b) in boxes.iter().enumerate() {
+                    if vf >= b[2] && vf <= b[3] {
+                        row_mask |= 1u64 << i;
+                    }
+                }
+                for u in 0..w {
+                    let uf = u as f64;
+                    let mut mask = 0u64;
+                    if row_mask != 0 {
+                        for (i, b) in boxes.iter().enumerate() {
+                            if row_mask & (1u64 << i) != 0 && uf >= b[0] && uf <= b[1] {
+                                mask |= 1u64 << i;
+                            }
+                        }
+                    }
+                    let (c, z, cl) = match cam.pixel(self, &fc, uf, vf, mask) {
+                        Some((hit, z)) => (hit.rgb, z as f32, hit.class as u8),
+                        None => (self.sky_colour(&cam.dir(uf, vf).0, cam.footprint(uf, vf), fc.illum), 0.0, 0),
+                    };
+                    for ch in 0..3 {
+                        rgb_row[3 * u + ch] = (c[ch].clamp(0.0, 1.0) * 255.0 + 0.5) as u8;
+                    }
+                    depth_row[u] = z;
+                    class_row[u] = cl;
+                }
+            });
+        RenderedFrame { rgb, depth: DepthMap::from_vec(w, h, depth), class }
+    }
+
+    /// Conservative pixel rectangles `[u0, u1, v0, v1]` of the moving cars (bit i of a mask =
+    /// car i may be visible); cars entirely behind the camera get an empty rectangle, cars
+    /// straddling the camera plane the whole image.
+    fn mover_screen_boxes(&self, fc: &FrameCtx, world_from_cam: &Isometry3<f64>, k: &Intrinsics) -> Vec<[f64; 4]> {
+        let full = [f64::NEG_INFINITY, f64::INFINITY, f64::NEG_INFINITY, f64::INFINITY];
+        let empty = [1.0, -1.0, 1.0, -1.0];
+        let cam_from_world = world_from_cam.inverse();
+        let mut out = Vec::with_capacity(self.movers.len());
+        for (m, fr) in self.movers.iter().zip(fc.movers) {
+            let b = &m.model.bound;
+            let (mut u0, mut u1, mut v0, mut v1) = (f64::INFINITY, f64::NEG_INFINITY, f64::INFINITY, f64::NEG_INFINITY);
+            let (mut front, mut behind) = (0, 0);
+            for i in 0..8 {
+                let lx = if i & 1 == 0 { b.lo[0] } else { b.hi[0] };
+                let ly = if i & 2 == 0 { b.lo[1] } else { b.hi[1] };
+                let lz = if i & 4 == 0 { b.lo[2] } else { b.hi[2] };
+                let (x, y) = fr.world_point(lx, ly);
+                let pc = cam_from_world.transform_point(&Point3::new(x, y, lz));
+                if pc.z > 1e-3 {
+                    front += 1;
+                    let (u, v) = k.project(&pc.coords);
+                    u0 = u0.min(u);
+                    u1 = u1.max(u);
+                    v0 = v0.min(v);
+                    v1 = v1.max(v);
+                } else {
+                    behind += 1;
+                }
+            }
+            out.push(if behind == 8 {
+                empty
+            } else if front == 8 {
+                [u0 - 2.0, u1 + 2.0, v0 - 2.0, v1 + 2.0]
+            } else {
+                full
+            });
+        }
+        out
+    }
+
+    /// The core ray cast: `d` must be unit; `mask` selects the moving cars to test (bit i).
+    fn trace(&self, fc: &FrameCtx, o: &[f64; 3], d: &[f64; 3], footprint: f64, max_t: f64, mask: u64) -> Option<Hit> {
+        let ray = Ray::new(*o, *d);
+        let ground_t = if d[2] < 0.0 && o[2] > 0.0 { -o[2] / d[2] } else { f64::INFINITY };
+        let ground_t = if ground_t < max_t { ground_t } else { f64::INFINITY };
+        let mut t_best = ground_t.min(max_t);
+        // Static objects: DDA up to the ground hit / past the tallest object.
+        let mut t_walk = t_best;
+        if d[2] > 0.0 {
+            t_walk = t_walk.min((self.grid.zmax_all - o[2]) / d[2]);
+        }
+        let mut winner: Option<Winner> = None;
+        {
+            let objects = &self.objects;
+            let mut best_static: Option<(u32, ObjHit)> = None;
+            let mut tb = t_best;
+            self.grid.traverse(o, d, 0.0, t_walk, |items| {
+                for &i in items {
+                    if let Some(h) = objects[i as usize].intersect(&ray, T_MIN, tb) {
+                        tb = h.t;
+                        best_static = Some((i, h));
+                    }
+                }
+                tb
+            });
+            if let Some((i, h)) = best_static {
+                t_best = h.t;
+                winner = Some(Winner::Static(i, h));
+            }
+        }
+        // Moving cars.
+        let mut m = mask & if self.movers.len() >= 64 { u64::MAX } else { (1u64 << self.movers.len()) - 1 };
+        while m != 0 {
+            let i = m.trailing_zeros() as usize;
+            m &= m - 1;
+            let lr = fc.movers[i].local_ray(&ray);
+            if let Some(h) = self.movers[i].model.intersect_local(&lr, T_MIN, t_best) {
+                t_best = h.t;
+                winner = Some(Winner::Mover(i, h));
+            }
+        }
+        // Ground and curbs (only if nothing nearer than the curbs' top could occlude them).
+        if ground_t.is_finite() {
+            let curb_h = self.layout.curb_h;
+            let t_top = if o[2] > curb_h { (curb_h - o[2]) / d[2] } else { ground_t };
+            if t_best > t_top || winner.is_none() {
+                let (gx, gy) = (o[0] + ground_t * d[0], o[1] + ground_t * d[1]);
+                let (s, dd, cp) = self.curve.project(gx, gy, None);
+                let curb = if o[2] > curb_h {
+                    curb_hit(&self.curve, &self.layout, o, d, t_top, ground_t, s, dd, &cp)
+                } else {
+                    None
+                };
+                match curb {
+                    Some(c) if c.t < t_best => winner = Some(Winner::Curb(c)),
+                    _ => {
+                        if winner.is_none() {
+                            winner = Some(Winner::Ground { s, d: dd, tx: cp.tx, ty: cp.ty });
+                        }
+                    }
+                }
+            }
+        }
+        let winner = winner?;
+        Some(self.shade(fc, &ray, footprint, winner, ground_t))
+    }
+
+    fn shade(&self, fc: &FrameCtx, ray: &Ray, footprint: f64, winner: Winner, ground_t: f64) -> Hit {
+        let (o, d) = (&ray.o, &ray.d);
+        let (t, normal, class, albedo) = match winner {
+            Winner::Ground { s, d: dd, tx, ty } => {
+                let t = ground_t;
+                let (x, y) = (o[0] + t * d[0], o[1] + t * d[1]);
+                let w = footprint * t;
+                let dz = d[2].abs().max(1e-3);
+                let qs = (d[0] * tx + d[1] * ty) / dz;
+                let qd = (-d[0] * ty + d[1] * tx) / dz;
+                let ext_s = w * (1.0 + qs * qs).sqrt();
+                let ext_d = w * (1.0 + qd * qd).sqrt();
+                let (class, c) = self.layout.ground(x, y, s, dd, ext_s, ext_d, ext_s.max(ext_d));
+                (t, [0.0, 0.0, 1.0], class, c)
+            }
+            Winner::Curb(c) => {
+                let w = footprint * c.t;
+                let dn = (d[0] * c.normal[0] + d[1] * c.normal[1] + d[2] * c.normal[2]).abs().max(0.02);
+                let qs = (d[0] * c.tangent[0] + d[1] * c.tangent[1]) / dn;
+                let ext_s = w * (1.0 + qs * qs).sqrt();
+                let ext = ext_s.max(w / dn);
+                let p = ray.at(c.t);
+                let col = self.layout.curb(p[0], p[1], c.s, c.v, ext_s, ext);
+                (c.t, c.normal, SurfaceClass::Curb, col)
+            }
+            Winner::Static(i, h) => {
+                let obj = &self.objects[i as usize];
+                let (n, c) = obj.shade(&h, footprint * h.t);
+                (h.t, n, obj.class(h.part), c)
+            }
+            Winner::Mover(i, h) => {
+                let (n, c) = self.movers[i].model.shade(&h, footprint * h.t);
+                (h.t, fc.movers[i].world_dir(n), SurfaceClass::Car, c)
+            }
+        };
+        let ndl = (normal[0] * self.sun[0] + normal[1] * self.sun[1] + normal[2] * self.sun[2]).max(0.0) as f32;
+        let k = (self.ambient + self.sun_k * ndl) * fc.illum;
+        let rgb = [(albedo[0] * k).clamp(0.0, 1.0), (albedo[1] * k).clamp(0.0, 1.0), (albedo[2] * k).clamp(0.0, 1.0)];
+        let p = ray.at(t);
+        Hit {
+            t,
+            point_w: Point3::new(p[0], p[1], p[2]),
+            normal_w: Vector3::new(normal[0], normal[1], normal[2]),
+            class,
+            rgb,
+        }
+    }
+
+    /// Sky colour of a (unit) direction: horizon-to-zenith gradient with a filtered cloud layer.
+    /// Depends on the direction only (the sky is at infinity).
+    fn sky_colour(&self, d: &[f64; 3], footprint: f64, illum: f32) -> Rgb {
+        let e = d[2].max(0.0);
+        let g = (e as f32).sqrt();
+        let mut c = mix(self.sky.horizon, self.sky.zenith, g);
+        if self.sky.cloud_cover > 0.0 && e > 0.02 {
+            let h = 1500.0 / e;
+            let (x, y) = (d[0] * h, d[1] * h);
+            let ext = footprint * h / e;
+            let n = fbm(x, y, 900.0, 6, 0.55, ext, self.sky.seed);
+            let cover = smoothstep(0.55 - 0.5 * self.sky.cloud_cover, 0.9, 0.5 + 0.8 * n) * smoothstep(0.02, 0.12, e as f32);
+            c = mix(c, [0.93, 0.93, 0.95], 0.85 * cover);
+        }
+        [c[0] * illum, c[1] * illum, c[2] * illum]
+    }
+}
+
+/// A camera's pose and intrinsics prepared for per-pixel rays.
+struct CamSetup {
+    r: [[f64; 3]; 3],
+    o: [f64; 3],
+    z: [f64; 3],
+    k: Intrinsics,
+    inv_f: f64,
+}
+
+impl CamSetup {
+    fn new(world_from_cam: &Isometry3<f64>, k: &Intrinsics) -> Self {
+        let m = world_from_cam.rotation.to_rotation_matrix();
+        let m = m.matrix();
+        let r = [[m[(0, 0)], m[(0, 1)], m[(0, 2)]], [m[(1, 0)], m[(1, 1)], m[(1, 2)]], [m[(2, 0)], m[(2, 1)], m[(2, 2)]]];
+        let t = world_from_cam.translation.vector;
+        Self { r, o: [t.x, t.y, t.z], z: [r[0][2], r[1][2], r[2][2]], k: *k, inv_f: 1.0 / (k.fx * k.fy).sqrt() }
+    }
+
+    /// Unit world direction of pixel `(u, v)` and the norm of its unit-depth ray.
+    #[inline]
+    fn dir(&self, u: f64, v: f64) -> ([f64; 3], f64) {
+        let c = [(u - self.k.cx) / self.k.fx, (v - self.k.cy) / self.k.fy, 1.0];
+        let r = &self.r;
+        let w = [
+            r[0][0] * c[0] + r[0][1] * c[1] + r[0][2] * c[2],
+            r[1][0] * c[0] + r[1][1] * c[1] + r[1][2] * c[2],
+            r[2][0] * c[0] + r[2][1] * c[1] + r[2][2] * c[2],
+        ];
+        let n = (w[0] * w[0] + w[1] * w[1] + w[2] * w[2]).sqrt();
+        ([w[0] / n, w[1] / n, w[2] / n], n)
+    }
+
+    /// Angular size of pixel `(u, v)` (rad).
+    #[inline]
+    fn footprint(&self, u: f64, v: f64) -> f64 {
+        let c = [(u - self.k.cx) / self.k.fx, (v - self.k.cy) / self.k.fy];
+        self.inv_f / (1.0 + c[0] * c[0] + c[1] * c[1]).sqrt()
+    }
+
+    #[inline]
+    fn pixel(&self, drive: &Drive, fc: &FrameCtx, u: f64, v: f64, mask: u64) -> Option<(Hit, f64)> {
+        let (d, n) = self.dir(u, v);
+        let hit = drive.trace(fc, &self.o, &d, self.inv_f / n, f64::INFINITY, mask)?;
+        let p = hit.point_w;
+        let depth = (p.x - self.o[0]) * self.z[0] + (p.y - self.o[1]) * self.z[1] + (p.z - self.o[2]) * self.z[2];
+        Some((hit, depth))
+    }
+}
+
+// ---------------------------------------------------------------------------------------------
+// Scene generation
+
+/// Rows of buildings along both sides, with gaps; a second row behind on some drives.
+fn gen_buildings(rng: &mut Rng, curve: &RoadCurve, layout: &Layout, s_from: f64, s_to: f64, density: f64, out: &mut Vec<Object>) {
+    let back_row = rng.chance(0.7);
+    for side in 0..2 {
+        let sign = if side == 0 { -1.0 } else { 1.0 };
+        let base = layout.sides[side].sidewalk_out;
+        for row in 0..(1 + back_row as usize) {
+            let mut s = s_from - rng.range(0.0, 10.0);
+            while s < s_to {
+                let gap_p = if row == 0 { 0.15 } else { 0.3 } * density;
+                if rng.chance(gap_p.min(0.9)) {
+                    s += rng.range(4.0, 16.0);
+                    continue;
+                }
+                let width = rng.range(8.0, 30.0);
+                let depth = rng.range(10.0, 18.0);
+                let height = if row == 0 { rng.range(6.0, 25.0) } else { rng.range(10.0, 30.0) };
+                let setback = if rng.chance(0.4) { 0.0 } else { rng.range(0.3, 2.5) };
+                let lateral = base + setback + if row == 0 { 0.0 } else { 22.0 + rng.range(0.0, 15.0) };
+                let cp = curve.at(s + 0.5 * width);
+                let (x, y) = cp.offset(sign * lateral);
+                let front = Frame2 { cx: x, cy: y, c: cp.tx, s: cp.ty };
+                out.push(Object::Building(Building::generate(rng, front, width, depth, height, side)));
+                s += width + if rng.chance(0.5) { 0.0 } else { rng.range(0.2, 1.5) };
+            }
+        }
+    }
+}
+
+/// Parked cars in the parking strips.
+fn gen_parked(rng: &mut Rng, curve: &RoadCurve, layout: &Layout, s_from: f64, s_to: f64, density: f64, out: &mut Vec<Object>) {
+    if density <= 0.0 {
+        return;
+    }
+    for side in 0..2 {
+        if !layout.sides[side].parking {
+            continue;
+        }
+        let sign = if side == 0 { -1.0 } else { 1.0 };
+        let reversed_side = side == 1 && rng.chance(0.5);
+        let mut s = s_from + rng.range(0.0, 8.0);
+        let p_car = (0.6 * density).min(0.97);
+        while s < s_to {
+            if !rng.chance(p_car) {
+                s += rng.range(3.0, 9.0);
+                continue;
+            }
+            let model = CarModel::generate(rng);
+            let hw = 0.5 * model.wid;
+            let (inner, outer) = (layout.half_lanes + 0.1 + hw, layout.sides[side].road_edge - 0.08 - hw);
+            let centre = 0.5 * (layout.half_lanes + layout.sides[side].road_edge) + rng.range(-0.12, 0.12);
+            let lat = if inner <= outer { centre.clamp(inner, outer) } else { 0.5 * (inner + outer) };
+            let sc = s + 0.5 * model.len;
+            let cp = curve.at(sc);
+            let (x, y) = cp.offset(sign * lat);
+            let flip = if reversed_side { std::f64::consts::PI } else { 0.0 };
+            let yaw = cp.heading() + flip + rng.range(-1.5, 1.5f64).to_radians();
+            s += model.len + rng.range(0.7, 3.0);
+            out.push(Object::Car(Car { frame: Frame2::new(x, y, yaw), model }));
+        }
+    }
+}
+
+/// Street lamps and signs along the sidewalks.
+fn gen_furniture(rng: &mut Rng, curve: &RoadCurve, layout: &Layout, s_from: f64, s_to: f64, density: f64, out: &mut Vec<Object>) {
+    if density <= 0.0 {
+        return;
+    }
+    for side in 0..2 {
+        let sign = if side == 0 { -1.0 } else { 1.0 };
+        let sd = &layout.sides[side];
+        let mut s = s_from + rng.range(0.0, 20.0);
+        while s < s_to {
+            let cp = curve.at(s);
+            let (x, y) = cp.offset(sign * (sd.curb_out() + 0.35));
+            let towards = cp.heading() + sign * -std::f64::consts::FRAC_PI_2;
+            out.push(Object::Pole(Pole::lamp(rng, x, y, towards)));
+            s += rng.range(22.0, 40.0) / density;
+        }
+        let mut s = s_from + rng.range(5.0, 40.0);
+        while s < s_to {
+            let cp = curve.at(s);
+            let (x, y) = cp.offset(sign * (sd.curb_out() + 0.6));
+            out.push(Object::Sign(Sign::generate(rng, x, y, cp.heading(), side == 0)));
+            s += rng.range(35.0, 110.0) / density;
+        }
+    }
+}
+
+/// Arc length of the ego vehicle at any (possibly future) frame: extrapolated at the mean speed.
+fn ego_s_at(ego_s: &[f64], f: f64) -> f64 {
+    let n = ego_s.len();
+    if f <= 0.0 {
+        return ego_s[0] + f * mean_speed(ego_s);
+    }
+    if f >= (n - 1) as f64 {
+        return ego_s[n - 1] + (f - (n - 1) as f64) * mean_speed(ego_s);
+    }
+    let i = f as usize;
+    ego_s[i] + (ego_s[i + 1] - ego_s[i]) * (f - i as f64)
+}
+
+fn mean_speed(ego_s: &[f64]) -> f64 {
+    if ego_s.len() < 2 {
+        1.0
+    } else {
+        (ego_s[ego_s.len() - 1] - ego_s[0]) / (ego_s.len() - 1) as f64
+    }
+}
+
+/// Moving cars: a lead car in the ego lane (always ≥ 22 m ahead), oncoming traffic and, on
+/// four-lane roads, traffic in the other same-direction lane. Cars sharing a lane share its speed
+/// and keep ≥ 14 m apart.
+fn gen_movers(rng: &mut Rng, params: &DriveParams, layout: &Layout, ego_s: &[f64]) -> Vec<Mover> {
+    let count = params.moving_cars.unwrap_or_else(|| rng.below(5)).min(64);
+    let frames = ego_s.len() as f64;
+    let l = layout.lanes_per_dir;
+    let ego_lane = ((-layout.ego_d / layout.lane_w) - 0.5).round() as usize;
+    let oncoming_v: Vec<f64> = (0..l).map(|_| rng.range(0.6, 1.6)).collect();
+    let same_v = rng.range(0.5, 1.8);
+    let mut movers: Vec<Mover> = Vec::new();
+    let mut have_lead = false;
+    // (lane key, s0) of constant-speed cars for spacing: key = signed lane index.
+    let mut placed: Vec<(i64, f64)> = Vec::new();
+    let place = |placed: &mut Vec<(i64, f64)>, key: i64, mut s0: f64| {
+        while placed.iter().any(|&(k, s)| k == key && (s - s0).abs() < 14.0) {
+            s0 += 15.0;
+        }
+        placed.push((key, s0));
+        s0
+    };
+    for _ in 0..count {
+        let model = CarModel::generate(rng);
+        let roll = rng.f64();
+        if !have_lead && roll < 0.3 {
+            have_lead = true;
+            let g = Smooth::new(rng, 120.0, 400.0);
+            movers.push(Mover { model, d: layout.ego_d, dir: 1.0, motion: Motion::Lead { base: 36.0, amp: 13.0, g } });
+        } else if l == 2 && roll < 0.55 {
+            let lane = 1 - ego_lane.min(1);
+            let s0 = place(&mut placed, -(lane as i64) - 1, rng.range(-40.0, 150.0));
+            movers.push(Mover { model, d: -layout.lane_centre(lane), dir: 1.0, motion: Motion::Constant { s0, v: same_v } });
+        } else {
+            let lane = rng.below(l);
+            let v = oncoming_v[lane];
+            let f_meet = rng.range(0.0, frames + 60.0);
+            let s_meet = ego_s_at(ego_s, f_meet);
+            let s0 = place(&mut placed, lane as i64 + 1, s_meet + v * f_meet);
+            movers.push(Mover { model, d: layout.lane_centre(lane), dir: -1.0, motion: Motion::Constant { s0, v: -v } });
+        }
+    }
+    movers
+}
+
+fn mover_pose(curve: &RoadCurve, m: &Mover, f: usize, ego_s: &[f64]) -> Frame2 {
+    let s = match &m.motion {
+        Motion::Constant { s0, v } => s0 + v * f as f64,
+        Motion::Lead { base, amp, g } => ego_s_at(ego_s, f as f64) + base + amp * g.eval(f as f64),
+    };
+    let cp = curve.at(s);
+    let (x, y) = cp.offset(m.d);
+    let yaw = cp.heading() + if m.dir < 0.0 { std::f64::consts::PI } else { 0.0 };
+    Frame2::new(x, y, yaw)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn classes_round_trip_and_ground_set() {
+        for c in SurfaceClass::ALL {
+            assert_eq!(SurfaceClass::from_u8(c as u8), Some(c));
+        }
+        let ground: Vec<_> = SurfaceClass::ALL.iter().filter(|c| c.is_ground()).collect();
+        assert_eq!(ground, [&SurfaceClass::Road, &SurfaceClass::LaneMarking, &SurfaceClass::Sidewalk]);
+        assert_eq!(SurfaceClass::Sky as u8, 0);
+    }
+
+    #[test]
+    fn lead_car_keeps_its_distance() {
+        for seed in 0..20 {
+            let d = Drive::generate(&DriveParams { seed, frames: 120, moving_cars: Some(4), ..Default::default() });
+            for (i, m) in d.movers.iter().enumerate() {
+                if let Motion::Lead { .. } = m.motion {
+                    for f in 0..d.num_frames() {
+                        let (p, _) = d.moving_car_position(f, i);
+                        let e = d.world_from_vehicle(f).translation.vector;
+                        let dist = ((p.x - e.x).powi(2) + (p.y - e.y).powi(2)).sqrt();
+                        assert!(dist > 20.0, "seed {seed} frame {f}: lead car {dist} m away");
+                    }
+                }
+            }
+        }
+    }
+}

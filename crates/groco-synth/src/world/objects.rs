@@ -1,0 +1,841 @@
+//! Scene objects: building facades, cars (body, cabin with window band, wheels, lights), poles
+//! (street lamps) and signs; their ray intersection and their filtered procedural textures.
+
+use super::geom::{cylinder_hit, face_normal, Aabb, Frame2, Ray};
+use super::rng::Rng;
+use super::texture::{
+    fbm, ffloor, filtered_box, filtered_disc, filtered_pulse, filtered_rect, fmod_pos, hash2f, mix, octave_fade, scale, Rgb,
+};
+use super::SurfaceClass;
+
+/// Where a ray met an object (texture coordinates are derived from `local` and `face`).
+#[derive(Clone, Copy, Debug)]
+pub struct ObjHit {
+    pub t: f64,
+    /// Sub-part (car: 0 body, 1 cabin, 2.. wheels; pole: 0 shaft, 1 arm, 2 lamp; sign: 0 pole, 1 plate).
+    pub part: u8,
+    /// Box face `axis·2 + (normal > 0)`; cylinders: 6 = side, 7 = top cap.
+    pub face: u8,
+    /// Hit point in the object's local frame.
+    pub local: [f64; 3],
+    /// Ray direction in the local frame.
+    pub dir: [f64; 3],
+}
+
+/// Footprints (m) along the two tangent axes of box face `face`, for a footprint `w` across the
+/// ray: `w·√(1 + (dₐ/dₙ)²)` (the ray's ellipse on the face).
+#[inline]
+fn face_ext(w: f64, dir: &[f64; 3], face: u8) -> [f64; 3] {
+    let n = (face >> 1) as usize;
+    let dn = dir[n].abs().max(0.02);
+    let mut e = [w; 3];
+    for (a, ea) in e.iter_mut().enumerate() {
+        if a != n {
+            let q = dir[a] / dn;
+            *ea = w * (1.0 + q * q).sqrt();
+        }
+    }
+    e
+}
+
+// ---------------------------------------------------------------------------------------------
+// Buildings
+
+#[derive(Clone, Copy, Debug, PartialEq)]
+enum Material {
+    Plaster,
+    Brick,
+    Panel,
+}
+
+#[derive(Clone, Debug)]
+pub struct Facade {
+    wall: Rgb,
+    trim: Rgb,
+    frame: Rgb,
+    glass: Rgb,
+    plinth: Rgb,
+    material: Material,
+    plinth_h: f64,
+    ground_h: f64,
+    floor_h: f64,
+    parapet: f64,
+    cornice: f64,
+    pitch: f64,
+    win_w: f64,
+    win_h: f64,
+    sill: f64,
+    frame_w: f64,
+    side_windows: bool,
+    door_u: f64,
+    door_w: f64,
+    door_h: f64,
+    door: Rgb,
+    shop: bool,
+    seed: u32,
+}
+
+#[derive(Clone, Debug)]
+pub struct Building {
+    pub frame: Frame2,
+    pub hx: f64,
+    pub hy: f64,
+    pub h: f64,
+    /// Face id of the street-facing facade.
+    pub front: u8,
+    facade: Facade,
+}
+
+const WALLS: [Rgb; 10] = [
+    [0.78, 0.72, 0.60],
+    [0.70, 0.68, 0.64],
+    [0.86, 0.84, 0.78],
+    [0.62, 0.40, 0.30],
+    [0.80, 0.74, 0.52],
+    [0.55, 0.57, 0.60],
+    [0.74, 0.60, 0.50],
+    [0.66, 0.72, 0.70],
+    [0.88, 0.80, 0.68],
+    [0.48, 0.44, 0.42],
+];
+
+impl Building {
+    /// A building with its street face centred at `frame` (yaw along the road), extending `depth`
+    /// away from the street on `side` (0 right: away = −y; 1 left: away = +y).
+    pub fn generate(rng: &mut Rng, front_mid: Frame2, width: f64, depth: f64, height: f64, side: usize) -> Self {
+        let away = if side == 0 { -1.0 } else { 1.0 };
+        let (cx, cy) = front_mid.world_point(0.0, away * 0.5 * depth);
+        let frame = Frame2 { cx, cy, ..front_mid };
+        let front = if side == 0 { 3 } else { 2 };
+        let material = match rng.below(10) {
+            0..=4 => Material::Plaster,
+            5..=7 => Material::Brick,
+            _ => Material::Panel,
+        };
+        let mut wall = rng.pick(&WALLS);
+        if material == Material::Brick {
+            wall = rng.pick(&[[0.58, 0.30, 0.22], [0.66, 0.42, 0.30], [0.52, 0.36, 0.30], [0.74, 0.62, 0.46]]);
+        }
+        let j = rng.range(0.9, 1.08) as f32;
+        wall = scale(wall, j);
+        let trim = rng.pick(&[[0.92, 0.91, 0.88], [0.45, 0.43, 0.40], scale(wall, 0.8), scale(wall, 1.12)]);
+        let frame_c = rng.pick(&[[0.93, 0.93, 0.92], [0.25, 0.24, 0.23], [0.45, 0.30, 0.20], [0.60, 0.62, 0.64]]);
+        let glass = rng.pick(&[[0.10, 0.13, 0.17], [0.12, 0.15, 0.14], [0.16, 0.17, 0.20], [0.08, 0.09, 0.12]]);
+        let floor_h = rng.range(2.8, 3.5);
+        let ground_h = rng.range(3.4, 4.5);
+        let pitch = rng.range(2.2, 3.8);
+        let win_h = floor_h * rng.range(0.45, 0.62);
+        let door_w = rng.range(1.0, 1.5);
+        let facade = Facade {
+            wall,
+            trim,
+            frame: frame_c,
+            glass,
+            plinth: rng.pick(&[[0.40, 0.40, 0.40], [0.50, 0.47, 0.43], [0.32, 0.30, 0.30]]),
+            material,
+            plinth_h: rng.range(0.3, 0.8),
+            ground_h,
+            floor_h,
+            parapet: rng.range(0.3, 0.9),
+            cornice: if rng.chance(0.6) { rng.range(0.12, 0.25) } else { 0.0 },
+            pitch,
+            win_w: pitch * rng.range(0.35, 0.6),
+            win_h,
+            sill: (floor_h - win_h) * rng.range(0.45, 0.65),
+            frame_w: rng.range(0.06, 0.12),
+            side_windows: rng.chance(0.4),
+            door_u: rng.range(1.5, (width - 1.5 - door_w).max(1.6)),
+            door_w,
+            door_h: rng.range(2.1, 2.5).min(ground_h - 0.4),
+            door: rng.pick(&[[0.30, 0.20, 0.12], [0.20, 0.20, 0.22], [0.45, 0.30, 0.18], [0.15, 0.25, 0.20]]),
+            shop: rng.chance(0.35),
+            seed: rng.next_u64() as u32,
+        };
+        Self { frame, hx: 0.5 * width, hy: 0.5 * depth, h: height, front, facade }
+    }
+
+    #[inline]
+    fn aabb(&self) -> Aabb {
+        Aabb::new([-self.hx, -self.hy, 0.0], [self.hx, self.hy, self.h])
+    }
+
+    #[inline]
+    pub fn intersect(&self, r: &Ray, tmin: f64, tmax: f64) -> Option<ObjHit> {
+        let lr = self.frame.local_ray(r);
+        let (t, face) = self.aabb().hit(&lr, tmin, tmax)?;
+        Some(ObjHit { t, part: 0, face, local: lr.at(t), dir: lr.d })
+    }
+
+    pub fn shade(&self, h: &ObjHit, w: f64) -> ([f64; 3], Rgb) {
+        let n = self.frame.world_dir(face_normal(h.face));
+        let e = face_ext(w, &h.dir, h.face);
+        let p = h.local;
+        let f = &self.facade;
+        let c = match h.face >> 1 {
+            2 => {
+                // Roof: gravel with a parapet rim.
+                let g = fbm(p[0], p[1], 2.0, 6, 0.6, e[0].max(e[1]), f.seed ^ 0x600F);
+                let rim = 1.0 - filtered_box(p[0], -self.hx + 0.3, self.hx - 0.3, e[0]) * filtered_box(p[1], -self.hy + 0.3, self.hy - 0.3, e[1]);
+                mix(scale([0.36, 0.35, 0.34], 1.0 + 0.2 * g), f.trim, rim)
+            }
+            1 => {
+                let u = p[0] + self.hx;
+                let windows = h.face == self.front || f.side_windows;
+                f.shade(u, p[2], 2.0 * self.hx, self.h, e[0], e[2], windows, h.face == self.front)
+            }
+            _ => {
+                let u = p[1] + self.hy;
+                f.shade(u, p[2], 2.0 * self.hy, self.h, e[1], e[2], f.side_windows, false)
+            }
+        };
+        (n, c)
+    }
+}
+
+impl Facade {
+    /// Albedo at `(u, v)` (m along the face, m up) of a face `width` × `height`, footprints `eu`, `ev`.
+    #[allow(clippy::too_many_arguments)]
+    fn shade(&self, u: f64, v: f64, width: f64, height: f64, eu: f64, ev: f64, windows: bool, front: bool) -> Rgb {
+        let emax = eu.max(ev);
+        // Wall material.
+        let noise = fbm(u, v, 3.0, 8, 0.58, emax, self.seed);
+        let mut wall = scale(self.wall, 1.0 + 0.10 * noise);
+        match self.material {
+            Material::Plaster => {
+                // Weathering streaks running down from the floors' sills.
+                let streak = fbm(u * 3.0, v * 0.25, 1.0, 3, 0.5, emax * 3.0, self.seed ^ 0xA1);
+                wall = scale(wall, 1.0 + 0.06 * streak);
+            }
+            Material::Brick => {
+                let course = 0.075;
+                let row = ffloor(v / course);
+                let shift = if (row as i64) & 1 == 1 { 0.12 } else { 0.0 };
+                let mv = filtered_pulse(v, course, 0.0, 0.012, ev);
+                let course_fade = octave_fade(course, ev);
+                let mu = filtered_pulse(u + shift, 0.24, 0.0, 0.012, eu);
+                let mu = mu + (0.05 - mu) * (1.0 - course_fade);
+                let mortar = 1.0 - (1.0 - mv) * (1.0 - mu);
+                let tint = (hash2f(ffloor((u + shift) / 0.24) as i64 as i32, row as i64 as i32, self.seed) - 0.5)
+                    * course_fade
+                    * octave_fade(0.24, eu);
+                wall = scale(wall, 1.0 + 0.22 * tint);
+                wall = mix(wall, [0.72, 0.70, 0.66], 0.8 * mortar);
+            }
+            Material::Panel => {
+                let su = filtered_pulse(u, self.pitch, 0.0, 0.025, eu);
+                let sv = filtered_pulse(v - self.ground_h, self.floor_h, 0.0, 0.025, ev);
+                let seam = 1.0 - (1.0 - su) * (1.0 - sv);
+                let tint = (hash2f(ffloor(u / self.pitch) as i32, ffloor((v - self.ground_h) / self.floor_h) as i32, self.seed) - 0.5)
+                    * octave_fade(self.pitch, emax);
+                wall = scale(mix(wall, scale(wall, 0.55), seam), 1.0 + 0.1 * tint);
+            }
+        }
+        let mut c = wall;
+        // Horizontal bands: plinth, cornices at floor boundaries, parapet at the top.
+        let plinth = filtered_box(v, -1.0, self.plinth_h, ev);
+        if plinth > 0.0 {
+            c = mix(c, scale(self.plinth, 1.0 + 0.1 * noise), plinth);
+        }
+        if self.cornice > 0.0 && v > self.ground_h - 0.5 {
+            let band = filtered_pulse(v - self.ground_h + 0.5 * self.cornice, self.floor_h, 0.0, self.cornice, ev)
+                * filtered_box(v, 0.0, height - self.parapet, ev);
+            c = mix(c, self.trim, band);
+        }
+        let parapet = filtered_box(v, height - self.parapet, height + 1.0, ev);
+        if parapet > 0.0 {
+            c = mix(c, scale(self.trim, 0.85 + 0.1 * noise), parapet);
+        }
+        let body_top = height - self.parapet - 0.3;
+        if windows && width > self.pitch + 0.8 {
+            // Upper-floor windows: a grid of framed panes centred on the face.
+            let ncols = ffloor((width - 0.8) / self.pitch);
+            let u0 = 0.5 * (width - ncols * self.pitch);
+            let uu = u - u0;
+            let in_cols = filtered_box(uu, 0.0, ncols * self.pitch, eu);
+            let in_rows = filtered_box(v, self.ground_h, body_top, ev);
+            if in_cols > 0.0 && in_rows > 0.0 {
+                let mask = in_cols * in_rows;
+                let vv = v - self.ground_h;
+                let a = 0.5 * (self.pitch - self.win_w);
+                let (b0, b1) = (self.sill, self.sill + self.win_h);
+                let fw = self.frame_w;
+                let outer = filtered_pulse(uu, self.pitch, a - fw, a + self.win_w + fw, eu)
+                    * filtered_pulse(vv, self.floor_h, b0 - fw, b1 + fw, ev);
+                let inner = filtered_pulse(uu, self.pitch, a, a + self.win_w, eu) * filtered_pulse(vv, self.floor_h, b0, b1, ev);
+                // Sill ledge under each window.
+                let ledge = filtered_pulse(uu, self.pitch, a - 2.0 * fw, a + self.win_w + 2.0 * fw, eu)
+                    * filtered_pulse(vv, self.floor_h, b0 - fw - 0.07, b0 - fw, ev);
+                let col = ffloor(uu / self.pitch) as i32;
+                let row = ffloor(vv / self.floor_h) as i32;
+                let glass = self.glass_colour(uu - col as f64 * self.pitch - a, vv - row as f64 * self.floor_h - b0, col, row, emax);
+                c = mix(c, scale(self.trim, 0.9), mask * ledge);
+                c = mix(c, self.frame, mask * (outer - inner).max(0.0));
+                c = mix(c, glass, mask * inner);
+            }
+        }
+        if front {
+            // Ground floor: shop windows and a door.
+            if self.shop {
+                let sp = 2.0 * self.pitch;
+                let n = ffloor((width - 1.0) / sp).max(1.0);
+                let u0 = 0.5 * (width - n * sp);
+                let uu = u - u0;
+                let cover = filtered_box(uu, 0.0, n * sp, eu)
+                    * filtered_pulse(uu, sp, 0.25, sp - 0.25, eu)
+                    * filtered_box(v, 0.7, self.ground_h - 0.6, ev)
+                    * (1.0 - filtered_box(u, self.door_u - 0.4, self.door_u + self.door_w + 0.4, eu));
+                let frame = filtered_box(uu, 0.0, n * sp, eu)
+                    * filtered_pulse(uu, sp, 0.15, sp - 0.15, eu)
+                    * filtered_box(v, 0.6, self.ground_h - 0.5, ev)
+                    * (1.0 - filtered_box(u, self.door_u - 0.4, self.door_u + self.door_w + 0.4, eu));
+                c = mix(c, scale(self.frame, 0.7), (frame - cover).max(0.0));
+                let g = self.glass_colour(fmod_pos(uu, sp), v - 0.7, ffloor(uu / sp) as i32, -1, emax);
+                c = mix(c, scale(g, 1.3), cover);
+            }
+            let frame = filtered_rect(u, v, self.door_u - 0.1, self.door_u + self.door_w + 0.1, 0.0, self.door_h + 0.1, eu, ev);
+            if frame > 0.0 {
+                let door = filtered_rect(u, v, self.door_u, self.door_u + self.door_w, 0.0, self.door_h, eu, ev);
+                // Panels on the door leaf.
+                let panel = filtered_pulse(u - self.door_u, self.door_w * 0.5, 0.08, self.door_w * 0.5 - 0.08, eu)
+                    * filtered_box(v, 0.3, self.door_h - 0.3, ev);
+                let leaf = scale(self.door, 1.0 + 0.25 * panel + 0.05 * noise);
+                c = mix(c, self.frame, frame - door);
+                c = mix(c, leaf, door);
+            }
+        }
+        c
+    }
+
+    /// Glass of pane `(col, row)` at `(x, y)` metres within it: dark with a sky-reflection
+    /// gradient upwards, per-pane blinds/curtains (faded when panes are sub-pixel).
+    fn glass_colour(&self, x: f64, y: f64, col: i32, row: i32, ext: f64) -> Rgb {
+        let refl = (y / self.win_h).clamp(0.0, 1.0) as f32;
+        let mut g = scale(self.glass, 0.75 + 0.9 * refl);
+        let fade = octave_fade(self.pitch, ext);
+        let hv = hash2f(col, row, self.seed ^ 0xB11D);
+        if fade > 0.0 {
+            if hv > 0.72 {
+                // Blinds: light horizontal slats over the top part of the pane.
+                let cover = (hv - 0.72) / 0.28;
+                let slats = 0.7 + 0.3 * filtered_pulse(y, 0.05, 0.0, 0.03, ext);
+                let drawn = filtered_box(y, self.win_h * (1.0 - cover as f64), self.win_h + 1.0, ext);
+                g = mix(g, scale([0.78, 0.74, 0.66], slats), drawn * fade);
+            } else if hv < 0.2 {
+                // A curtain: a soft coloured panel at one side.
+                let cw = 0.4 * self.win_w;
+                let cur = filtered_box(x, 0.0, cw, ext);
+                g = mix(g, [0.55, 0.35, 0.30], 0.7 * cur * fade);
+            }
+        }
+        // A diagonal reflection streak.
+        let streak = filtered_pulse(x + 0.6 * y, 1.3, 0.0, 0.25, ext);
+        mix(g, scale(g, 1.6), 0.35 * streak)
+    }
+}
+
+// ---------------------------------------------------------------------------------------------
+// Cars
+
+/// A car's shape and paint in its local frame: x forward, y left, z up, origin at the centre of
+/// its footprint on the ground.
+#[derive(Clone, Debug)]
+pub struct CarModel {
+    pub len: f64,
+    pub wid: f64,
+    body: Aabb,
+    cabin: Aabb,
+    wheels: [Aabb; 4],
+    pub bound: Aabb,
+    paint: Rgb,
+    wheel_r: f64,
+    wheel_x: f64,
+    seed: u32,
+}
+
+const PAINTS: [Rgb; 12] = [
+    [0.80, 0.80, 0.82],
+    [0.10, 0.10, 0.11],
+    [0.55, 0.56, 0.58],
+    [0.70, 0.10, 0.08],
+    [0.10, 0.20, 0.50],
+    [0.88, 0.88, 0.86],
+    [0.30, 0.32, 0.34],
+    [0.20, 0.35, 0.22],
+    [0.60, 0.50, 0.35],
+    [0.85, 0.65, 0.10],
+    [0.40, 0.12, 0.12],
+    [0.25, 0.45, 0.65],
+];
+
+impl CarModel {
+    pub fn generate(rng: &mut Rng) -> Self {
+        let van = rng.chance(0.15);
+        let len = if van { rng.range(4.6, 5.2) } else { rng.range(3.8, 4.8) };
+        let wid = if van { rng.range(1.85, 2.0) } else { rng.range(1.68, 1.86) };
+        let (hl, hw) = (0.5 * len, 0.5 * wid);
+        let z0 = 0.26;
+        let body_top = z0 + if van { rng.range(0.7, 0.85) } else { rng.range(0.5, 0.65) };
+        let cab_h = if van { rng.range(0.9, 1.1) } else { rng.range(0.42, 0.55) };
+        let (front_off, rear_off) = if van {
+            (len * rng.range(0.12, 0.18), len * 0.03)
+        } else {
+            (len * rng.range(0.28, 0.34), len * rng.range(0.08, 0.2))
+        };
+        let body = Aabb::new([-hl, -hw, z0], [hl, hw, body_top]);
+        let cabin = Aabb::new([-hl + rear_off, -hw + 0.09, body_top], [hl - front_off, hw - 0.09, body_top + cab_h]);
+        let wheel_r = rng.range(0.29, 0.34);
+        let wheel_x = hl - rng.range(0.7, 0.9);
+        let mut wheels = [Aabb::new([0.0; 3], [0.0; 3]); 4];
+        for (i, w) in wheels.iter_mut().enumerate() {
+            let sx = if i & 1 == 0 { 1.0 } else { -1.0 };
+            let sy = if i & 2 == 0 { 1.0 } else { -1.0 };
+            let xc = sx * wheel_x;
+            let (y_in, y_out) = (hw - 0.24, hw - 0.02);
+            let (ya, yb) = if sy > 0.0 { (y_in, y_out) } else { (-y_out, -y_in) };
+            *w = Aabb::new([xc - wheel_r, ya, 0.0], [xc + wheel_r, yb, 2.0 * wheel_r]);
+        }
+        let bound = wheels.iter().fold(body.union(&cabin), |b, w| b.union(w));
+        let paint = scale(rng.pick(&PAINTS), rng.range(0.9, 1.08) as f32);
+        Self { len, wid, body, cabin, wheels, bound, paint, wheel_r, wheel_x, seed: rng.next_u64() as u32 }
+    }
+
+    pub fn height(&self) -> f64 {
+        self.bound.hi[2]
+    }
+
+    /// Intersection with the ray already in the car's local frame.
+    #[inline]
+    pub fn intersect_local(&self, lr: &Ray, tmin: f64, tmax: f64) -> Option<ObjHit> {
+        self.bound.hit(lr, tmin, tmax).or_else(|| {
+            // A ray starting inside the bound (never for cameras) still tests the parts.
+            let inside = (0..3).all(|a| lr.o[a] >= self.bound.lo[a] && lr.o[a] <= self.bound.hi[a]);
+            inside.then_some((tmin, 0))
+        })?;
+        let mut best: Option<(f64, u8, u8)> = None;
+        let mut tm = tmax;
+        let parts = [&self.body, &self.cabin, &self.wheels[0], &self.wheels[1], &self.wheels[2], &self.wheels[3]];
+        for (i, b) in parts.iter().enumerate() {
+            if let Some((t, f)) = b.hit(lr, tmin, tm) {
+                best = Some((t, i as u8, f));
+                tm = t;
+            }
+        }
+        best.map(|(t, part, face)| ObjHit { t, part, face, local: lr.at(t), dir: lr.d })
+    }
+
+    /// Local normal and albedo at a hit.
+    pub fn shade(&self, h: &ObjHit, w: f64) -> ([f64; 3], Rgb) {
+        let n = face_normal(h.face);
+        let e = face_ext(w, &h.dir, h.face);
+        let p = h.local;
+        let (x, y, z) = (p[0], p[1], p[2]);
+        let emax = e[0].max(e[1]).max(e[2]);
+        let dirt = fbm(x + 3.1 * y, z + 1.7 * y, 0.8, 6, 0.55, emax, self.seed);
+        let paint = scale(self.paint, 1.0 + 0.05 * dirt);
+        let glass = [0.07, 0.08, 0.10];
+        let c = match h.part {
+            0 => {
+                let b = &self.body;
+                let (z0, z1) = (b.lo[2], b.hi[2]);
+                let mut c = paint;
+                // Dark bumper / rocker strip at the bottom of the body.
+                let skirt = filtered_box(z, z0 - 1.0, z0 + 0.12, e[2]);
+                c = mix(c, [0.12, 0.12, 0.13], skirt);
+                match h.face {
+                    2 | 3 => {
+                        // Sides: wheel arches, door seams, trim line, handles.
+                        for sx in [-1.0, 1.0] {
+                            let dx = x - sx * self.wheel_x;
+                            let dz = z - self.wheel_r;
+                            let arch = filtered_disc((dx * dx + dz * dz).sqrt(), self.wheel_r + 0.06, e[0].max(e[2]));
+                            c = mix(c, [0.05, 0.05, 0.05], arch);
+                        }
+                        let cab = &self.cabin;
+                        let mid = 0.5 * (cab.lo[0] + cab.hi[0]);
+                        let seams = filtered_box(x, cab.hi[0] + 0.1 - 0.006, cab.hi[0] + 0.1 + 0.006, e[0])
+                            + filtered_box(x, mid - 0.006, mid + 0.006, e[0])
+                            + filtered_box(x, cab.lo[0] + 0.05 - 0.006, cab.lo[0] + 0.05 + 0.006, e[0]);
+                        let seams = seams.min(1.0) * filtered_box(z, z0 + 0.12, z1 - 0.03, e[2]);
+                        c = mix(c, scale(paint, 0.45), seams);
+                        let trim = filtered_box(z, z1 - 0.17, z1 - 0.14, e[2]);
+                        c = mix(c, scale(paint, 0.7), trim);
+                        let handles = (filtered_box(x, mid + 0.12, mid + 0.32, e[0]) + filtered_box(x, cab.lo[0] + 0.2, cab.lo[0] + 0.4, e[0]))
+                            * filtered_box(z, z1 - 0.1, z1 - 0.06, e[2]);
+                        c = mix(c, scale(paint, 0.5), handles.min(1.0));
+                    }
+                    0 | 1 => {
+                        // Front (face 1) / rear (face 0): lights, grille, plate.
+                        let hw = 0.5 * self.wid;
+                        let lights = filtered_rect(y.abs(), z, hw - 0.42, hw - 0.07, z1 - 0.24, z1 - 0.08, e[1], e[2]);
+                        let light_c = if h.face == 1 { [0.92, 0.92, 0.85] } else { [0.75, 0.06, 0.05] };
+                        c = mix(c, light_c, lights);
+                        if h.face == 1 {
+                            let grille = filtered_rect(y, z, -hw + 0.5, hw - 0.5, z1 - 0.22, z1 - 0.1, e[1], e[2]);
+                            let slats = 0.6 + 0.4 * filtered_pulse(z, 0.03, 0.0, 0.015, e[2]);
+                            c = mix(c, scale([0.15, 0.15, 0.16], slats), grille);
+                        }
+                        let plate = filtered_rect(y, z, -0.26, 0.26, z0 + 0.14, z0 + 0.25, e[1], e[2]);
+                        let chars = 0.4 + 0.6 * filtered_pulse(y, 0.06, 0.0, 0.04, e[1]) * filtered_box(z, z0 + 0.16, z0 + 0.23, e[2]);
+                        c = mix(c, mix([0.92, 0.92, 0.9], [0.1, 0.1, 0.1], 0.6 * chars), plate);
+                    }
+                    _ => {
+                        // Hood / trunk: a soft highlight gradient.
+                        let g = (0.5 + 0.5 * (x / self.len * std::f64::consts::PI).cos()) as f32;
+                        c = scale(c, 0.95 + 0.1 * g);
+                    }
+                }
+                c
+            }
+            1 => {
+                let b = &self.cabin;
+                match h.face {
+                    2 | 3 => {
+                        // Side window band with pillars.
+                        let band = filtered_rect(x, z, b.lo[0] + 0.12, b.hi[0] - 0.14, b.lo[2] + 0.06, b.hi[2] - 0.07, e[0], e[2]);
+                        let mid = 0.5 * (b.lo[0] + b.hi[0]);
+                        let pillar = filtered_box(x, mid - 0.05, mid + 0.05, e[0]);
+                        let refl = ((z - b.lo[2]) / (b.hi[2] - b.lo[2])) as f32;
+                        let g = scale(glass, 0.8 + 1.2 * refl);
+                        mix(paint, g, band * (1.0 - pillar))
+                    }
+                    0 | 1 => {
+                        let hw = 0.5 * (b.hi[1] - b.lo[1]);
+                        let screen = filtered_rect(y, z, -hw + 0.1, hw - 0.1, b.lo[2] + 0.04, b.hi[2] - 0.06, e[1], e[2]);
+                        let refl = filtered_pulse(y + 0.8 * z, 0.9, 0.0, 0.2, e[1].max(e[2]));
+                        mix(paint, mix(glass, [0.3, 0.32, 0.36], 0.5 * refl), screen)
+                    }
+                    _ => paint,
+                }
+            }
+            _ => {
+                // Wheels: tyre with a rim disc and hub on the outer side.
+                let xc = if h.part & 1 == 0 { self.wheel_x } else { -self.wheel_x };
+                let tyre = [0.05, 0.05, 0.05];
+                if h.face == 2 || h.face == 3 {
+                    let (dx, dz) = (x - xc, z - self.wheel_r);
+                    let r = (dx * dx + dz * dz).sqrt();
+                    let ext = e[0].max(e[2]);
+                    let outside = 1.0 - filtered_disc(r, self.wheel_r, ext);
+                    let rim = filtered_disc(r, 0.62 * self.wheel_r, ext);
+                    let hub = filtered_disc(r, 0.15 * self.wheel_r, ext);
+                    let ang = dz.atan2(dx);
+                    let spokes = filtered_pulse(ang * 0.62 * self.wheel_r, 0.62 * self.wheel_r * std::f64::consts::TAU / 5.0, 0.0, 0.1, ext);
+                    let mut c = mix(tyre, [0.55, 0.56, 0.58], rim * (0.35 + 0.65 * spokes));
+                    c = mix(c, [0.25, 0.25, 0.26], hub);
+                    mix(c, [0.03, 0.03, 0.03], outside)
+                } else {
+                    let tread = filtered_pulse(x + z, 0.04, 0.0, 0.015, e[0].max(e[2]));
+                    scale(tyre, 1.0 + 0.6 * tread)
+                }
+            }
+        };
+        (n, c)
+    }
+}
+
+/// A parked car (static).
+#[derive(Clone, Debug)]
+pub struct Car {
+    pub frame: Frame2,
+    pub model: CarModel,
+}
+
+// ---------------------------------------------------------------------------------------------
+// Poles and signs
+
+#[derive(Clone, Debug)]
+pub struct Pole {
+    pub x: f64,
+    pub y: f64,
+    pub r: f64,
+    pub h: f64,
+    col: Rgb,
+    /// A street lamp's arm towards the road (frame at the pole, x towards the road) and its head.
+    arm: Option<(Frame2, Aabb, Aabb)>,
+    seed: u32,
+}
+
+impl Pole {
+    pub fn lamp(rng: &mut Rng, x: f64, y: f64, towards_road_yaw: f64) -> Self {
+        let h = rng.range(5.5, 8.0);
+        let r = rng.range(0.07, 0.11);
+        let len = rng.range(1.0, 2.0);
+        let arm = Aabb::new([0.0, -0.04, h - 0.12], [len, 0.04, h - 0.04]);
+        let head = Aabb::new([len - 0.15, -0.13, h - 0.26], [len + 0.45, 0.13, h - 0.06]);
+        Self {
+            x,
+            y,
+            r,
+            h,
+            col: rng.pick(&[[0.45, 0.47, 0.48], [0.25, 0.30, 0.28], [0.62, 0.63, 0.62], [0.20, 0.20, 0.22]]),
+            arm: Some((Frame2::new(x, y, towards_road_yaw), arm, head)),
+            seed: rng.next_u64() as u32,
+        }
+    }
+
+    pub fn post(rng: &mut Rng, x: f64, y: f64, h: f64) -> Self {
+        Self { x, y, r: rng.range(0.035, 0.05), h, col: [0.62, 0.63, 0.64], arm: None, seed: rng.next_u64() as u32 }
+    }
+
+    pub fn aabb_xy(&self) -> (f64, f64, f64, f64) {
+        let mut b = (self.x - self.r, self.x + self.r, self.y - self.r, self.y + self.r);
+        if let Some((fr, _, head)) = &self.arm {
+            for (lx, ly) in [(head.hi[0], head.lo[1]), (head.hi[0], head.hi[1])] {
+                let (x, y) = fr.world_point(lx, ly);
+                b = (b.0.min(x), b.1.max(x), b.2.min(y), b.3.max(y));
+            }
+        }
+        b
+    }
+
+    #[inline]
+    pub fn intersect(&self, r: &Ray, tmin: f64, tmax: f64) -> Option<ObjHit> {
+        let mut best = cylinder_hit(r, self.x, self.y, self.r, 0.0, self.h, tmin, tmax)
+            .map(|(t, cap)| ObjHit { t, part: 0, face: if cap { 7 } else { 6 }, local: r.at(t), dir: r.d });
+        if let Some((fr, arm, head)) = &self.arm {
+            let lr = fr.local_ray(r);
+            for (part, b) in [(1u8, arm), (2u8, head)] {
+                let tm = best.map_or(tmax, |bb| bb.t);
+                if let Some((t, face)) = b.hit(&lr, tmin, tm) {
+                    best = Some(ObjHit { t, part, face, local: lr.at(t), dir: lr.d });
+                }
+            }
+        }
+        best
+    }
+
+    /// World normal and albedo.
+    pub fn shade(&self, h: &ObjHit, w: f64) -> ([f64; 3], Rgb) {
+        match h.part {
+            0 => {
+                let p = h.local;
+                let (nx, ny) = ((p[0] - self.x) / self.r, (p[1] - self.y) / self.r);
+                if h.face == 7 {
+                    return ([0.0, 0.0, 1.0], self.col);
+                }
+                let cosi = (nx * h.dir[0] + ny * h.dir[1]).abs().max(0.05);
+                let eu = w / cosi;
+                let ang = ny.atan2(nx) * self.r;
+                let ev = w;
+                let g = fbm(ang * 4.0, p[2], 0.7, 6, 0.6, ev.max(eu * 4.0), self.seed);
+                let mut c = scale(self.col, 1.0 + 0.12 * g);
+                // Base sleeve, a ring band, and rust streaks low on the shaft.
+                let base = filtered_box(p[2], -1.0, 0.35, ev);
+                c = mix(c, scale(self.col, 0.6), base);
+                let ring = filtered_pulse(p[2], 2.6, 2.0, 2.1, ev);
+                c = mix(c, scale(self.col, 1.35), ring);
+                ([nx, ny, 0.0], c)
+            }
+            part => {
+                let (fr, ..) = self.arm.as_ref().expect("arm hit without arm");
+                let n = fr.world_dir(face_normal(h.face));
+                let e = face_ext(w, &h.dir, h.face);
+                let mut c = self.col;
+                if part == 2 && h.face == 4 {
+                    // The lamp's diffuser underneath.
+                    let lens = filtered_rect(h.local[0], h.local[1], 0.0, 1e9, -0.09, 0.09, e[0], e[1]);
+                    c = mix(c, [0.88, 0.88, 0.80], lens);
+                }
+                (n, c)
+            }
+        }
+    }
+}
+
+#[derive(Clone, Copy, Debug, PartialEq)]
+enum SignShape {
+    Square,
+    Circle,
+    Triangle,
+}
+
+#[derive(Clone, Debug)]
+pub struct Sign {
+    pub pole: Pole,
+    /// Plate frame: at the pole, x along the road tangent.
+    frame: Frame2,
+    plate: Aabb,
+    /// Face id seen by the traffic the sign is for.
+    front: u8,
+    shape: SignShape,
+    field: Rgb,
+    border: Rgb,
+    symbol: Rgb,
+    size: f64,
+    zc: f64,
+}
+
+impl Sign {
+    /// A sign at `(x, y)` with the road heading `yaw` there; `faces_forward` = readable by traffic
+    /// driving towards +s (its face normal points to −s).
+    pub fn generate(rng: &mut Rng, x: f64, y: f64, yaw: f64, faces_forward: bool) -> Self {
+        let size = rng.range(0.55, 0.8);
+        let bottom = rng.range(2.0, 2.5);
+        let pole = Pole::post(rng, x, y, bottom + size);
+        let frame = Frame2::new(x, y, yaw);
+        let xoff = if faces_forward { -0.06 } else { 0.06 };
+        let plate = Aabb::new([xoff - 0.012, -0.5 * size, bottom], [xoff + 0.012, 0.5 * size, bottom + size]);
+        let (shape, field, border, symbol) = match rng.below(5) {
+            0 | 1 => (SignShape::Square, [0.08, 0.25, 0.62], [0.92, 0.92, 0.92], [0.92, 0.92, 0.92]),
+            2 => (SignShape::Circle, [0.92, 0.92, 0.9], [0.75, 0.08, 0.07], [0.08, 0.08, 0.08]),
+            3 => (SignShape::Circle, [0.75, 0.08, 0.07], [0.75, 0.08, 0.07], [0.95, 0.95, 0.95]),
+            _ => (SignShape::Triangle, [0.93, 0.92, 0.88], [0.75, 0.08, 0.07], [0.08, 0.08, 0.08]),
+        };
+        Self {
+            pole,
+            frame,
+            plate,
+            front: if faces_forward { 0 } else { 1 },
+            shape,
+            field,
+            border,
+            symbol,
+            size,
+            zc: bottom + 0.5 * size,
+        }
+    }
+
+    pub fn aabb_xy(&self) -> (f64, f64, f64, f64) {
+        let mut b = self.pole.aabb_xy();
+        for (lx, ly) in [(self.plate.lo[0], self.plate.lo[1]), (self.plate.lo[0], self.plate.hi[1]), (self.plate.hi[0], self.plate.lo[1]), (self.plate.hi[0], self.plate.hi[1])] {
+            let (x, y) = self.frame.world_point(lx, ly);
+            b = (b.0.min(x), b.1.max(x), b.2.min(y), b.3.max(y));
+        }
+        b
+    }
+
+    /// Plate coordinates `(y, z − zc)` inside the sign's outline (with a signed inset distance).
+    #[inline]
+    fn inside(&self, y: f64, z: f64) -> f64 {
+        let a = 0.5 * self.size;
+        match self.shape {
+            SignShape::Square => a - y.abs().max(z.abs()),
+            SignShape::Circle => a - (y * y + z * z).sqrt(),
+            SignShape::Triangle => {
+                // Apex up: half width (a − z)/2 at height z ∈ [−a, a]; distance-ish to the edges.
+                let hw = 0.5 * (a - z);
+                (hw - y.abs()).min(z + a) * 0.894
+            }
+        }
+    }
+
+    #[inline]
+    pub fn intersect(&self, r: &Ray, tmin: f64, tmax: f64) -> Option<ObjHit> {
+        let mut best = self.pole.intersect(r, tmin, tmax);
+        let tm = best.map_or(tmax, |b| b.t);
+        let lr = self.frame.local_ray(r);
+        if let Some((t, face)) = self.plate.hit(&lr, tmin, tm) {
+            let p = lr.at(t);
+            // Round and triangular plates: the box's corners outside the outline are transparent.
+            if self.inside(p[1], p[2] - self.zc) >= 0.0 {
+                best = Some(ObjHit { t, part: 1, face, local: p, dir: lr.d });
+            }
+        }
+        best
+    }
+
+    pub fn shade(&self, h: &ObjHit, w: f64) -> ([f64; 3], Rgb) {
+        if h.part == 0 {
+            return self.pole.shade(h, w);
+        }
+        let n = self.frame.world_dir(face_normal(h.face));
+        let e = face_ext(w, &h.dir, h.face);
+        let ext = e[1].max(e[2]);
+        let (y, z) = (h.local[1], h.local[2] - self.zc);
+        if h.face != self.front {
+            // Back and edges: galvanised metal.
+            let g = fbm(y, z, 0.3, 4, 0.6, ext, self.pole.seed);
+            return (n, scale([0.6, 0.61, 0.62], 1.0 + 0.1 * g));
+        }
+        let inset = self.inside(y, z);
+        let a = 0.5 * self.size;
+        let border = 1.0 - ((inset - 0.14 * a) / ext.max(1e-6) + 0.5).clamp(0.0, 1.0) as f32;
+        let rim = 1.0 - ((inset - 0.02) / ext.max(1e-6) + 0.5).clamp(0.0, 1.0) as f32;
+        let mut c = mix(self.field, self.border, border);
+        c = mix(c, [0.9, 0.9, 0.9], 0.5 * rim);
+        let sym = match self.shape {
+            SignShape::Square => filtered_rect(y, z, -0.12 * a, 0.12 * a, -0.55 * a, 0.55 * a, e[1], e[2])
+                .max(filtered_rect(y, z, -0.12 * a, 0.45 * a, 0.2 * a, 0.55 * a, e[1], e[2])),
+            SignShape::Circle => filtered_rect(y, z, -0.6 * a, 0.6 * a, -0.13 * a, 0.13 * a, e[1], e[2]),
+            SignShape::Triangle => filtered_rect(y, z, -0.07 * a, 0.07 * a, -0.35 * a, 0.2 * a, e[1], e[2]),
+        };
+        c = mix(c, self.symbol, sym);
+        (n, c)
+    }
+}
+
+/// What a static object is.
+#[derive(Clone, Debug)]
+pub enum Object {
+    Building(Building),
+    Car(Car),
+    Pole(Pole),
+    Sign(Sign),
+}
+
+impl Object {
+    pub fn class(&self, part: u8) -> SurfaceClass {
+        match self {
+            Object::Building(_) => SurfaceClass::Building,
+            Object::Car(_) => SurfaceClass::Car,
+            Object::Pole(_) => SurfaceClass::Pole,
+            Object::Sign(_) => {
+                if part == 1 {
+                    SurfaceClass::Sign
+                } else {
+                    SurfaceClass::Pole
+                }
+            }
+        }
+    }
+
+    /// World-xy bounding box `(x0, x1, y0, y1)`.
+    pub fn aabb_xy(&self) -> (f64, f64, f64, f64) {
+        let obb = |fr: &Frame2, b: &Aabb| {
+            let mut r = (f64::INFINITY, f64::NEG_INFINITY, f64::INFINITY, f64::NEG_INFINITY);
+            for (lx, ly) in [(b.lo[0], b.lo[1]), (b.lo[0], b.hi[1]), (b.hi[0], b.lo[1]), (b.hi[0], b.hi[1])] {
+                let (x, y) = fr.world_point(lx, ly);
+                r = (r.0.min(x), r.1.max(x), r.2.min(y), r.3.max(y));
+            }
+            r
+        };
+        match self {
+            Object::Building(b) => obb(&b.frame, &b.aabb()),
+            Object::Car(c) => obb(&c.frame, &c.model.bound),
+            Object::Pole(p) => p.aabb_xy(),
+            Object::Sign(s) => s.aabb_xy(),
+        }
+    }
+
+    pub fn zmax(&self) -> f64 {
+        match self {
+            Object::Building(b) => b.h,
+            Object::Car(c) => c.model.height(),
+            Object::Pole(p) => p.h,
+            Object::Sign(s) => s.plate.hi[2].max(s.pole.h),
+        }
+    }
+
+    #[inline]
+    pub fn intersect(&self, r: &Ray, tmin: f64, tmax: f64) -> Option<ObjHit> {
+        match self {
+            Object::Building(b) => b.intersect(r, tmin, tmax),
+            Object::Car(c) => c.model.intersect_local(&c.frame.local_ray(r), tmin, tmax),
+            Object::Pole(p) => p.intersect(r, tmin, tmax),
+            Object::Sign(s) => s.intersect(r, tmin, tmax),
+        }
+    }
+
+    /// World normal and albedo at a hit; `w` = footprint (m) across the ray at the hit.
+    pub fn shade(&self, h: &ObjHit, w: f64) -> ([f64; 3], Rgb) {
+        match self {
+            Object::Building(b) => b.shade(h, w),
+            Object::Car(c) => {
+                let (n, col) = c.model.shade(h, w);
+                (c.frame.world_dir(n), col)
+            }
+            Object::Pole(p) => p.shade(h, w),
+            Object::Sign(s) => s.shade(h, w),
+        }
+    }
+}

@@ -1,0 +1,389 @@
+//! Writes a synthetic world in the exact KITTI raw on-disk layout (plus dense GT, poses, per-drive
+//! `camera.toml`, `extrinsics.json` and Monodepth2 split files), so that groco's KITTI reader,
+//! trainer and evaluator run on it unchanged.
+
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+
+use groco_core::calib::raw_calib_texts;
+use groco_core::io::colormap::{depth_to_magma_rgb, write_rgb8_png};
+use groco_core::io::depth_png::{write_depth_png, write_grey8_png};
+use groco_core::io::write_atomic;
+use nalgebra::Isometry3;
+use rayon::prelude::*;
+
+use crate::lidar::{encode_bin, scan, LidarSpec};
+use crate::rig::CameraRig;
+use crate::world::{Drive, DriveParams};
+
+#[derive(Debug, thiserror::Error)]
+pub enum SynthError {
+    #[error("{path}: {source}")]
+    Io { path: PathBuf, source: std::io::Error },
+    #[error("{0} exists and is not empty (use --force to replace it)")]
+    NotEmpty(PathBuf),
+    #[error("invalid configuration: {0}")]
+    Config(String),
+    #[error(transparent)]
+    Png(#[from] groco_core::io::depth_png::PngError),
+}
+
+fn io_err(path: &Path) -> impl FnOnce(std::io::Error) -> SynthError + '_ {
+    move |source| SynthError::Io { path: path.to_path_buf(), source }
+}
+
+/// A closed range `[lo, hi]` from which a per-drive value is drawn uniformly.
+pub type Range = (f64, f64);
+
+/// What `groco synth` generates.
+#[derive(Clone, Debug)]
+pub struct SynthConfig {
+    /// The camera of every drive (its height, pitch and roll replaced by draws from the ranges).
+    pub rig: CameraRig,
+    pub drives: usize,
+    pub frames: usize,
+    pub seed: u64,
+    pub height_range: Option<Range>,
+    pub pitch_range: Option<Range>,
+    pub roll_range: Option<Range>,
+    pub lidar: bool,
+    pub stereo: bool,
+    /// Template of the drives' scene parameters (seed and frames are set per drive).
+    pub drive_params: DriveParams,
+}
+
+/// One written drive, as recorded in `extrinsics.json`.
+#[derive(Clone, Debug, serde::Serialize, serde::Deserialize)]
+pub struct DriveRecord {
+    /// `<date>/<date>_drive_NNNN_sync`, the split-file drive name.
+    pub drive: String,
+    pub seed: u64,
+    pub frames: usize,
+    pub intrinsics: groco_core::Intrinsics,
+    pub camera_height_m: f64,
+    pub pitch_deg: f64,
+    pub roll_deg: f64,
+    pub yaw_deg: f64,
+    /// The ground plane in camera-2 coordinates: `normal · X = distance_m` (the camera.toml plane form).
+    pub ground_normal: [f64; 3],
+    pub ground_distance_m: f64,
+    pub lidar_height_m: f64,
+    pub moving_cars: usize,
+    /// Train / val / test.
+    pub split: String,
+}
+
+/// `extrinsics.json`: per drive, keyed by the split-file drive name.
+#[derive(Clone, Debug, serde::Serialize, serde::Deserialize)]
+pub struct Extrinsics {
+    pub drives: BTreeMap<String, DriveRecord>,
+}
+
+/// SplitMix64: a tiny deterministic generator for the per-drive draws.
+fn splitmix(state: &mut u64) -> u64 {
+    *state = state.wrapping_add(0x9E37_79B9_7F4A_7C15);
+    let mut z = *state;
+    z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+    z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+    z ^ (z >> 31)
+}
+
+fn uniform(state: &mut u64, r: Range) -> f64 {
+    let u = (splitmix(state) >> 11) as f64 / (1u64 << 53) as f64;
+    r.0 + (r.1 - r.0) * u
+}
+
+/// The KITTI-style date of drive `i`: 2026_01_01 plus `i` days (one date, one calibration, per drive).
+pub fn drive_date(i: usize) -> String {
+    let (mut y, mut d) = (2026i64, i as i64);
+    loop {
+        let leap = (y % 4 == 0 && y % 100 != 0) || y % 400 == 0;
+        let len = if leap { 366 } else { 365 };
+        if d < len {
+            let months = [31, if leap { 29 } else { 28 }, 31, 30, 31, 30, 31, 31, 30, 31, 30, 31];
+            let mut m = 0;
+            while d >= months[m] {
+                d -= months[m];
+                m += 1;
+            }
+            return format!("{y:04}_{:02}_{:02}", m + 1, d + 1);
+        }
+        d -= len;
+        y += 1;
+    }
+}
+
+/// Which split each drive goes to: the last ⌈20 %⌉ of the drives are held out for test (with a
+/// single drive, its frames serve every split).
+pub fn drive_split(i: usize, drives: usize) -> &'static str {
+    if drives < 2 {
+        return "train";
+    }
+    let test = drives.div_ceil(5);
+    if i >= drives - test {
+        "test"
+    } else {
+        "train"
+    }
+}
+
+impl SynthConfig {
+    pub fn validate(&self) -> Result<(), SynthError> {
+        let bad = |m: String| Err(SynthError::Config(m));
+        if self.drives == 0 {
+            return bad("--drives must be at least 1".into());
+        }
+        if self.frames < 3 {
+            return bad(format!("--frames must be at least 3 (every split frame needs both neighbours), got {}", self.frames));
+        }
+        self.rig.intrinsics.validate().map_err(|e| SynthError::Config(e.to_string()))?;
+        for (name, r) in [("camera-height", self.height_range), ("pitch", self.pitch_range), ("roll", self.roll_range)] {
+            if let Some((a, b)) = r {
+                if !(a.is_finite() && b.is_finite() && a <= b) {
+                    return bad(format!("--{name}-range {a} {b}: expected two finite numbers, low ≤ high"));
+                }
+            }
+        }
+        let min_h = self.height_range.map(|r| r.0).unwrap_or(self.rig.height_m);
+        if !(min_h > 0.2) {
+            return bad(format!("the camera height must be above 0.2 m, got {min_h}"));
+        }
+        for (name, r, v) in [("pitch", self.pitch_range, self.rig.pitch_deg), ("roll", self.roll_range, self.rig.roll_deg)] {
+            let (lo, hi) = r.unwrap_or((v, v));
+            if lo < -30.0 || hi > 30.0 {
+                return bad(format!("{name} must stay within ±30°, got {lo}..{hi}"));
+            }
+        }
+        Ok(())
+    }
+
+    /// The rig and drive seed of drive `i` (deterministic in the configuration).
+    pub fn drive_rig(&self, i: usize) -> (CameraRig, u64) {
+        let mut state = self.seed ^ (i as u64).wrapping_mul(0xD1B5_4A32_D192_ED03);
+        let drive_seed = splitmix(&mut state);
+        let mut rig = self.rig;
+        if let Some(r) = self.height_range {
+            rig.height_m = uniform(&mut state, r);
+        }
+        if let Some(r) = self.pitch_range {
+            rig.pitch_deg = uniform(&mut state, r);
+        }
+        if let Some(r) = self.roll_range {
+            rig.roll_deg = uniform(&mut state, r);
+        }
+        (rig, drive_seed)
+    }
+}
+
+fn write_file(path: &Path, bytes: &[u8]) -> Result<(), SynthError> {
+    write_atomic(path, bytes).map_err(io_err(path))
+}
+
+fn pose_line(t: &Isometry3<f64>) -> String {
+    let m = t.to_homogeneous();
+    (0..3).flat_map(|r| (0..4).map(move |c| (r, c))).map(|(r, c)| format!("{:.12e}", m[(r, c)])).collect::<Vec<_>>().join(" ")
+}
+
+/// Generates the world into `out` (created; must be absent or empty unless `force`). The tree is
+/// built in a sibling temporary directory and renamed into place at the end, so an interrupted run
+/// never leaves a half-written `out`. `progress(frames_done)` is called as frames complete.
+pub fn write_world(cfg: &SynthConfig, out: &Path, force: bool, progress: &(dyn Fn(u64) + Sync)) -> Result<Extrinsics, SynthError> {
+    cfg.validate()?;
+    if out.exists() {
+        let empty = std::fs::read_dir(out).map_err(io_err(out))?.next().is_none();
+        if !empty && !force {
+            return Err(SynthError::NotEmpty(out.to_path_buf()));
+        }
+    }
+    let name = out.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_else(|| "synth".into());
+    let parent = out.parent().filter(|p| !p.as_os_str().is_empty()).unwrap_or(Path::new("."));
+    std::fs::create_dir_all(parent).map_err(io_err(parent))?;
+    let tmp = parent.join(format!(".{name}.partial-{}", std::process::id()));
+    if tmp.exists() {
+        std::fs::remove_dir_all(&tmp).map_err(io_err(&tmp))?;
+    }
+    let result = write_tree(cfg, &tmp, progress);
+    match result {
+        Ok(ext) => {
+            if out.exists() {
+                std::fs::remove_dir_all(out).map_err(io_err(out))?;
+            }
+            std::fs::rename(&tmp, out).map_err(io_err(out))?;
+            Ok(ext)
+        }
+        Err(e) => {
+            let _ = std::fs::remove_dir_all(&tmp);
+            Err(e)
+        }
+    }
+}
+
+fn write_tree(cfg: &SynthConfig, root: &Path, progress: &(dyn Fn(u64) + Sync)) -> Result<Extrinsics, SynthError> {
+    let mut drives = BTreeMap::new();
+    let mut splits: BTreeMap<&str, Vec<String>> = BTreeMap::new();
+    let mut sheet: Vec<(Vec<u8>, groco_core::DepthMap)> = vec![];
+    let done = std::sync::atomic::AtomicU64::new(0);
+    for i in 0..cfg.drives {
+        let (rig, seed) = cfg.drive_rig(i);
+        let date = drive_date(i);
+        let drive_name = format!("{date}_drive_{:04}_sync", i + 1);
+        let date_dir = root.join(&date);
+        let dir = date_dir.join(&drive_name);
+        // Calibration of this date (one drive per date, so each drive has its own camera).
+        let calib = rig.calibration();
+        let (c2c, v2c) = raw_calib_texts(&calib, "01-Jan-2026 00:00:00");
+        write_file(&date_dir.join("calib_cam_to_cam.txt"), c2c.as_bytes())?;
+        write_file(&date_dir.join("calib_velo_to_cam.txt"), v2c.as_bytes())?;
+        write_file(
+            &date_dir.join("calib_imu_to_velo.txt"),
+            b"calib_time: 01-Jan-2026 00:00:00\nR: 1.000000000000e+00 0.000000000000e+00 0.000000000000e+00 0.000000000000e+00 1.000000000000e+00 0.000000000000e+00 0.000000000000e+00 0.000000000000e+00 1.000000000000e+00\nT: -8.086759000000e-01 3.195559000000e-01 -7.997231000000e-01\n",
+        )?;
+        write_file(&dir.join("camera.toml"), rig.camera_file().to_toml_plane_form().as_bytes())?;
+
+        let params = DriveParams { seed, frames: cfg.frames, ..cfg.drive_params.clone() };
+        let drive = Drive::generate(&params);
+        let k = rig.intrinsics;
+        let cams: &[usize] = if cfg.stereo { &[2, 3] } else { &[2] };
+        let lidar = LidarSpec::default();
+        let kept: Vec<Option<(Vec<u8>, groco_core::DepthMap)>> = (0..cfg.frames)
+            .into_par_iter()
+            .map(|f| -> Result<_, SynthError> {
+                let world_from_vehicle = drive.world_from_vehicle(f);
+                let mut keep = None;
+                for &cam in cams {
+                    let pose = world_from_vehicle * rig.vehicle_from_camera(cam);
+                    let r = drive.render(f, &pose, &k);
+                    write_rgb8_png(&dir.join(format!("image_0{cam}/data/{f:010}.png")), k.width, k.height, &r.rgb)?;
+                    write_depth_png(&dir.join(format!("proj_depth/groundtruth/image_0{cam}/{f:010}.png")), &r.depth)?;
+                    write_grey8_png(&dir.join(format!("class/image_0{cam}/{f:010}.png")), k.width, k.height, &r.class)?;
+                    if cam == 2 && f == cfg.frames / 2 {
+                        keep = Some((r.rgb, r.depth));
+                    }
+                }
+                if cfg.lidar {
+                    let pts = scan(&drive, f, &(world_from_vehicle * rig.vehicle_from_velodyne()), &lidar);
+                    write_file(&dir.join(format!("velodyne_points/data/{f:010}.bin")), &encode_bin(&pts))?;
+                }
+                progress(done.fetch_add(1, std::sync::atomic::Ordering::Relaxed) + 1);
+                Ok(keep)
+            })
+            .collect::<Result<_, _>>()?;
+        if sheet.len() < 4 {
+            sheet.extend(kept.into_iter().flatten());
+        }
+        let poses: String = (0..cfg.frames)
+            .map(|f| pose_line(&(drive.world_from_vehicle(f) * rig.vehicle_from_camera(2))) + "\n")
+            .collect();
+        write_file(&dir.join("poses.txt"), poses.as_bytes())?;
+
+        let split = drive_split(i, cfg.drives);
+        let drive_key = format!("{date}/{drive_name}");
+        for f in 1..cfg.frames - 1 {
+            let line = format!("{drive_key} {f} l");
+            // Validation: every 10th interior frame of the training drives (the last interior frame
+            // of the first drive when drives are shorter than that).
+            let val_frame = f % 10 == 5 || (cfg.frames < 7 && i == 0 && f == cfg.frames - 2);
+            let list = match (split, cfg.drives) {
+                ("test", _) => "test",
+                (_, 1) => "train",
+                _ if val_frame => "val",
+                _ => "train",
+            };
+            splits.entry(list).or_default().push(line.clone());
+            if cfg.drives == 1 && val_frame {
+                splits.entry("val").or_default().push(line.clone());
+                splits.entry("test").or_default().push(line.clone());
+            }
+            if cfg.stereo && list == "train" {
+                splits.entry("train").or_default().push(format!("{drive_key} {f} r"));
+            }
+        }
+        let plane = rig.ground_plane();
+        drives.insert(
+            drive_key.clone(),
+            DriveRecord {
+                drive: drive_key,
+                seed,
+                frames: cfg.frames,
+                intrinsics: k,
+                camera_height_m: rig.height_m,
+                pitch_deg: rig.pitch_deg,
+                roll_deg: rig.roll_deg,
+                yaw_deg: rig.yaw_deg,
+                ground_normal: [plane.normal_cam.x, plane.normal_cam.y, plane.normal_cam.z],
+                ground_distance_m: plane.height_m,
+                lidar_height_m: rig.lidar_height_m(),
+                moving_cars: drive.moving_car_count(),
+                split: split.to_string(),
+            },
+        );
+    }
+    for name in ["train", "val", "test"] {
+        let lines = splits.get(name).cloned().unwrap_or_default();
+        let text: String = lines.iter().map(|l| format!("{l}\n")).collect();
+        write_file(&root.join(format!("splits/{name}_files.txt")), text.as_bytes())?;
+    }
+    let ext = Extrinsics { drives };
+    let json = serde_json::to_string_pretty(&ext).expect("serialisable");
+    write_file(&root.join("extrinsics.json"), json.as_bytes())?;
+    write_contact_sheet(&root.join("contact_sheet.png"), &sheet)?;
+    Ok(ext)
+}
+
+/// Halves an RGB8 image (2×2 box filter).
+fn half_rgb(rgb: &[u8], w: usize, h: usize) -> (Vec<u8>, usize, usize) {
+    let (w2, h2) = (w / 2, h / 2);
+    let mut out = vec![0u8; w2 * h2 * 3];
+    for y in 0..h2 {
+        for x in 0..w2 {
+            for c in 0..3 {
+                let s: u32 = [(0, 0), (1, 0), (0, 1), (1, 1)]
+                    .iter()
+                    .map(|(dx, dy)| rgb[((2 * y + dy) * w + 2 * x + dx) * 3 + c] as u32)
+                    .sum();
+                out[(y * w2 + x) * 3 + c] = (s / 4) as u8;
+            }
+        }
+    }
+    (out, w2, h2)
+}
+
+/// A PNG of sample frames (left) and their dense depth (right, magma on disparity), half size.
+fn write_contact_sheet(path: &Path, samples: &[(Vec<u8>, groco_core::DepthMap)]) -> Result<(), SynthError> {
+    let Some((_, d0)) = samples.first() else { return Ok(()) };
+    let (w, h) = (d0.width, d0.height);
+    let (w2, h2) = (w / 2, h / 2);
+    let mut sheet = vec![0u8; 2 * w2 * 3 * h2 * samples.len()];
+    for (i, (rgb, depth)) in samples.iter().enumerate() {
+        let (a, _, _) = half_rgb(rgb, w, h);
+        let (b, _, _) = half_rgb(&depth_to_magma_rgb(depth, 0.95), w, h);
+        for y in 0..h2 {
+            let row = (i * h2 + y) * 2 * w2 * 3;
+            sheet[row..row + w2 * 3].copy_from_slice(&a[y * w2 * 3..(y + 1) * w2 * 3]);
+            sheet[row + w2 * 3..row + 2 * w2 * 3].copy_from_slice(&b[y * w2 * 3..(y + 1) * w2 * 3]);
+        }
+    }
+    write_rgb8_png(path, 2 * w2, h2 * samples.len(), &sheet)?;
+    Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn dates_are_valid_calendar_days() {
+        assert_eq!(drive_date(0), "2026_01_01");
+        assert_eq!(drive_date(31), "2026_02_01");
+        assert_eq!(drive_date(364), "2026_12_31");
+        assert_eq!(drive_date(365), "2027_01_01");
+        assert_eq!(drive_date(365 + 365 + 31 + 28), "2028_02_29");
+    }
+
+    #[test]
+    fn splits_hold_out_the_last_drives() {
+        assert_eq!((0..5).map(|i| drive_split(i, 5)).collect::<Vec<_>>(), ["train", "train", "train", "train", "test"]);
+        assert_eq!((0..6).filter(|&i| drive_split(i, 6) == "test").count(), 2);
+        assert_eq!(drive_split(0, 1), "train");
+    }
+}
