@@ -111,7 +111,10 @@ pub fn run(cmd: BenchCommand) -> Result<()> {
             }
             let mut rig = groco_synth::rig::Preset::Kitti.rig();
             rig.intrinsics = rig.intrinsics.scaled_to(a.width, a.height);
-            let drive = groco_synth::world::Drive::generate(&groco_synth::world::DriveParams { frames: 64, ..Default::default() });
+            let drive = groco_synth::world::Drive::generate(&groco_synth::world::DriveParams {
+                frames: 64,
+                ..Default::default()
+            });
             let mut f = 0usize;
             let ms = time_ms(a.iters, || {
                 f = (f + 1) % 64;
@@ -127,7 +130,12 @@ pub fn run(cmd: BenchCommand) -> Result<()> {
                 });
                 println!("lidar scan: {lms:.2} ms");
             }
-            println!("synthetic frame {}x{} (image + dense depth + classes), threads={}", a.width, a.height, rayon::current_num_threads());
+            println!(
+                "synthetic frame {}x{} (image + dense depth + classes), threads={}",
+                a.width,
+                a.height,
+                rayon::current_num_threads()
+            );
             println!("median_ms={ms:.3}");
         }
         BenchCommand::Gt(a) => {

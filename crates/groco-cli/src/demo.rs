@@ -164,5 +164,59 @@ pub fn run(a: DemoArgs) -> Result<()> {
         sheet_path.display(),
         out.display()
     );
+    synthetic_world(out)
+}
+
+/// 5. A small built-in synthetic world, and the check that its ground is the analytic prior.
+fn synthetic_world(out: &Path) -> Result<()> {
+    use groco_synth::world::{Drive, DriveParams, SurfaceClass};
+    use groco_synth::writer::{write_world, SynthConfig};
+    let mut rig = groco_synth::rig::Preset::Kitti.rig();
+    rig.intrinsics = rig.intrinsics.scaled_to(640, 192);
+    let cfg = SynthConfig {
+        rig,
+        drives: 3,
+        frames: 6,
+        seed: 0,
+        height_range: Some((1.4, 2.4)),
+        pitch_range: Some((-4.0, 3.0)),
+        roll_range: Some((-2.0, 2.0)),
+        lidar: true,
+        stereo: false,
+        drive_params: DriveParams::default(),
+    };
+    let dir = out.join("synth");
+    let t = std::time::Instant::now();
+    let ext = write_world(&cfg, &dir, true, &|_| {})?;
+    println!(
+        "\n== Synthetic world (groco synth): 3 drives x 6 frames, 640x192, LiDAR, in {:.1} s -> {}",
+        t.elapsed().as_secs_f64(),
+        dir.display()
+    );
+    for (i, (name, d)) in ext.drives.iter().enumerate() {
+        let (rig, seed) = cfg.drive_rig(i);
+        let drive = Drive::generate(&DriveParams { seed, frames: cfg.frames, ..Default::default() });
+        let frame = drive.render(1, &(drive.world_from_vehicle(1) * rig.vehicle_from_camera(2)), &rig.intrinsics);
+        let cam = groco_core::camera_file::CameraFile::read(&dir.join(name).join("camera.toml"))?;
+        let k = cam.intrinsics;
+        let g = ground_prior(
+            &plane_ground_form(&cam.ground_plane(), &k, &Matrix3::identity()),
+            &k,
+            &GroundOptions::default(),
+        );
+        let (mut n, mut worst) = (0usize, 0f64);
+        for (idx, &c) in frame.class.iter().enumerate() {
+            if SurfaceClass::from_u8(c).is_some_and(|c| c.is_ground()) {
+                let (r, p) = (frame.depth.data_m[idx] as f64, g.data_m[idx] as f64);
+                worst = worst.max(((r - p) / p).abs());
+                n += 1;
+            }
+        }
+        println!(
+            "  {name} ({}): camera {:.2} m, pitch {:+.2}°, roll {:+.2}°, {} moving cars; {n} ground pixels, max |rendered − prior|/prior = {worst:.1e}",
+            d.split, d.camera_height_m, d.pitch_deg, d.roll_deg, d.moving_cars
+        );
+    }
+    println!("  contact sheet: {}", dir.join("contact_sheet.png").display());
     Ok(())
 }

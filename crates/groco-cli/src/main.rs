@@ -35,7 +35,7 @@ enum Command {
     /// Time groco's kernels (prints `median_ms=...` last).
     #[command(subcommand)]
     Bench(bench::BenchCommand),
-    /// Run the demo: the ground prior and LiDAR ground truth of the shared KITTI sample.
+    /// Run the demo: the ground prior and LiDAR GT of the shared KITTI sample, and a small synthetic world.
     Demo(demo::DemoArgs),
     /// Print versions, libtorch and CUDA availability.
     Info,

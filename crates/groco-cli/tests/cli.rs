@@ -292,7 +292,22 @@ fn bad_inputs_give_clear_errors() {
 fn synth_world_runs_through_ground_gt_and_eval_depth() {
     let dir = tempfile::tempdir().unwrap();
     let out = dir.path().join("world");
-    let args = ["synth", "--out", s(&out), "--drives", "2", "--frames", "3", "--width", "320", "--height", "96", "--lidar", "--preset", "highcam"];
+    let args = [
+        "synth",
+        "--out",
+        s(&out),
+        "--drives",
+        "2",
+        "--frames",
+        "3",
+        "--width",
+        "320",
+        "--height",
+        "96",
+        "--lidar",
+        "--preset",
+        "highcam",
+    ];
     let printed = ok(&args);
     assert!(printed.contains("wrote 2 drives x 3 frames (320x96, LiDAR)"), "{printed}");
     // Existing output is protected.
@@ -301,11 +316,13 @@ fn synth_world_runs_through_ground_gt_and_eval_depth() {
     let drive = out.join("2026_01_02/2026_01_02_drive_0002_sync");
     // groco ground --camera on the drive's camera.toml: the highcam mount (2.2 m, pitch -3).
     let g = dir.path().join("g.npy");
-    let printed = ok(&["ground", "--camera", s(&drive.join("camera.toml")), "--width", "320", "--height", "96", "--out", s(&g)]);
+    let printed =
+        ok(&["ground", "--camera", s(&drive.join("camera.toml")), "--width", "320", "--height", "96", "--out", s(&g)]);
     assert!(printed.contains("camera height above the plane: 2.2000 m"), "{printed}");
     // The dense GT of ground pixels equals that prior (up to the PNG's 1/256 m quantisation).
     let prior = read_depth_npy(&g).unwrap();
-    let gt = groco_core::io::depth_png::read_depth_png(&drive.join("proj_depth/groundtruth/image_02/0000000001.png")).unwrap();
+    let gt = groco_core::io::depth_png::read_depth_png(&drive.join("proj_depth/groundtruth/image_02/0000000001.png"))
+        .unwrap();
     let (_, _, class) = read_grey8_png(&drive.join("class/image_02/0000000001.png")).unwrap();
     let mut n = 0;
     for i in 0..class.len() {
@@ -317,10 +334,21 @@ fn synth_world_runs_through_ground_gt_and_eval_depth() {
     assert!(n > 3000, "{n} ground pixels");
     // groco gt on the test split (the held-out drive), then eval-depth of the dense GT against it.
     let lidar_gt = dir.path().join("lidar");
-    ok(&["gt", "--data", s(&out), "--split", s(&out.join("splits/test_files.txt")), "--mode", "exact", "--out", s(&lidar_gt)]);
+    ok(&[
+        "gt",
+        "--data",
+        s(&out),
+        "--split",
+        s(&out.join("splits/test_files.txt")),
+        "--mode",
+        "exact",
+        "--out",
+        s(&lidar_gt),
+    ]);
     let dense = dir.path().join("dense");
     std::fs::create_dir_all(&dense).unwrap();
-    let m = groco_core::io::depth_png::read_depth_png(&drive.join("proj_depth/groundtruth/image_02/0000000001.png")).unwrap();
+    let m = groco_core::io::depth_png::read_depth_png(&drive.join("proj_depth/groundtruth/image_02/0000000001.png"))
+        .unwrap();
     write_depth_npy(&dense.join("0000000000.npy"), &m).unwrap();
     let json = dir.path().join("m.json");
     ok(&["eval-depth", "--pred", s(&dense), "--gt", s(&lidar_gt), "--json", s(&json)]);

@@ -18,7 +18,13 @@ pub struct LidarSpec {
 
 impl Default for LidarSpec {
     fn default() -> Self {
-        Self { beams: 64, elevation_top_deg: 2.0, elevation_bottom_deg: -24.8, azimuth_step_deg: 0.09, max_range_m: 120.0 }
+        Self {
+            beams: 64,
+            elevation_top_deg: 2.0,
+            elevation_bottom_deg: -24.8,
+            azimuth_step_deg: 0.09,
+            max_range_m: 120.0,
+        }
     }
 }
 
@@ -28,7 +34,8 @@ impl LidarSpec {
         if self.beams <= 1 {
             return self.elevation_top_deg;
         }
-        self.elevation_top_deg + (self.elevation_bottom_deg - self.elevation_top_deg) * b as f64 / (self.beams - 1) as f64
+        self.elevation_top_deg
+            + (self.elevation_bottom_deg - self.elevation_top_deg) * b as f64 / (self.beams - 1) as f64
     }
 
     pub fn columns(&self) -> usize {

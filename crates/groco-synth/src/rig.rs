@@ -46,7 +46,9 @@ impl Preset {
     pub fn rig(self) -> CameraRig {
         let kitti = Intrinsics { fx: 721.5377, fy: 721.5377, cx: 609.5593, cy: 172.854, width: 1242, height: 375 };
         match self {
-            Preset::Kitti => CameraRig { intrinsics: kitti, height_m: 1.65, pitch_deg: 0.0, roll_deg: 0.0, yaw_deg: 0.0 },
+            Preset::Kitti => {
+                CameraRig { intrinsics: kitti, height_m: 1.65, pitch_deg: 0.0, roll_deg: 0.0, yaw_deg: 0.0 }
+            }
             Preset::Ddad => CameraRig {
                 intrinsics: Intrinsics { fx: 2180.0, fy: 2180.0, cx: 968.0, cy: 608.0, width: 1936, height: 1216 },
                 height_m: 1.55,
@@ -54,7 +56,9 @@ impl Preset {
                 roll_deg: 0.0,
                 yaw_deg: 0.0,
             },
-            Preset::Highcam => CameraRig { intrinsics: kitti, height_m: 2.2, pitch_deg: -3.0, roll_deg: 0.0, yaw_deg: 0.0 },
+            Preset::Highcam => {
+                CameraRig { intrinsics: kitti, height_m: 2.2, pitch_deg: -3.0, roll_deg: 0.0, yaw_deg: 0.0 }
+            }
         }
     }
 }

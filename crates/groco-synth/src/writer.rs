@@ -6,9 +6,8 @@ use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 
 use groco_core::calib::raw_calib_texts;
-use groco_core::io::colormap::{depth_to_magma_rgb, write_rgb8_png};
-use groco_core::io::depth_png::{write_depth_png, write_grey8_png};
-use groco_core::io::write_atomic;
+use groco_core::io::colormap::{depth_to_magma_rgb, encode_rgb8_png};
+use groco_core::io::depth_png::{encode_depth_png, encode_grey8_png};
 use nalgebra::Isometry3;
 use rayon::prelude::*;
 
@@ -134,10 +133,14 @@ impl SynthConfig {
             return bad("--drives must be at least 1".into());
         }
         if self.frames < 3 {
-            return bad(format!("--frames must be at least 3 (every split frame needs both neighbours), got {}", self.frames));
+            return bad(format!(
+                "--frames must be at least 3 (every split frame needs both neighbours), got {}",
+                self.frames
+            ));
         }
         self.rig.intrinsics.validate().map_err(|e| SynthError::Config(e.to_string()))?;
-        for (name, r) in [("camera-height", self.height_range), ("pitch", self.pitch_range), ("roll", self.roll_range)] {
+        for (name, r) in [("camera-height", self.height_range), ("pitch", self.pitch_range), ("roll", self.roll_range)]
+        {
             if let Some((a, b)) = r {
                 if !(a.is_finite() && b.is_finite() && a <= b) {
                     return bad(format!("--{name}-range {a} {b}: expected two finite numbers, low ≤ high"));
@@ -148,7 +151,9 @@ impl SynthConfig {
         if !(min_h > 0.2) {
             return bad(format!("the camera height must be above 0.2 m, got {min_h}"));
         }
-        for (name, r, v) in [("pitch", self.pitch_range, self.rig.pitch_deg), ("roll", self.roll_range, self.rig.roll_deg)] {
+        for (name, r, v) in
+            [("pitch", self.pitch_range, self.rig.pitch_deg), ("roll", self.roll_range, self.rig.roll_deg)]
+        {
             let (lo, hi) = r.unwrap_or((v, v));
             if lo < -30.0 || hi > 30.0 {
                 return bad(format!("{name} must stay within ±30°, got {lo}..{hi}"));
@@ -175,19 +180,33 @@ impl SynthConfig {
     }
 }
 
+/// Writes a file of the tree under construction. No per-file fsync or rename: the whole tree is
+/// built in a temporary directory and renamed into place when complete.
 fn write_file(path: &Path, bytes: &[u8]) -> Result<(), SynthError> {
-    write_atomic(path, bytes).map_err(io_err(path))
+    if let Some(dir) = path.parent() {
+        std::fs::create_dir_all(dir).map_err(io_err(dir))?;
+    }
+    std::fs::write(path, bytes).map_err(io_err(path))
 }
 
 fn pose_line(t: &Isometry3<f64>) -> String {
     let m = t.to_homogeneous();
-    (0..3).flat_map(|r| (0..4).map(move |c| (r, c))).map(|(r, c)| format!("{:.12e}", m[(r, c)])).collect::<Vec<_>>().join(" ")
+    (0..3)
+        .flat_map(|r| (0..4).map(move |c| (r, c)))
+        .map(|(r, c)| format!("{:.12e}", m[(r, c)]))
+        .collect::<Vec<_>>()
+        .join(" ")
 }
 
 /// Generates the world into `out` (created; must be absent or empty unless `force`). The tree is
 /// built in a sibling temporary directory and renamed into place at the end, so an interrupted run
 /// never leaves a half-written `out`. `progress(frames_done)` is called as frames complete.
-pub fn write_world(cfg: &SynthConfig, out: &Path, force: bool, progress: &(dyn Fn(u64) + Sync)) -> Result<Extrinsics, SynthError> {
+pub fn write_world(
+    cfg: &SynthConfig,
+    out: &Path,
+    force: bool,
+    progress: &(dyn Fn(u64) + Sync),
+) -> Result<Extrinsics, SynthError> {
     cfg.validate()?;
     if out.exists() {
         let empty = std::fs::read_dir(out).map_err(io_err(out))?.next().is_none();
@@ -253,9 +272,12 @@ fn write_tree(cfg: &SynthConfig, root: &Path, progress: &(dyn Fn(u64) + Sync)) -
                 for &cam in cams {
                     let pose = world_from_vehicle * rig.vehicle_from_camera(cam);
                     let r = drive.render(f, &pose, &k);
-                    write_rgb8_png(&dir.join(format!("image_0{cam}/data/{f:010}.png")), k.width, k.height, &r.rgb)?;
-                    write_depth_png(&dir.join(format!("proj_depth/groundtruth/image_0{cam}/{f:010}.png")), &r.depth)?;
-                    write_grey8_png(&dir.join(format!("class/image_0{cam}/{f:010}.png")), k.width, k.height, &r.class)?;
+                    let p = dir.join(format!("image_0{cam}/data/{f:010}.png"));
+                    write_file(&p, &encode_rgb8_png(&p, k.width, k.height, &r.rgb)?)?;
+                    let p = dir.join(format!("proj_depth/groundtruth/image_0{cam}/{f:010}.png"));
+                    write_file(&p, &encode_depth_png(&p, &r.depth)?)?;
+                    let p = dir.join(format!("class/image_0{cam}/{f:010}.png"));
+                    write_file(&p, &encode_grey8_png(&p, k.width, k.height, &r.class)?)?;
                     if cam == 2 && f == cfg.frames / 2 {
                         keep = Some((r.rgb, r.depth));
                     }
@@ -363,8 +385,7 @@ fn write_contact_sheet(path: &Path, samples: &[(Vec<u8>, groco_core::DepthMap)])
             sheet[row + w2 * 3..row + 2 * w2 * 3].copy_from_slice(&b[y * w2 * 3..(y + 1) * w2 * 3]);
         }
     }
-    write_rgb8_png(path, 2 * w2, h2 * samples.len(), &sheet)?;
-    Ok(())
+    write_file(path, &encode_rgb8_png(path, 2 * w2, h2 * samples.len(), &sheet)?)
 }
 
 #[cfg(test)]

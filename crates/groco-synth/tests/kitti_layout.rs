@@ -41,7 +41,9 @@ fn no_progress(_: u64) {}
 
 #[test]
 fn ground_depth_equals_the_prior_of_the_written_camera_toml() {
-    for (i, (h, p, r, y)) in [(1.65, 0.0, 0.0, 0.0), (2.2, -3.0, 1.0, 2.0), (1.45, 2.5, -2.0, -4.0)].into_iter().enumerate() {
+    for (i, (h, p, r, y)) in
+        [(1.65, 0.0, 0.0, 0.0), (2.2, -3.0, 1.0, 2.0), (1.45, 2.5, -2.0, -4.0)].into_iter().enumerate()
+    {
         let rig = CameraRig { height_m: h, pitch_deg: p, roll_deg: r, yaw_deg: y, ..small_rig() };
         let drive = Drive::generate(&DriveParams { seed: 5 + i as u64, frames: 3, ..Default::default() });
         let pose = drive.world_from_vehicle(1) * rig.vehicle_from_camera(2);
@@ -49,7 +51,11 @@ fn ground_depth_equals_the_prior_of_the_written_camera_toml() {
         // The camera.toml as written to disk, parsed back: an independent code path from the ray caster.
         let cam = CameraFile::parse(&rig.camera_file().to_toml_plane_form(), Path::new("camera.toml")).unwrap();
         let k = cam.intrinsics;
-        let g = ground_prior(&plane_ground_form(&cam.ground_plane(), &k, &Matrix3::identity()), &k, &GroundOptions::default());
+        let g = ground_prior(
+            &plane_ground_form(&cam.ground_plane(), &k, &Matrix3::identity()),
+            &k,
+            &GroundOptions::default(),
+        );
         let mut n = 0;
         for (idx, &c) in frame.class.iter().enumerate() {
             if SurfaceClass::from_u8(c).is_some_and(|c| c.is_ground()) {
@@ -118,7 +124,10 @@ fn lidar_through_the_written_calibration_agrees_with_the_dense_depth() {
                     continue;
                 }
                 // Depth edges: the pixel's 3x3 neighbourhood spans a discontinuity (or sky).
-                let nb: Vec<f64> = (v - 1..=v + 1).flat_map(|y| (u - 1..=u + 1).map(move |x| (x, y))).map(|(x, y)| dense.get(x, y) as f64).collect();
+                let nb: Vec<f64> = (v - 1..=v + 1)
+                    .flat_map(|y| (u - 1..=u + 1).map(move |x| (x, y)))
+                    .map(|(x, y)| dense.get(x, y) as f64)
+                    .collect();
                 let (lo, hi) = nb.iter().fold((f64::INFINITY, 0f64), |(a, b), &d| (a.min(d), b.max(d)));
                 if lo <= 0.0 || hi / lo > 1.15 {
                     edges += 1;
@@ -128,7 +137,9 @@ fn lidar_through_the_written_calibration_agrees_with_the_dense_depth() {
                 let d = dense.get(u, v) as f64;
                 // The point is rounded to the nearest pixel centre: allow half the local depth
                 // change per pixel, plus the PNG's 1/256 m quantisation and 0.5 %.
-                let grad = ((dense.get(u + 1, v) - dense.get(u - 1, v)).abs() + (dense.get(u, v + 1) - dense.get(u, v - 1)).abs()) as f64 / 2.0;
+                let grad = ((dense.get(u + 1, v) - dense.get(u - 1, v)).abs()
+                    + (dense.get(u, v + 1) - dense.get(u, v - 1)).abs()) as f64
+                    / 2.0;
                 if (z - d).abs() <= 0.005 * d + 0.5 * grad + 1.0 / 256.0 {
                     agree += 1;
                 }
@@ -171,7 +182,8 @@ fn splits_load_with_neighbours_and_hold_out_drives() {
         heights.push(rec.camera_height_m);
     }
     assert!(heights.windows(2).any(|w| w[0] != w[1]));
-    let json: Extrinsics = serde_json::from_str(&std::fs::read_to_string(out.join("extrinsics.json")).unwrap()).unwrap();
+    let json: Extrinsics =
+        serde_json::from_str(&std::fs::read_to_string(out.join("extrinsics.json")).unwrap()).unwrap();
     assert_eq!(json.drives.len(), 3);
 }
 

@@ -28,9 +28,14 @@ pub fn depth_to_magma_rgb(map: &DepthMap, percentile: f64) -> Vec<u8> {
     out
 }
 
+/// RGB8 PNG bytes of interleaved pixels.
+pub fn encode_rgb8_png(path: &Path, width: usize, height: usize, rgb: &[u8]) -> Result<Vec<u8>, PngError> {
+    super::depth_png::encode(path, width, height, png::ColorType::Rgb, png::BitDepth::Eight, rgb)
+}
+
 /// Writes interleaved RGB8 pixels as a PNG, atomically.
 pub fn write_rgb8_png(path: &Path, width: usize, height: usize, rgb: &[u8]) -> Result<(), PngError> {
-    let out = super::depth_png::encode(path, width, height, png::ColorType::Rgb, png::BitDepth::Eight, rgb)?;
+    let out = encode_rgb8_png(path, width, height, rgb)?;
     super::write_atomic(path, &out).map_err(|source| PngError::Io { path: path.into(), source })
 }
 

@@ -97,19 +97,29 @@ pub fn depth_to_kitti_u16(depth_m: f32) -> u16 {
     }
 }
 
-/// Writes a depth map as a KITTI depth PNG, atomically.
-pub fn write_depth_png(path: &Path, map: &DepthMap) -> Result<(), PngError> {
+/// KITTI depth PNG bytes of a depth map.
+pub fn encode_depth_png(path: &Path, map: &DepthMap) -> Result<Vec<u8>, PngError> {
     let mut bytes = Vec::with_capacity(map.data_m.len() * 2);
     for &d in &map.data_m {
         bytes.extend_from_slice(&depth_to_kitti_u16(d).to_be_bytes());
     }
-    let png = encode(path, map.width, map.height, png::ColorType::Grayscale, png::BitDepth::Sixteen, &bytes)?;
+    encode(path, map.width, map.height, png::ColorType::Grayscale, png::BitDepth::Sixteen, &bytes)
+}
+
+/// Writes a depth map as a KITTI depth PNG, atomically.
+pub fn write_depth_png(path: &Path, map: &DepthMap) -> Result<(), PngError> {
+    let png = encode_depth_png(path, map)?;
     super::write_atomic(path, &png).map_err(|source| PngError::Io { path: path.into(), source })
+}
+
+/// 8-bit grey PNG bytes.
+pub fn encode_grey8_png(path: &Path, width: usize, height: usize, data: &[u8]) -> Result<Vec<u8>, PngError> {
+    encode(path, width, height, png::ColorType::Grayscale, png::BitDepth::Eight, data)
 }
 
 /// Writes 8-bit grey pixels, atomically.
 pub fn write_grey8_png(path: &Path, width: usize, height: usize, data: &[u8]) -> Result<(), PngError> {
-    let png = encode(path, width, height, png::ColorType::Grayscale, png::BitDepth::Eight, data)?;
+    let png = encode_grey8_png(path, width, height, data)?;
     super::write_atomic(path, &png).map_err(|source| PngError::Io { path: path.into(), source })
 }
 

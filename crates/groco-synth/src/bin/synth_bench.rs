@@ -61,7 +61,8 @@ fn write_pngs(dir: &std::path::Path, seed: u64, f: usize, k: &Intrinsics, out: &
     std::fs::create_dir_all(dir).expect("png dir");
     let (w, h) = (k.width, k.height);
     write_rgb8_png(&dir.join(format!("synth_s{seed}_f{f}_rgb.png")), w, h, &out.rgb).expect("png");
-    write_rgb8_png(&dir.join(format!("synth_s{seed}_f{f}_depth.png")), w, h, &depth_to_magma_rgb(&out.depth, 0.95)).expect("png");
+    write_rgb8_png(&dir.join(format!("synth_s{seed}_f{f}_depth.png")), w, h, &depth_to_magma_rgb(&out.depth, 0.95))
+        .expect("png");
     const PAL: [[u8; 3]; 9] = [
         [70, 130, 180],
         [128, 64, 128],

@@ -77,33 +77,30 @@ impl Aabb {
         }
     }
 
-    /// Entry distance in `(tmin, tmax)` and the entry face (`axis·2 + (normal > 0)`), by the slab
-    /// method. Rays starting inside give no hit.
+    /// Entry distance in `(tmin, tmax)` and the entry face (`axis·2 + (normal > 0)`), by the
+    /// branch-free slab method. Rays starting inside give no hit.
     #[inline]
     pub fn hit(&self, r: &Ray, tmin: f64, tmax: f64) -> Option<(f64, u8)> {
-        let mut t0 = f64::NEG_INFINITY;
-        let mut t1 = f64::INFINITY;
-        let mut face = 0u8;
-        for a in 0..3 {
-            let (lo, hi) = ((self.lo[a] - r.o[a]) * r.inv[a], (self.hi[a] - r.o[a]) * r.inv[a]);
-            if r.d[a] == 0.0 {
-                if r.o[a] < self.lo[a] || r.o[a] > self.hi[a] {
-                    return None;
-                }
-                continue;
-            }
-            // Entering through the low face when moving up the axis (its normal points down it).
-            let (near, far, f) = if r.d[a] > 0.0 { (lo, hi, 2 * a as u8) } else { (hi, lo, 2 * a as u8 + 1) };
-            if near > t0 {
-                t0 = near;
-                face = f;
-            }
-            if far < t1 {
-                t1 = far;
-            }
-        }
+        let slab = |a: usize| {
+            let lo = (self.lo[a] - r.o[a]) * r.inv[a];
+            let hi = (self.hi[a] - r.o[a]) * r.inv[a];
+            (lo.min(hi), lo.max(hi))
+        };
+        let (nx, fx) = slab(0);
+        let (ny, fy) = slab(1);
+        let (nz, fz) = slab(2);
+        let t0 = nx.max(ny).max(nz);
+        let t1 = fx.min(fy).min(fz);
         if t0 <= t1 && t0 > tmin && t0 < tmax {
-            Some((t0, face))
+            let a = if t0 == nx {
+                0
+            } else if t0 == ny {
+                1
+            } else {
+                2
+            };
+            // Entering through the low face when moving up the axis (its normal points down it).
+            Some((t0, 2 * a as u8 + (r.d[a] < 0.0) as u8))
         } else {
             None
         }
@@ -121,7 +118,16 @@ pub fn face_normal(face: u8) -> [f64; 3] {
 /// Vertical cylinder `(x − cx)² + (y − cy)² ≤ r²`, `z ∈ [z0, z1]`: entry distance and whether the
 /// top cap was hit.
 #[inline]
-pub fn cylinder_hit(r: &Ray, cx: f64, cy: f64, rad: f64, z0: f64, z1: f64, tmin: f64, tmax: f64) -> Option<(f64, bool)> {
+pub fn cylinder_hit(
+    r: &Ray,
+    cx: f64,
+    cy: f64,
+    rad: f64,
+    z0: f64,
+    z1: f64,
+    tmin: f64,
+    tmax: f64,
+) -> Option<(f64, bool)> {
     let (ox, oy) = (r.o[0] - cx, r.o[1] - cy);
     let a = r.d[0] * r.d[0] + r.d[1] * r.d[1];
     let mut best: Option<(f64, bool)> = None;
@@ -185,6 +191,8 @@ mod tests {
         let r = Ray::new([0.1, 0.0, 5.0], [0.0, 0.0, -1.0]);
         let (t, cap) = cylinder_hit(&r, 0.0, 0.0, 0.5, 0.0, 3.0, 0.0, 100.0).unwrap();
         assert!((t - 2.0).abs() < 1e-12 && cap);
-        assert!(cylinder_hit(&Ray::new([-5.0, 0.0, 4.0], [1.0, 0.0, 0.0]), 0.0, 0.0, 0.5, 0.0, 3.0, 0.0, 100.0).is_none());
+        assert!(
+            cylinder_hit(&Ray::new([-5.0, 0.0, 4.0], [1.0, 0.0, 0.0]), 0.0, 0.0, 0.5, 0.0, 3.0, 0.0, 100.0).is_none()
+        );
     }
 }

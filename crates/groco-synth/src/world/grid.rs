@@ -3,6 +3,49 @@
 
 use super::texture::ffloor;
 
+/// What the grid needs of an object: its x–y bounding box, its top, and optionally the convex
+/// quadrilateral of its footprint (cells of the box it does not touch are left out).
+#[derive(Clone, Copy, Debug)]
+pub struct Footprint {
+    pub x0: f64,
+    pub x1: f64,
+    pub y0: f64,
+    pub y1: f64,
+    pub ztop: f64,
+    pub poly: Option<[(f64, f64); 4]>,
+}
+
+impl Footprint {
+    /// Whether the square cell `[cx0, cx0 + c] × [cy0, cy0 + c]` may touch the footprint
+    /// (separating-axis test against the quadrilateral's edge normals; the box axes are implied
+    /// by the caller's cell range).
+    fn touches(&self, cx0: f64, cy0: f64, c: f64) -> bool {
+        let Some(q) = &self.poly else { return true };
+        for e in 0..2 {
+            let (ax, ay) = (q[e + 1].0 - q[e].0, q[e + 1].1 - q[e].1);
+            let (nx, ny) = (-ay, ax);
+            let proj = |x: f64, y: f64| x * nx + y * ny;
+            let (mut a0, mut a1) = (f64::INFINITY, f64::NEG_INFINITY);
+            for p in q {
+                let v = proj(p.0, p.1);
+                a0 = a0.min(v);
+                a1 = a1.max(v);
+            }
+            let (mut b0, mut b1) = (f64::INFINITY, f64::NEG_INFINITY);
+            for (x, y) in [(cx0, cy0), (cx0 + c, cy0), (cx0, cy0 + c), (cx0 + c, cy0 + c)] {
+                let v = proj(x, y);
+                b0 = b0.min(v);
+                b1 = b1.max(v);
+            }
+            let eps = 1e-9 * (a1 - a0).abs().max(1.0);
+            if b1 < a0 - eps || b0 > a1 + eps {
+                return false;
+            }
+        }
+        true
+    }
+}
+
 /// Uniform grid of object indices.
 #[derive(Clone, Debug)]
 pub struct Grid {
@@ -25,8 +68,9 @@ pub struct Grid {
 }
 
 impl Grid {
-    /// `boxes[i] = (x0, x1, y0, y1, ztop)` of object `i`.
-    pub fn build(boxes: &[(f64, f64, f64, f64, f64)], cell: f64) -> Self {
+    /// The grid of `objects` (index i = `objects[i]`) with square cells of `cell` metres.
+    pub fn build(objects: &[Footprint], cell: f64) -> Self {
+        let boxes: Vec<(f64, f64, f64, f64, f64)> = objects.iter().map(|f| (f.x0, f.x1, f.y0, f.y1, f.ztop)).collect();
         if boxes.is_empty() {
             return Self {
                 x0: 0.0,
@@ -44,7 +88,7 @@ impl Grid {
         }
         let (mut bx0, mut bx1, mut by0, mut by1) = (f64::INFINITY, f64::NEG_INFINITY, f64::INFINITY, f64::NEG_INFINITY);
         let mut zmax_all: f64 = 0.0;
-        for b in boxes {
+        for b in &boxes {
             bx0 = bx0.min(b.0);
             bx1 = bx1.max(b.1);
             by0 = by0.min(b.2);
@@ -62,10 +106,12 @@ impl Grid {
             a..=b
         };
         let mut counts = vec![0u32; nx * ny];
-        for b in boxes {
+        for (b, f) in boxes.iter().zip(objects) {
             for iy in range(b.2, b.3, y0, ny) {
                 for ix in range(b.0, b.1, x0, nx) {
-                    counts[iy * nx + ix] += 1;
+                    if f.touches(x0 + ix as f64 * cell, y0 + iy as f64 * cell, cell) {
+                        counts[iy * nx + ix] += 1;
+                    }
                 }
             }
         }
@@ -79,9 +125,12 @@ impl Grid {
         let mut fill = start[..nx * ny].to_vec();
         let mut items = vec![0u32; acc as usize];
         let mut zmax = vec![f32::NEG_INFINITY; nx * ny];
-        for (i, b) in boxes.iter().enumerate() {
+        for (i, (b, f)) in boxes.iter().zip(objects).enumerate() {
             for iy in range(b.2, b.3, y0, ny) {
                 for ix in range(b.0, b.1, x0, nx) {
+                    if !f.touches(x0 + ix as f64 * cell, y0 + iy as f64 * cell, cell) {
+                        continue;
+                    }
                     let c = iy * nx + ix;
                     items[fill[c] as usize] = i as u32;
                     fill[c] += 1;
@@ -242,7 +291,9 @@ mod tests {
             let (w, h) = (0.2 + rnd() * 8.0, 0.2 + rnd() * 8.0);
             boxes.push((x, x + w, y, y + h, 1.0 + rnd() * 20.0));
         }
-        let g = Grid::build(&boxes, 4.0);
+        let fps: Vec<Footprint> =
+            boxes.iter().map(|b| Footprint { x0: b.0, x1: b.1, y0: b.2, y1: b.3, ztop: b.4, poly: None }).collect();
+        let g = Grid::build(&fps, 4.0);
         for k in 0..3000 {
             let o = [rnd() * 400.0 - 100.0, rnd() * 400.0 - 200.0, 1.5];
             let a = rnd() * std::f64::consts::TAU;

@@ -32,7 +32,7 @@ use rayon::prelude::*;
 
 use geom::{Frame2, Ray};
 use grid::Grid;
-use objects::{Building, Car, CarModel, ObjHit, Object, Pole, Sign};
+use objects::{Building, Car, CarModel, Object, Pole, RawHit, Sign};
 use rng::{Rng, Smooth};
 use road::{curb_hit, Layout, RoadCurve};
 use texture::{fbm, mix, smoothstep, Rgb};
@@ -187,6 +187,8 @@ pub struct Drive {
     ego_s: Vec<f64>,
     poses: Vec<Isometry3<f64>>,
     objects: Vec<Object>,
+    /// World bounding box of each static object (a yaw frame and a local box) for screen culling.
+    bounds: Vec<(Frame2, geom::Aabb)>,
     grid: Grid,
     movers: Vec<Mover>,
     /// `mover_frames[f·movers + i]`: pose of mover i at frame f.
@@ -204,12 +206,58 @@ struct FrameCtx<'a> {
     illum: f32,
 }
 
+/// Where a ray's object candidates come from.
+enum Source<'a> {
+    /// The static grid (DDA) and all moving cars.
+    Grid,
+    /// A pixel's candidates (sorted by `zmin`), for pixel `(u, v)`.
+    Cands { list: &'a [Cand], u: f32, v: f32 },
+}
+
+/// A possibly visible object of a frame: conservative pixel rectangle, a lower bound of the
+/// distance of any of its points from the camera, and its id (statics first, then movers).
+#[derive(Clone, Copy, Debug)]
+struct Cand {
+    zmin: f64,
+    u0: f32,
+    u1: f32,
+    v0: f32,
+    v1: f32,
+    id: u32,
+}
+
+fn cand_order(a: &Cand, b: &Cand) -> std::cmp::Ordering {
+    a.zmin.total_cmp(&b.zmin).then(a.id.cmp(&b.id))
+}
+
+/// Candidate lists of the image's tiles (CSR).
+struct Bins {
+    ntx: usize,
+    start: Vec<u32>,
+    items: Vec<Cand>,
+}
+
+impl Bins {
+    #[inline]
+    fn tile(&self, u: usize, v: usize) -> &[Cand] {
+        let t = (v / TILE) * self.ntx + u / TILE;
+        &self.items[self.start[t] as usize..self.start[t + 1] as usize]
+    }
+}
+
+/// Tile size of the per-frame candidate bins (pixels).
+const TILE: usize = 16;
+
+/// The 12 edges of a box whose corner i has bits (x, y, z).
+const BOX_EDGES: [(usize, usize); 12] =
+    [(0, 1), (2, 3), (4, 5), (6, 7), (0, 2), (1, 3), (4, 6), (5, 7), (0, 4), (1, 5), (2, 6), (3, 7)];
+
 /// Which surface won along a ray.
 enum Winner {
     Ground { s: f64, d: f64, tx: f64, ty: f64 },
     Curb(road::CurbHit),
-    Static(u32, ObjHit),
-    Mover(usize, ObjHit),
+    Static(u32, RawHit),
+    Mover(usize, RawHit),
 }
 
 const T_MIN: f64 = 1e-6;
@@ -273,7 +321,10 @@ impl Drive {
                 let (xa, ya) = path(s - 0.25);
                 let (xb, yb) = path(s + 0.25);
                 let yaw = (yb - ya).atan2(xb - xa) + params.yaw_drift_deg.to_radians() * drift.eval(f as f64);
-                Isometry3::from_parts(Translation3::new(x, y, 0.0), UnitQuaternion::from_axis_angle(&Vector3::z_axis(), yaw))
+                Isometry3::from_parts(
+                    Translation3::new(x, y, 0.0),
+                    UnitQuaternion::from_axis_angle(&Vector3::z_axis(), yaw),
+                )
             })
             .collect();
         let s_end = *ego_s.last().unwrap_or(&0.0);
@@ -284,14 +335,9 @@ impl Drive {
         gen_buildings(&mut Rng::stream(seed, 4), &curve, &layout, s_from, s_to, density, &mut objects);
         gen_parked(&mut Rng::stream(seed, 5), &curve, &layout, s_from + 20.0, s_to - 60.0, density, &mut objects);
         gen_furniture(&mut Rng::stream(seed, 6), &curve, &layout, s_from, s_to - 40.0, density, &mut objects);
-        let boxes: Vec<(f64, f64, f64, f64, f64)> = objects
-            .iter()
-            .map(|o| {
-                let b = o.aabb_xy();
-                (b.0, b.1, b.2, b.3, o.zmax())
-            })
-            .collect();
-        let grid = Grid::build(&boxes, CELL);
+        let footprints: Vec<grid::Footprint> = objects.iter().map(|o| o.footprint()).collect();
+        let bounds = objects.iter().map(|o| o.bound()).collect();
+        let grid = Grid::build(&footprints, CELL);
 
         let movers = gen_movers(&mut Rng::stream(seed, 7), params, &layout, &ego_s);
         let mut mover_frames = Vec::with_capacity(frames * movers.len());
@@ -321,6 +367,7 @@ impl Drive {
             ego_s,
             poses,
             objects,
+            bounds,
             grid,
             movers,
             mover_frames,
@@ -383,22 +430,43 @@ impl Drive {
 
     /// Nearest surface along the ray `origin_w + t·dir_w` (dir normalised here) at `frame`, for
     /// `t < max_t`; `footprint` = ray spread (rad) for texture filtering. `None` = sky.
-    pub fn cast(&self, frame: usize, origin_w: &Point3<f64>, dir_w: &Vector3<f64>, footprint: f64, max_t: f64) -> Option<Hit> {
+    pub fn cast(
+        &self,
+        frame: usize,
+        origin_w: &Point3<f64>,
+        dir_w: &Vector3<f64>,
+        footprint: f64,
+        max_t: f64,
+    ) -> Option<Hit> {
         let fc = self.frame_ctx(frame);
         let n = dir_w.norm();
         if !(n > 0.0) || !n.is_finite() {
             return None;
         }
         let d = dir_w / n;
-        self.trace(&fc, &[origin_w.x, origin_w.y, origin_w.z], &[d.x, d.y, d.z], footprint, max_t, u64::MAX)
+        self.trace(&fc, &[origin_w.x, origin_w.y, origin_w.z], &[d.x, d.y, d.z], footprint, max_t, Source::Grid)
     }
 
     /// The hit and f64 depth of pixel `(u, v)` of the camera `world_from_cam` with intrinsics
     /// `k`, exactly as [`Drive::render`] computes it.
-    pub fn cast_pixel(&self, frame: usize, world_from_cam: &Isometry3<f64>, k: &Intrinsics, u: f64, v: f64) -> Option<PixelHit> {
+    pub fn cast_pixel(
+        &self,
+        frame: usize,
+        world_from_cam: &Isometry3<f64>,
+        k: &Intrinsics,
+        u: f64,
+        v: f64,
+    ) -> Option<PixelHit> {
         let fc = self.frame_ctx(frame);
         let cam = CamSetup::new(world_from_cam, k);
-        cam.pixel(self, &fc, u, v, u64::MAX).map(|(hit, depth)| PixelHit { hit, depth })
+        let total = (self.objects.len() + self.movers.len()) as u32;
+        let (uf, vf) = (u as f32, v as f32);
+        let mut list: Vec<Cand> = (0..total)
+            .filter_map(|id| self.screen_cand(&fc, &cam, id))
+            .filter(|c| uf >= c.u0 && uf <= c.u1 && vf >= c.v0 && vf <= c.v1)
+            .collect();
+        list.sort_unstable_by(cand_order);
+        cam.pixel(self, &fc, u, v, &list).map(|(hit, depth)| PixelHit { hit, depth })
     }
 
     /// Renders the pinhole camera `world_from_cam` (x right, y down, z forward) with intrinsics
@@ -408,33 +476,16 @@ impl Drive {
         let fc = self.frame_ctx(frame);
         let (w, h) = (k.width, k.height);
         let cam = CamSetup::new(world_from_cam, k);
-        let boxes = self.mover_screen_boxes(&fc, world_from_cam, k);
+        let bins = self.build_bins(&fc, &cam);
         let mut rgb = vec![0u8; w * h * 3];
         let mut depth = vec![0f32; w * h];
         let mut class = vec![0u8; w * h];
-        rgb.par_chunks_mut(w * 3)
-            .zip(depth.par_chunks_mut(w))
-            .zip(class.par_chunks_mut(w))
-            .enumerate()
-            .for_each(|(v, ((rgb_row, depth_row), class_row))| {
+        rgb.par_chunks_mut(w * 3).zip(depth.par_chunks_mut(w)).zip(class.par_chunks_mut(w)).enumerate().for_each(
+            |(v, ((rgb_row, depth_row), class_row))| {
                 let vf = v as f64;
-                let mut row_mask = 0u64;
-                for (i, b) in boxes.iter().enumerate() {
-                    if vf >= b[2] && vf <= b[3] {
-                        row_mask |= 1u64 << i;
-                    }
-                }
                 for u in 0..w {
                     let uf = u as f64;
-                    let mut mask = 0u64;
-                    if row_mask != 0 {
-                        for (i, b) in boxes.iter().enumerate() {
-                            if row_mask & (1u64 << i) != 0 && uf >= b[0] && uf <= b[1] {
-                                mask |= 1u64 << i;
-                            }
-                        }
-                    }
-                    let (c, z, cl) = match cam.pixel(self, &fc, uf, vf, mask) {
+                    let (c, z, cl) = match cam.pixel(self, &fc, uf, vf, bins.tile(u, v)) {
                         Some((hit, z)) => (hit.rgb, z as f32, hit.class as u8),
                         None => (self.sky_colour(&cam.dir(uf, vf).0, cam.footprint(uf, vf), fc.illum), 0.0, 0),
                     };
@@ -444,89 +495,82 @@ impl Drive {
                     depth_row[u] = z;
                     class_row[u] = cl;
                 }
-            });
+            },
+        );
         RenderedFrame { rgb, depth: DepthMap::from_vec(w, h, depth), class }
     }
 
-    /// Conservative pixel rectangles `[u0, u1, v0, v1]` of the moving cars (bit i of a mask =
-    /// car i may be visible); cars entirely behind the camera get an empty rectangle, cars
-    /// straddling the camera plane the whole image.
-    fn mover_screen_boxes(&self, fc: &FrameCtx, world_from_cam: &Isometry3<f64>, k: &Intrinsics) -> Vec<[f64; 4]> {
-        let full = [f64::NEG_INFINITY, f64::INFINITY, f64::NEG_INFINITY, f64::INFINITY];
-        let empty = [1.0, -1.0, 1.0, -1.0];
-        let cam_from_world = world_from_cam.inverse();
-        let mut out = Vec::with_capacity(self.movers.len());
-        for (m, fr) in self.movers.iter().zip(fc.movers) {
-            let b = &m.model.bound;
-            let (mut u0, mut u1, mut v0, mut v1) = (f64::INFINITY, f64::NEG_INFINITY, f64::INFINITY, f64::NEG_INFINITY);
-            let (mut front, mut behind) = (0, 0);
-            for i in 0..8 {
-                let lx = if i & 1 == 0 { b.lo[0] } else { b.hi[0] };
-                let ly = if i & 2 == 0 { b.lo[1] } else { b.hi[1] };
-                let lz = if i & 4 == 0 { b.lo[2] } else { b.hi[2] };
-                let (x, y) = fr.world_point(lx, ly);
-                let pc = cam_from_world.transform_point(&Point3::new(x, y, lz));
-                if pc.z > 1e-3 {
-                    front += 1;
-                    let (u, v) = k.project(&pc.coords);
-                    u0 = u0.min(u);
-                    u1 = u1.max(u);
-                    v0 = v0.min(v);
-                    v1 = v1.max(v);
-                } else {
-                    behind += 1;
-                }
-            }
-            out.push(if behind == 8 {
-                empty
-            } else if front == 8 {
-                [u0 - 2.0, u1 + 2.0, v0 - 2.0, v1 + 2.0]
-            } else {
-                full
-            });
-        }
-        out
-    }
-
-    /// The core ray cast: `d` must be unit; `mask` selects the moving cars to test (bit i).
-    fn trace(&self, fc: &FrameCtx, o: &[f64; 3], d: &[f64; 3], footprint: f64, max_t: f64, mask: u64) -> Option<Hit> {
+    /// The core ray cast: `d` must be unit. Objects come either from the grid (any ray; all
+    /// moving cars are tested) or from a pixel's candidate list (render).
+    fn trace(&self, fc: &FrameCtx, o: &[f64; 3], d: &[f64; 3], footprint: f64, max_t: f64, src: Source) -> Option<Hit> {
         let ray = Ray::new(*o, *d);
         let ground_t = if d[2] < 0.0 && o[2] > 0.0 { -o[2] / d[2] } else { f64::INFINITY };
         let ground_t = if ground_t < max_t { ground_t } else { f64::INFINITY };
         let mut t_best = ground_t.min(max_t);
-        // Static objects: DDA up to the ground hit / past the tallest object.
-        let mut t_walk = t_best;
-        if d[2] > 0.0 {
-            t_walk = t_walk.min((self.grid.zmax_all - o[2]) / d[2]);
-        }
         let mut winner: Option<Winner> = None;
-        {
-            let objects = &self.objects;
-            let mut best_static: Option<(u32, ObjHit)> = None;
-            let mut tb = t_best;
-            self.grid.traverse(o, d, 0.0, t_walk, |items| {
-                for &i in items {
-                    if let Some(h) = objects[i as usize].intersect(&ray, T_MIN, tb) {
-                        tb = h.t;
-                        best_static = Some((i, h));
+        match src {
+            Source::Grid => {
+                // Static objects: DDA up to the ground hit / past the tallest object.
+                let mut t_walk = t_best;
+                if d[2] > 0.0 {
+                    t_walk = t_walk.min((self.grid.zmax_all - o[2]) / d[2]);
+                }
+                let objects = &self.objects;
+                let mut best_static: Option<(u32, RawHit)> = None;
+                let mut tb = t_best;
+                // Objects spanning several cells are tested once (a small mailbox of recent tests).
+                let mut recent = [u32::MAX; 4];
+                let mut slot = 0usize;
+                self.grid.traverse(o, d, 0.0, t_walk, |items| {
+                    for &i in items {
+                        if recent.contains(&i) {
+                            continue;
+                        }
+                        recent[slot & 3] = i;
+                        slot += 1;
+                        if let Some(h) = objects[i as usize].intersect(&ray, T_MIN, tb) {
+                            tb = h.t;
+                            best_static = Some((i, h));
+                        }
+                    }
+                    tb
+                });
+                if let Some((i, h)) = best_static {
+                    t_best = h.t;
+                    winner = Some(Winner::Static(i, h));
+                }
+                for (i, fr) in fc.movers.iter().enumerate() {
+                    let lr = fr.local_ray(&ray);
+                    if let Some(h) = self.movers[i].model.intersect_local(&lr, T_MIN, t_best) {
+                        t_best = h.t;
+                        winner = Some(Winner::Mover(i, h));
                     }
                 }
-                tb
-            });
-            if let Some((i, h)) = best_static {
-                t_best = h.t;
-                winner = Some(Winner::Static(i, h));
             }
-        }
-        // Moving cars.
-        let mut m = mask & if self.movers.len() >= 64 { u64::MAX } else { (1u64 << self.movers.len()) - 1 };
-        while m != 0 {
-            let i = m.trailing_zeros() as usize;
-            m &= m - 1;
-            let lr = fc.movers[i].local_ray(&ray);
-            if let Some(h) = self.movers[i].model.intersect_local(&lr, T_MIN, t_best) {
-                t_best = h.t;
-                winner = Some(Winner::Mover(i, h));
+            Source::Cands { list, u, v } => {
+                // Nearest-first by a lower bound of the hit distance: stop once it exceeds the best.
+                let n_static = self.objects.len() as u32;
+                for c in list {
+                    if c.zmin >= t_best {
+                        break;
+                    }
+                    if u < c.u0 || u > c.u1 || v < c.v0 || v > c.v1 {
+                        continue;
+                    }
+                    if c.id < n_static {
+                        if let Some(h) = self.objects[c.id as usize].intersect(&ray, T_MIN, t_best) {
+                            t_best = h.t;
+                            winner = Some(Winner::Static(c.id, h));
+                        }
+                    } else {
+                        let i = (c.id - n_static) as usize;
+                        let lr = fc.movers[i].local_ray(&ray);
+                        if let Some(h) = self.movers[i].model.intersect_local(&lr, T_MIN, t_best) {
+                            t_best = h.t;
+                            winner = Some(Winner::Mover(i, h));
+                        }
+                    }
+                }
             }
         }
         // Ground and curbs (only if nothing nearer than the curbs' top could occlude them).
@@ -552,7 +596,133 @@ impl Drive {
             }
         }
         let winner = winner?;
+        static NS: std::sync::OnceLock<bool> = std::sync::OnceLock::new();
+        if *NS.get_or_init(|| std::env::var_os("NOSHADE").is_some()) {
+            let t = match &winner {
+                Winner::Ground { .. } => ground_t,
+                Winner::Curb(c) => c.t,
+                Winner::Static(_, h) => h.t,
+                Winner::Mover(_, h) => h.t,
+            };
+            let p = ray.at(t);
+            return Some(Hit {
+                t,
+                point_w: Point3::new(p[0], p[1], p[2]),
+                normal_w: Vector3::z(),
+                class: SurfaceClass::Road,
+                rgb: [0.5; 3],
+            });
+        }
         Some(self.shade(fc, &ray, footprint, winner, ground_t))
+    }
+
+    /// Conservative screen rectangle and depth lower bound of object `id` (statics first, then
+    /// movers) for camera `cam`; `None` when it is entirely behind the camera.
+    fn screen_cand(&self, fc: &FrameCtx, cam: &CamSetup, id: u32) -> Option<Cand> {
+        let n_static = self.objects.len();
+        let (fr, b) = if (id as usize) < n_static {
+            let (fr, b) = &self.bounds[id as usize];
+            (fr, b)
+        } else {
+            let i = id as usize - n_static;
+            (&fc.movers[i], &self.movers[i].model.bound)
+        };
+        let mut pc = [[0.0f64; 3]; 8];
+        for (i, p) in pc.iter_mut().enumerate() {
+            let lx = if i & 1 == 0 { b.lo[0] } else { b.hi[0] };
+            let ly = if i & 2 == 0 { b.lo[1] } else { b.hi[1] };
+            let lz = if i & 4 == 0 { b.lo[2] } else { b.hi[2] };
+            let (x, y) = fr.world_point(lx, ly);
+            *p = cam.to_cam([x, y, lz]);
+        }
+        const NEAR: f64 = 1e-3;
+        let (mut u0, mut u1, mut v0, mut v1) = (f64::INFINITY, f64::NEG_INFINITY, f64::INFINITY, f64::NEG_INFINITY);
+        let mut zmin = f64::INFINITY;
+        let mut any = false;
+        let mut add = |p: &[f64; 3]| {
+            let (u, v) = (cam.k.fx * p[0] / p[2] + cam.k.cx, cam.k.fy * p[1] / p[2] + cam.k.cy);
+            u0 = u0.min(u);
+            u1 = u1.max(u);
+            v0 = v0.min(v);
+            v1 = v1.max(v);
+            any = true;
+        };
+        for p in &pc {
+            zmin = zmin.min(p[2]);
+            if p[2] > NEAR {
+                add(p);
+            }
+        }
+        // Where the box crosses the near plane, its section there bounds the visible part too.
+        if zmin <= NEAR {
+            for (a, bb) in BOX_EDGES {
+                let (p, q) = (&pc[a], &pc[bb]);
+                if (p[2] > NEAR) != (q[2] > NEAR) {
+                    let f = (NEAR - p[2]) / (q[2] - p[2]);
+                    add(&[p[0] + f * (q[0] - p[0]), p[1] + f * (q[1] - p[1]), NEAR]);
+                }
+            }
+        }
+        if !any {
+            return None;
+        }
+        let (w, h) = (cam.k.width as f64, cam.k.height as f64);
+        let (u0, u1, v0, v1) = (u0 - 0.5, u1 + 0.5, v0 - 0.5, v1 + 0.5);
+        if u1 < 0.0 || v1 < 0.0 || u0 > w - 1.0 || v0 > h - 1.0 {
+            return None;
+        }
+        Some(Cand {
+            zmin: zmin.max(0.0),
+            u0: u0.max(-1.0) as f32,
+            u1: u1.min(w) as f32,
+            v0: v0.max(-1.0) as f32,
+            v1: v1.min(h) as f32,
+            id,
+        })
+    }
+
+    /// Per-frame candidate lists for `TILE`×`TILE` pixel tiles, each sorted by (zmin, id).
+    fn build_bins(&self, fc: &FrameCtx, cam: &CamSetup) -> Bins {
+        let (w, h) = (cam.k.width, cam.k.height);
+        let (ntx, nty) = (w.div_ceil(TILE), h.div_ceil(TILE));
+        let total = (self.objects.len() + self.movers.len()) as u32;
+        let cands: Vec<Cand> = (0..total).filter_map(|id| self.screen_cand(fc, cam, id)).collect();
+        let tiles = |c: &Cand| {
+            let tu0 = (c.u0.max(0.0) as usize / TILE).min(ntx - 1);
+            let tu1 = (c.u1.max(0.0) as usize / TILE).min(ntx - 1);
+            let tv0 = (c.v0.max(0.0) as usize / TILE).min(nty - 1);
+            let tv1 = (c.v1.max(0.0) as usize / TILE).min(nty - 1);
+            (tu0, tu1, tv0, tv1)
+        };
+        let mut count = vec![0u32; ntx * nty + 1];
+        for c in &cands {
+            let (tu0, tu1, tv0, tv1) = tiles(c);
+            for tv in tv0..=tv1 {
+                for tu in tu0..=tu1 {
+                    count[tv * ntx + tu + 1] += 1;
+                }
+            }
+        }
+        for i in 1..count.len() {
+            count[i] += count[i - 1];
+        }
+        let start = count;
+        let mut fill = start.clone();
+        let mut items = vec![Cand { zmin: 0.0, u0: 0.0, u1: 0.0, v0: 0.0, v1: 0.0, id: 0 }; start[ntx * nty] as usize];
+        for c in &cands {
+            let (tu0, tu1, tv0, tv1) = tiles(c);
+            for tv in tv0..=tv1 {
+                for tu in tu0..=tu1 {
+                    let t = tv * ntx + tu;
+                    items[fill[t] as usize] = *c;
+                    fill[t] += 1;
+                }
+            }
+        }
+        for t in 0..ntx * nty {
+            items[start[t] as usize..start[t + 1] as usize].sort_unstable_by(cand_order);
+        }
+        Bins { ntx, start, items }
     }
 
     fn shade(&self, fc: &FrameCtx, ray: &Ray, footprint: f64, winner: Winner, ground_t: f64) -> Hit {
@@ -582,11 +752,11 @@ impl Drive {
             }
             Winner::Static(i, h) => {
                 let obj = &self.objects[i as usize];
-                let (n, c) = obj.shade(&h, footprint * h.t);
+                let (n, c) = obj.shade(ray, &h, footprint * h.t);
                 (h.t, n, obj.class(h.part), c)
             }
             Winner::Mover(i, h) => {
-                let (n, c) = self.movers[i].model.shade(&h, footprint * h.t);
+                let (n, c) = self.movers[i].model.shade(&fc.movers[i].local_ray(ray), &h, footprint * h.t);
                 (h.t, fc.movers[i].world_dir(n), SurfaceClass::Car, c)
             }
         };
@@ -614,7 +784,8 @@ impl Drive {
             let (x, y) = (d[0] * h, d[1] * h);
             let ext = footprint * h / e;
             let n = fbm(x, y, 900.0, 6, 0.55, ext, self.sky.seed);
-            let cover = smoothstep(0.55 - 0.5 * self.sky.cloud_cover, 0.9, 0.5 + 0.8 * n) * smoothstep(0.02, 0.12, e as f32);
+            let cover =
+                smoothstep(0.55 - 0.5 * self.sky.cloud_cover, 0.9, 0.5 + 0.8 * n) * smoothstep(0.02, 0.12, e as f32);
             c = mix(c, [0.93, 0.93, 0.95], 0.85 * cover);
         }
         [c[0] * illum, c[1] * illum, c[2] * illum]
@@ -634,7 +805,8 @@ impl CamSetup {
     fn new(world_from_cam: &Isometry3<f64>, k: &Intrinsics) -> Self {
         let m = world_from_cam.rotation.to_rotation_matrix();
         let m = m.matrix();
-        let r = [[m[(0, 0)], m[(0, 1)], m[(0, 2)]], [m[(1, 0)], m[(1, 1)], m[(1, 2)]], [m[(2, 0)], m[(2, 1)], m[(2, 2)]]];
+        let r =
+            [[m[(0, 0)], m[(0, 1)], m[(0, 2)]], [m[(1, 0)], m[(1, 1)], m[(1, 2)]], [m[(2, 0)], m[(2, 1)], m[(2, 2)]]];
         let t = world_from_cam.translation.vector;
         Self { r, o: [t.x, t.y, t.z], z: [r[0][2], r[1][2], r[2][2]], k: *k, inv_f: 1.0 / (k.fx * k.fy).sqrt() }
     }
@@ -650,7 +822,8 @@ impl CamSetup {
             r[2][0] * c[0] + r[2][1] * c[1] + r[2][2] * c[2],
         ];
         let n = (w[0] * w[0] + w[1] * w[1] + w[2] * w[2]).sqrt();
-        ([w[0] / n, w[1] / n, w[2] / n], n)
+        let inv = 1.0 / n;
+        ([w[0] * inv, w[1] * inv, w[2] * inv], n)
     }
 
     /// Angular size of pixel `(u, v)` (rad).
@@ -660,10 +833,23 @@ impl CamSetup {
         self.inv_f / (1.0 + c[0] * c[0] + c[1] * c[1]).sqrt()
     }
 
+    /// A world point in camera coordinates.
     #[inline]
-    fn pixel(&self, drive: &Drive, fc: &FrameCtx, u: f64, v: f64, mask: u64) -> Option<(Hit, f64)> {
+    fn to_cam(&self, p: [f64; 3]) -> [f64; 3] {
+        let q = [p[0] - self.o[0], p[1] - self.o[1], p[2] - self.o[2]];
+        let r = &self.r;
+        [
+            r[0][0] * q[0] + r[1][0] * q[1] + r[2][0] * q[2],
+            r[0][1] * q[0] + r[1][1] * q[1] + r[2][1] * q[2],
+            r[0][2] * q[0] + r[1][2] * q[1] + r[2][2] * q[2],
+        ]
+    }
+
+    #[inline]
+    fn pixel(&self, drive: &Drive, fc: &FrameCtx, u: f64, v: f64, cands: &[Cand]) -> Option<(Hit, f64)> {
         let (d, n) = self.dir(u, v);
-        let hit = drive.trace(fc, &self.o, &d, self.inv_f / n, f64::INFINITY, mask)?;
+        let src = Source::Cands { list: cands, u: u as f32, v: v as f32 };
+        let hit = drive.trace(fc, &self.o, &d, self.inv_f / n, f64::INFINITY, src)?;
         let p = hit.point_w;
         let depth = (p.x - self.o[0]) * self.z[0] + (p.y - self.o[1]) * self.z[1] + (p.z - self.o[2]) * self.z[2];
         Some((hit, depth))
@@ -674,7 +860,15 @@ impl CamSetup {
 // Scene generation
 
 /// Rows of buildings along both sides, with gaps; a second row behind on some drives.
-fn gen_buildings(rng: &mut Rng, curve: &RoadCurve, layout: &Layout, s_from: f64, s_to: f64, density: f64, out: &mut Vec<Object>) {
+fn gen_buildings(
+    rng: &mut Rng,
+    curve: &RoadCurve,
+    layout: &Layout,
+    s_from: f64,
+    s_to: f64,
+    density: f64,
+    out: &mut Vec<Object>,
+) {
     let back_row = rng.chance(0.7);
     for side in 0..2 {
         let sign = if side == 0 { -1.0 } else { 1.0 };
@@ -703,7 +897,15 @@ fn gen_buildings(rng: &mut Rng, curve: &RoadCurve, layout: &Layout, s_from: f64,
 }
 
 /// Parked cars in the parking strips.
-fn gen_parked(rng: &mut Rng, curve: &RoadCurve, layout: &Layout, s_from: f64, s_to: f64, density: f64, out: &mut Vec<Object>) {
+fn gen_parked(
+    rng: &mut Rng,
+    curve: &RoadCurve,
+    layout: &Layout,
+    s_from: f64,
+    s_to: f64,
+    density: f64,
+    out: &mut Vec<Object>,
+) {
     if density <= 0.0 {
         return;
     }
@@ -737,7 +939,15 @@ fn gen_parked(rng: &mut Rng, curve: &RoadCurve, layout: &Layout, s_from: f64, s_
 }
 
 /// Street lamps and signs along the sidewalks.
-fn gen_furniture(rng: &mut Rng, curve: &RoadCurve, layout: &Layout, s_from: f64, s_to: f64, density: f64, out: &mut Vec<Object>) {
+fn gen_furniture(
+    rng: &mut Rng,
+    curve: &RoadCurve,
+    layout: &Layout,
+    s_from: f64,
+    s_to: f64,
+    density: f64,
+    out: &mut Vec<Object>,
+) {
     if density <= 0.0 {
         return;
     }
@@ -814,14 +1024,24 @@ fn gen_movers(rng: &mut Rng, params: &DriveParams, layout: &Layout, ego_s: &[f64
         } else if l == 2 && roll < 0.55 {
             let lane = 1 - ego_lane.min(1);
             let s0 = place(&mut placed, -(lane as i64) - 1, rng.range(-40.0, 150.0));
-            movers.push(Mover { model, d: -layout.lane_centre(lane), dir: 1.0, motion: Motion::Constant { s0, v: same_v } });
+            movers.push(Mover {
+                model,
+                d: -layout.lane_centre(lane),
+                dir: 1.0,
+                motion: Motion::Constant { s0, v: same_v },
+            });
         } else {
             let lane = rng.below(l);
             let v = oncoming_v[lane];
             let f_meet = rng.range(0.0, frames + 60.0);
             let s_meet = ego_s_at(ego_s, f_meet);
             let s0 = place(&mut placed, lane as i64 + 1, s_meet + v * f_meet);
-            movers.push(Mover { model, d: layout.lane_centre(lane), dir: -1.0, motion: Motion::Constant { s0, v: -v } });
+            movers.push(Mover {
+                model,
+                d: layout.lane_centre(lane),
+                dir: -1.0,
+                motion: Motion::Constant { s0, v: -v },
+            });
         }
     }
     movers

@@ -2,13 +2,25 @@
 //! (street lamps) and signs; their ray intersection and their filtered procedural textures.
 
 use super::geom::{cylinder_hit, face_normal, Aabb, Frame2, Ray};
+use super::grid::Footprint;
 use super::rng::Rng;
 use super::texture::{
-    fbm, ffloor, filtered_box, filtered_disc, filtered_pulse, filtered_rect, fmod_pos, hash2f, mix, octave_fade, scale, Rgb,
+    fbm, ffloor, filtered_box, filtered_disc, filtered_pulse, filtered_rect, fmod_pos, hash2f, mix, octave_fade, scale,
+    Rgb,
 };
 use super::SurfaceClass;
 
-/// Where a ray met an object (texture coordinates are derived from `local` and `face`).
+/// Where a ray met an object, as found by the intersection tests.
+#[derive(Clone, Copy, Debug)]
+pub struct RawHit {
+    pub t: f64,
+    /// Sub-part (car: 0 body, 1 cabin, 2.. wheels; pole: 0 shaft, 1 arm, 2 lamp; sign: 0 pole, 1 plate).
+    pub part: u8,
+    /// Box face `axis·2 + (normal > 0)`; cylinders: 6 = side, 7 = top cap.
+    pub face: u8,
+}
+
+/// A hit resolved for shading: texture coordinates are derived from `local` and `face`.
 #[derive(Clone, Copy, Debug)]
 pub struct ObjHit {
     pub t: f64,
@@ -20,6 +32,13 @@ pub struct ObjHit {
     pub local: [f64; 3],
     /// Ray direction in the local frame.
     pub dir: [f64; 3],
+}
+
+impl ObjHit {
+    #[inline]
+    fn resolve(raw: &RawHit, local_ray: &Ray) -> Self {
+        ObjHit { t: raw.t, part: raw.part, face: raw.face, local: local_ray.at(raw.t), dir: local_ray.d }
+    }
 }
 
 /// Footprints (m) along the two tangent axes of box face `face`, for a footprint `w` across the
@@ -160,13 +179,14 @@ impl Building {
     }
 
     #[inline]
-    pub fn intersect(&self, r: &Ray, tmin: f64, tmax: f64) -> Option<ObjHit> {
+    pub fn intersect(&self, r: &Ray, tmin: f64, tmax: f64) -> Option<RawHit> {
         let lr = self.frame.local_ray(r);
         let (t, face) = self.aabb().hit(&lr, tmin, tmax)?;
-        Some(ObjHit { t, part: 0, face, local: lr.at(t), dir: lr.d })
+        Some(RawHit { t, part: 0, face })
     }
 
-    pub fn shade(&self, h: &ObjHit, w: f64) -> ([f64; 3], Rgb) {
+    pub fn shade(&self, r: &Ray, raw: &RawHit, w: f64) -> ([f64; 3], Rgb) {
+        let h = &ObjHit::resolve(raw, &self.frame.local_ray(r));
         let n = self.frame.world_dir(face_normal(h.face));
         let e = face_ext(w, &h.dir, h.face);
         let p = h.local;
@@ -175,7 +195,9 @@ impl Building {
             2 => {
                 // Roof: gravel with a parapet rim.
                 let g = fbm(p[0], p[1], 2.0, 6, 0.6, e[0].max(e[1]), f.seed ^ 0x600F);
-                let rim = 1.0 - filtered_box(p[0], -self.hx + 0.3, self.hx - 0.3, e[0]) * filtered_box(p[1], -self.hy + 0.3, self.hy - 0.3, e[1]);
+                let rim = 1.0
+                    - filtered_box(p[0], -self.hx + 0.3, self.hx - 0.3, e[0])
+                        * filtered_box(p[1], -self.hy + 0.3, self.hy - 0.3, e[1]);
                 mix(scale([0.36, 0.35, 0.34], 1.0 + 0.2 * g), f.trim, rim)
             }
             1 => {
@@ -225,7 +247,11 @@ impl Facade {
                 let su = filtered_pulse(u, self.pitch, 0.0, 0.025, eu);
                 let sv = filtered_pulse(v - self.ground_h, self.floor_h, 0.0, 0.025, ev);
                 let seam = 1.0 - (1.0 - su) * (1.0 - sv);
-                let tint = (hash2f(ffloor(u / self.pitch) as i32, ffloor((v - self.ground_h) / self.floor_h) as i32, self.seed) - 0.5)
+                let tint = (hash2f(
+                    ffloor(u / self.pitch) as i32,
+                    ffloor((v - self.ground_h) / self.floor_h) as i32,
+                    self.seed,
+                ) - 0.5)
                     * octave_fade(self.pitch, emax);
                 wall = scale(mix(wall, scale(wall, 0.55), seam), 1.0 + 0.1 * tint);
             }
@@ -261,13 +287,20 @@ impl Facade {
                 let fw = self.frame_w;
                 let outer = filtered_pulse(uu, self.pitch, a - fw, a + self.win_w + fw, eu)
                     * filtered_pulse(vv, self.floor_h, b0 - fw, b1 + fw, ev);
-                let inner = filtered_pulse(uu, self.pitch, a, a + self.win_w, eu) * filtered_pulse(vv, self.floor_h, b0, b1, ev);
+                let inner = filtered_pulse(uu, self.pitch, a, a + self.win_w, eu)
+                    * filtered_pulse(vv, self.floor_h, b0, b1, ev);
                 // Sill ledge under each window.
                 let ledge = filtered_pulse(uu, self.pitch, a - 2.0 * fw, a + self.win_w + 2.0 * fw, eu)
                     * filtered_pulse(vv, self.floor_h, b0 - fw - 0.07, b0 - fw, ev);
                 let col = ffloor(uu / self.pitch) as i32;
                 let row = ffloor(vv / self.floor_h) as i32;
-                let glass = self.glass_colour(uu - col as f64 * self.pitch - a, vv - row as f64 * self.floor_h - b0, col, row, emax);
+                let glass = self.glass_colour(
+                    uu - col as f64 * self.pitch - a,
+                    vv - row as f64 * self.floor_h - b0,
+                    col,
+                    row,
+                    emax,
+                );
                 c = mix(c, scale(self.trim, 0.9), mask * ledge);
                 c = mix(c, self.frame, mask * (outer - inner).max(0.0));
                 c = mix(c, glass, mask * inner);
@@ -292,7 +325,8 @@ impl Facade {
                 let g = self.glass_colour(fmod_pos(uu, sp), v - 0.7, ffloor(uu / sp) as i32, -1, emax);
                 c = mix(c, scale(g, 1.3), cover);
             }
-            let frame = filtered_rect(u, v, self.door_u - 0.1, self.door_u + self.door_w + 0.1, 0.0, self.door_h + 0.1, eu, ev);
+            let frame =
+                filtered_rect(u, v, self.door_u - 0.1, self.door_u + self.door_w + 0.1, 0.0, self.door_h + 0.1, eu, ev);
             if frame > 0.0 {
                 let door = filtered_rect(u, v, self.door_u, self.door_u + self.door_w, 0.0, self.door_h, eu, ev);
                 // Panels on the door leaf.
@@ -405,7 +439,7 @@ impl CarModel {
 
     /// Intersection with the ray already in the car's local frame.
     #[inline]
-    pub fn intersect_local(&self, lr: &Ray, tmin: f64, tmax: f64) -> Option<ObjHit> {
+    pub fn intersect_local(&self, lr: &Ray, tmin: f64, tmax: f64) -> Option<RawHit> {
         self.bound.hit(lr, tmin, tmax).or_else(|| {
             // A ray starting inside the bound (never for cameras) still tests the parts.
             let inside = (0..3).all(|a| lr.o[a] >= self.bound.lo[a] && lr.o[a] <= self.bound.hi[a]);
@@ -420,11 +454,12 @@ impl CarModel {
                 tm = t;
             }
         }
-        best.map(|(t, part, face)| ObjHit { t, part, face, local: lr.at(t), dir: lr.d })
+        best.map(|(t, part, face)| RawHit { t, part, face })
     }
 
-    /// Local normal and albedo at a hit.
-    pub fn shade(&self, h: &ObjHit, w: f64) -> ([f64; 3], Rgb) {
+    /// Local normal and albedo at a hit of the ray `lr` (in the car's frame).
+    pub fn shade(&self, lr: &Ray, raw: &RawHit, w: f64) -> ([f64; 3], Rgb) {
+        let h = &ObjHit::resolve(raw, lr);
         let n = face_normal(h.face);
         let e = face_ext(w, &h.dir, h.face);
         let p = h.local;
@@ -459,7 +494,8 @@ impl CarModel {
                         c = mix(c, scale(paint, 0.45), seams);
                         let trim = filtered_box(z, z1 - 0.17, z1 - 0.14, e[2]);
                         c = mix(c, scale(paint, 0.7), trim);
-                        let handles = (filtered_box(x, mid + 0.12, mid + 0.32, e[0]) + filtered_box(x, cab.lo[0] + 0.2, cab.lo[0] + 0.4, e[0]))
+                        let handles = (filtered_box(x, mid + 0.12, mid + 0.32, e[0])
+                            + filtered_box(x, cab.lo[0] + 0.2, cab.lo[0] + 0.4, e[0]))
                             * filtered_box(z, z1 - 0.1, z1 - 0.06, e[2]);
                         c = mix(c, scale(paint, 0.5), handles.min(1.0));
                     }
@@ -475,7 +511,10 @@ impl CarModel {
                             c = mix(c, scale([0.15, 0.15, 0.16], slats), grille);
                         }
                         let plate = filtered_rect(y, z, -0.26, 0.26, z0 + 0.14, z0 + 0.25, e[1], e[2]);
-                        let chars = 0.4 + 0.6 * filtered_pulse(y, 0.06, 0.0, 0.04, e[1]) * filtered_box(z, z0 + 0.16, z0 + 0.23, e[2]);
+                        let chars = 0.4
+                            + 0.6
+                                * filtered_pulse(y, 0.06, 0.0, 0.04, e[1])
+                                * filtered_box(z, z0 + 0.16, z0 + 0.23, e[2]);
                         c = mix(c, mix([0.92, 0.92, 0.9], [0.1, 0.1, 0.1], 0.6 * chars), plate);
                     }
                     _ => {
@@ -491,7 +530,16 @@ impl CarModel {
                 match h.face {
                     2 | 3 => {
                         // Side window band with pillars.
-                        let band = filtered_rect(x, z, b.lo[0] + 0.12, b.hi[0] - 0.14, b.lo[2] + 0.06, b.hi[2] - 0.07, e[0], e[2]);
+                        let band = filtered_rect(
+                            x,
+                            z,
+                            b.lo[0] + 0.12,
+                            b.hi[0] - 0.14,
+                            b.lo[2] + 0.06,
+                            b.hi[2] - 0.07,
+                            e[0],
+                            e[2],
+                        );
                         let mid = 0.5 * (b.lo[0] + b.hi[0]);
                         let pillar = filtered_box(x, mid - 0.05, mid + 0.05, e[0]);
                         let refl = ((z - b.lo[2]) / (b.hi[2] - b.lo[2])) as f32;
@@ -500,7 +548,8 @@ impl CarModel {
                     }
                     0 | 1 => {
                         let hw = 0.5 * (b.hi[1] - b.lo[1]);
-                        let screen = filtered_rect(y, z, -hw + 0.1, hw - 0.1, b.lo[2] + 0.04, b.hi[2] - 0.06, e[1], e[2]);
+                        let screen =
+                            filtered_rect(y, z, -hw + 0.1, hw - 0.1, b.lo[2] + 0.04, b.hi[2] - 0.06, e[1], e[2]);
                         let refl = filtered_pulse(y + 0.8 * z, 0.9, 0.0, 0.2, e[1].max(e[2]));
                         mix(paint, mix(glass, [0.3, 0.32, 0.36], 0.5 * refl), screen)
                     }
@@ -519,7 +568,13 @@ impl CarModel {
                     let rim = filtered_disc(r, 0.62 * self.wheel_r, ext);
                     let hub = filtered_disc(r, 0.15 * self.wheel_r, ext);
                     let ang = dz.atan2(dx);
-                    let spokes = filtered_pulse(ang * 0.62 * self.wheel_r, 0.62 * self.wheel_r * std::f64::consts::TAU / 5.0, 0.0, 0.1, ext);
+                    let spokes = filtered_pulse(
+                        ang * 0.62 * self.wheel_r,
+                        0.62 * self.wheel_r * std::f64::consts::TAU / 5.0,
+                        0.0,
+                        0.1,
+                        ext,
+                    );
                     let mut c = mix(tyre, [0.55, 0.56, 0.58], rim * (0.35 + 0.65 * spokes));
                     c = mix(c, [0.25, 0.25, 0.26], hub);
                     mix(c, [0.03, 0.03, 0.03], outside)
@@ -589,15 +644,18 @@ impl Pole {
     }
 
     #[inline]
-    pub fn intersect(&self, r: &Ray, tmin: f64, tmax: f64) -> Option<ObjHit> {
-        let mut best = cylinder_hit(r, self.x, self.y, self.r, 0.0, self.h, tmin, tmax)
-            .map(|(t, cap)| ObjHit { t, part: 0, face: if cap { 7 } else { 6 }, local: r.at(t), dir: r.d });
+    pub fn intersect(&self, r: &Ray, tmin: f64, tmax: f64) -> Option<RawHit> {
+        let mut best = cylinder_hit(r, self.x, self.y, self.r, 0.0, self.h, tmin, tmax).map(|(t, cap)| RawHit {
+            t,
+            part: 0,
+            face: if cap { 7 } else { 6 },
+        });
         if let Some((fr, arm, head)) = &self.arm {
             let lr = fr.local_ray(r);
             for (part, b) in [(1u8, arm), (2u8, head)] {
                 let tm = best.map_or(tmax, |bb| bb.t);
                 if let Some((t, face)) = b.hit(&lr, tmin, tm) {
-                    best = Some(ObjHit { t, part, face, local: lr.at(t), dir: lr.d });
+                    best = Some(RawHit { t, part, face });
                 }
             }
         }
@@ -605,7 +663,11 @@ impl Pole {
     }
 
     /// World normal and albedo.
-    pub fn shade(&self, h: &ObjHit, w: f64) -> ([f64; 3], Rgb) {
+    pub fn shade(&self, r: &Ray, raw: &RawHit, w: f64) -> ([f64; 3], Rgb) {
+        let h = &match (raw.part, &self.arm) {
+            (1 | 2, Some((fr, ..))) => ObjHit::resolve(raw, &fr.local_ray(r)),
+            _ => ObjHit::resolve(raw, r),
+        };
         match h.part {
             0 => {
                 let p = h.local;
@@ -697,7 +759,12 @@ impl Sign {
 
     pub fn aabb_xy(&self) -> (f64, f64, f64, f64) {
         let mut b = self.pole.aabb_xy();
-        for (lx, ly) in [(self.plate.lo[0], self.plate.lo[1]), (self.plate.lo[0], self.plate.hi[1]), (self.plate.hi[0], self.plate.lo[1]), (self.plate.hi[0], self.plate.hi[1])] {
+        for (lx, ly) in [
+            (self.plate.lo[0], self.plate.lo[1]),
+            (self.plate.lo[0], self.plate.hi[1]),
+            (self.plate.hi[0], self.plate.lo[1]),
+            (self.plate.hi[0], self.plate.hi[1]),
+        ] {
             let (x, y) = self.frame.world_point(lx, ly);
             b = (b.0.min(x), b.1.max(x), b.2.min(y), b.3.max(y));
         }
@@ -720,7 +787,7 @@ impl Sign {
     }
 
     #[inline]
-    pub fn intersect(&self, r: &Ray, tmin: f64, tmax: f64) -> Option<ObjHit> {
+    pub fn intersect(&self, r: &Ray, tmin: f64, tmax: f64) -> Option<RawHit> {
         let mut best = self.pole.intersect(r, tmin, tmax);
         let tm = best.map_or(tmax, |b| b.t);
         let lr = self.frame.local_ray(r);
@@ -728,16 +795,17 @@ impl Sign {
             let p = lr.at(t);
             // Round and triangular plates: the box's corners outside the outline are transparent.
             if self.inside(p[1], p[2] - self.zc) >= 0.0 {
-                best = Some(ObjHit { t, part: 1, face, local: p, dir: lr.d });
+                best = Some(RawHit { t, part: 1, face });
             }
         }
         best
     }
 
-    pub fn shade(&self, h: &ObjHit, w: f64) -> ([f64; 3], Rgb) {
-        if h.part == 0 {
-            return self.pole.shade(h, w);
+    pub fn shade(&self, r: &Ray, raw: &RawHit, w: f64) -> ([f64; 3], Rgb) {
+        if raw.part == 0 {
+            return self.pole.shade(r, raw, w);
         }
+        let h = &ObjHit::resolve(raw, &self.frame.local_ray(r));
         let n = self.frame.world_dir(face_normal(h.face));
         let e = face_ext(w, &h.dir, h.face);
         let ext = e[1].max(e[2]);
@@ -807,6 +875,33 @@ impl Object {
         }
     }
 
+    /// A yaw frame and local box enclosing the object (for screen-space culling).
+    pub fn bound(&self) -> (Frame2, Aabb) {
+        match self {
+            Object::Building(b) => (b.frame, b.aabb()),
+            Object::Car(c) => (c.frame, c.model.bound),
+            Object::Pole(_) | Object::Sign(_) => {
+                let (x0, x1, y0, y1) = self.aabb_xy();
+                (Frame2::new(0.0, 0.0, 0.0), Aabb::new([x0, y0, 0.0], [x1, y1, self.zmax()]))
+            }
+        }
+    }
+
+    /// Ground footprint for the grid: bounding box, top, and the rotated rectangle where tighter.
+    pub fn footprint(&self) -> Footprint {
+        let quad = |fr: &Frame2, b: &Aabb| {
+            [(b.lo[0], b.lo[1]), (b.hi[0], b.lo[1]), (b.hi[0], b.hi[1]), (b.lo[0], b.hi[1])]
+                .map(|(x, y)| fr.world_point(x, y))
+        };
+        let poly = match self {
+            Object::Building(b) => Some(quad(&b.frame, &b.aabb())),
+            Object::Car(c) => Some(quad(&c.frame, &c.model.bound)),
+            _ => None,
+        };
+        let (x0, x1, y0, y1) = self.aabb_xy();
+        Footprint { x0, x1, y0, y1, ztop: self.zmax(), poly }
+    }
+
     pub fn zmax(&self) -> f64 {
         match self {
             Object::Building(b) => b.h,
@@ -817,7 +912,7 @@ impl Object {
     }
 
     #[inline]
-    pub fn intersect(&self, r: &Ray, tmin: f64, tmax: f64) -> Option<ObjHit> {
+    pub fn intersect(&self, r: &Ray, tmin: f64, tmax: f64) -> Option<RawHit> {
         match self {
             Object::Building(b) => b.intersect(r, tmin, tmax),
             Object::Car(c) => c.model.intersect_local(&c.frame.local_ray(r), tmin, tmax),
@@ -827,15 +922,15 @@ impl Object {
     }
 
     /// World normal and albedo at a hit; `w` = footprint (m) across the ray at the hit.
-    pub fn shade(&self, h: &ObjHit, w: f64) -> ([f64; 3], Rgb) {
+    pub fn shade(&self, r: &Ray, h: &RawHit, w: f64) -> ([f64; 3], Rgb) {
         match self {
-            Object::Building(b) => b.shade(h, w),
+            Object::Building(b) => b.shade(r, h, w),
             Object::Car(c) => {
-                let (n, col) = c.model.shade(h, w);
+                let (n, col) = c.model.shade(&c.frame.local_ray(r), h, w);
                 (c.frame.world_dir(n), col)
             }
-            Object::Pole(p) => p.shade(h, w),
-            Object::Sign(s) => s.shade(h, w),
+            Object::Pole(p) => p.shade(r, h, w),
+            Object::Sign(s) => s.shade(r, h, w),
         }
     }
 }

@@ -64,9 +64,19 @@ pub struct RoadCurve {
     /// the heading stays within ±1 rad).
     xt_x0: f64,
     xt: Vec<f64>,
+    /// Arc-length guesses on a coarse grid over the road's surroundings (NaN far from the road):
+    /// `lut[iy·lut_nx + ix]` for the cell with lower corner `(lut_x0 + ix·LUT_CELL, lut_y0 + iy·LUT_CELL)`.
+    lut_x0: f64,
+    lut_y0: f64,
+    lut_nx: usize,
+    lut_ny: usize,
+    lut: Vec<f32>,
 }
 
 const XT_STEP: f64 = 2.0;
+const LUT_CELL: f64 = 8.0;
+/// The lookup grid covers points up to this far from the centre line.
+const LUT_REACH: f64 = 90.0;
 
 impl RoadCurve {
     /// Heading `θ(s) = A·(g(s) − g(0))` with `|θ'| ≤ max_curvature·curviness`, `|θ| ≤ 1 rad`;
@@ -75,7 +85,8 @@ impl RoadCurve {
         let g = Smooth::new(rng, 250.0, 1200.0);
         // 15% of drives straight, the rest with a random share of the allowed curvature.
         let curviness = if rng.chance(0.15) { 0.0 } else { rng.range(0.4, 1.0) };
-        let mut amp = if g.max_derivative() > 0.0 { max_curvature.max(0.0) * curviness / g.max_derivative() } else { 0.0 };
+        let mut amp =
+            if g.max_derivative() > 0.0 { max_curvature.max(0.0) * curviness / g.max_derivative() } else { 0.0 };
         amp = amp.min(0.5); // |θ| ≤ 2·amp ≤ 1 rad
         let theta = |s: f64| amp * (g.eval(s) - g.eval(0.0));
         let n_back = ((-s_min) / DS).ceil().max(1.0) as usize;
@@ -103,7 +114,17 @@ impl RoadCurve {
             samples[i].x = nx.x - (q.tx * DS + 0.5 * q.k * DS * DS * (-q.ty));
             samples[i].y = nx.y - (q.ty * DS + 0.5 * q.k * DS * DS * q.tx);
         }
-        let mut curve = Self { s_min, samples, xt_x0: 0.0, xt: Vec::new() };
+        let mut curve = Self {
+            s_min,
+            samples,
+            xt_x0: 0.0,
+            xt: Vec::new(),
+            lut_x0: 0.0,
+            lut_y0: 0.0,
+            lut_nx: 0,
+            lut_ny: 0,
+            lut: Vec::new(),
+        };
         // x → s table by walking the (monotone in x) samples.
         let x0 = curve.samples[0].x;
         let x1 = curve.samples[n - 1].x;
@@ -121,6 +142,30 @@ impl RoadCurve {
         }
         curve.xt_x0 = x0;
         curve.xt = xt;
+        // Coarse arc-length lookup: exact projections of the cell centres.
+        let (mut y0, mut y1) = (f64::INFINITY, f64::NEG_INFINITY);
+        for smp in &curve.samples {
+            y0 = y0.min(smp.y);
+            y1 = y1.max(smp.y);
+        }
+        let (lx0, ly0) = (x0 - LUT_REACH, y0 - LUT_REACH);
+        let nx = ((x1 + LUT_REACH - lx0) / LUT_CELL).ceil() as usize + 1;
+        let ny = ((y1 + LUT_REACH - ly0) / LUT_CELL).ceil() as usize + 1;
+        let mut lut = vec![f32::NAN; nx * ny];
+        for iy in 0..ny {
+            for ix in 0..nx {
+                let (cx, cy) = (lx0 + (ix as f64 + 0.5) * LUT_CELL, ly0 + (iy as f64 + 0.5) * LUT_CELL);
+                let (s, d, _) = curve.project_robust(cx, cy, curve.guess(cx));
+                if d.abs() < LUT_REACH + LUT_CELL {
+                    lut[iy * nx + ix] = s as f32;
+                }
+            }
+        }
+        curve.lut_x0 = lx0;
+        curve.lut_y0 = ly0;
+        curve.lut_nx = nx;
+        curve.lut_ny = ny;
+        curve.lut = lut;
         curve
     }
 
@@ -178,18 +223,53 @@ impl RoadCurve {
     }
 
     /// Road coordinates `(s, d)` of the ground point `(x, y)` (foot point of the perpendicular on the
-    /// centre line) and the centre-line frame there; `hint` is an arc length near the answer. Points
-    /// farther than ~200 m from the road get an approximate `s` (only the sign/size of `d` matters there).
+    /// centre line) and the centre-line frame there; `hint` is an arc length within a few metres of
+    /// the answer. Near the road (within ~90 m) this is a coarse-grid guess plus two Newton steps
+    /// (accurate to ~1e-6 m), farther away an iterated projection whose `s` is approximate (only `d`
+    /// matters there).
     #[inline]
     pub fn project(&self, x: f64, y: f64, hint: Option<f64>) -> (f64, f64, CurvePoint) {
-        let mut s = hint.unwrap_or_else(|| self.guess(x));
+        let guess = hint.or_else(|| {
+            let fx = (x - self.lut_x0) * (1.0 / LUT_CELL);
+            let fy = (y - self.lut_y0) * (1.0 / LUT_CELL);
+            if fx >= 0.0 && fy >= 0.0 && fx < self.lut_nx as f64 && fy < self.lut_ny as f64 {
+                let g = self.lut[fy as usize * self.lut_nx + fx as usize];
+                (!g.is_nan()).then_some(g as f64)
+            } else {
+                None
+            }
+        });
+        match guess {
+            Some(s0) => {
+                let mut s = s0;
+                let mut cp = self.at(s);
+                for _ in 0..2 {
+                    s += Self::newton_step(&cp, x, y);
+                    cp = self.at(s);
+                }
+                let d = (x - cp.x) * cp.nx() + (y - cp.y) * cp.ny();
+                (s, d, cp)
+            }
+            None => self.project_robust(x, y, self.guess(x)),
+        }
+    }
+
+    /// One curvature-corrected Newton step of the foot-point arc length.
+    #[inline(always)]
+    fn newton_step(cp: &CurvePoint, x: f64, y: f64) -> f64 {
+        let (dx, dy) = (x - cp.x, y - cp.y);
+        let along = dx * cp.tx + dy * cp.ty;
+        let d = dx * cp.nx() + dy * cp.ny();
+        let denom = (1.0 - cp.kappa * d).max(0.25);
+        (along / denom).clamp(-400.0, 400.0)
+    }
+
+    /// Iterated projection from a rough guess (up to 12 steps, until the step is < 1 µm).
+    fn project_robust(&self, x: f64, y: f64, s0: f64) -> (f64, f64, CurvePoint) {
+        let mut s = s0;
         let mut cp = self.at(s);
-        for _ in 0..8 {
-            let (dx, dy) = (x - cp.x, y - cp.y);
-            let along = dx * cp.tx + dy * cp.ty;
-            let d = dx * cp.nx() + dy * cp.ny();
-            let denom = (1.0 - cp.kappa * d).max(0.25);
-            let step = (along / denom).clamp(-400.0, 400.0);
+        for _ in 0..12 {
+            let step = Self::newton_step(&cp, x, y);
             s += step;
             cp = self.at(s);
             if step.abs() < 1e-6 {
@@ -270,11 +350,19 @@ impl Layout {
         let mut lines = Vec::new();
         // Centre line: dashed on two-lane roads, solid between two-lane carriageways.
         if lanes_per_dir == 1 {
-            lines.push(Line { d: 0.0, half_w: 0.5 * line_w, dash: Some((rng.range(8.0, 12.0), 3.0, rng.range(0.0, 10.0))) });
+            lines.push(Line {
+                d: 0.0,
+                half_w: 0.5 * line_w,
+                dash: Some((rng.range(8.0, 12.0), 3.0, rng.range(0.0, 10.0))),
+            });
         } else {
             lines.push(Line { d: 0.0, half_w: 0.6 * line_w, dash: None });
             for sign in [-1.0, 1.0] {
-                lines.push(Line { d: sign * lane_w, half_w: 0.5 * line_w, dash: Some((12.0, 4.0, rng.range(0.0, 12.0))) });
+                lines.push(Line {
+                    d: sign * lane_w,
+                    half_w: 0.5 * line_w,
+                    dash: Some((12.0, 4.0, rng.range(0.0, 12.0))),
+                });
             }
         }
         // Edge lines (solid) at the outer lane edges.
@@ -380,8 +468,8 @@ impl Layout {
             let js = filtered_pulse(s, p, 0.0, jw, ext_s);
             let jd = filtered_pulse(dd, p, 0.0, jw, ext_d);
             let joint = 1.0 - (1.0 - js) * (1.0 - jd);
-            let tint = (hash2f(ffloor(s / p) as i64 as i32, ffloor(dd / p) as i32, seed ^ 0x77) - 0.5)
-                * octave_fade(p, ext);
+            let tint =
+                (hash2f(ffloor(s / p) as i64 as i32, ffloor(dd / p) as i32, seed ^ 0x77) - 0.5) * octave_fade(p, ext);
             let grain = fbm(x, y, 2.5, 6, 0.6, ext, seed ^ 0x99);
             let lum = 1.0 + 0.12 * tint + 0.12 * grain;
             let c = [self.slab[0] * lum, self.slab[1] * lum, self.slab[2] * lum];
@@ -452,7 +540,13 @@ pub fn curb_hit(
             }
             let (s_top, d_top, cp_top) = *top.get_or_insert_with(|| curve.project(px, py, Some(s_g + along)));
             if d_top >= b0 && d_top <= b1 {
-                let h = CurbHit { t: t_top, normal: [0.0, 0.0, 1.0], s: s_top, v: d_top.abs(), tangent: [cp_top.tx, cp_top.ty] };
+                let h = CurbHit {
+                    t: t_top,
+                    normal: [0.0, 0.0, 1.0],
+                    s: s_top,
+                    v: d_top.abs(),
+                    tangent: [cp_top.tx, cp_top.ty],
+                };
                 if best.map_or(true, |b| h.t < b.t) {
                     best = Some(h);
                 }
@@ -465,7 +559,8 @@ pub fn curb_hit(
             let slope = (d_g - d_top) / (t_g - t_top);
             let mut t = t_top + (b - d_top) / slope;
             let (qx, qy) = (o[0] + t * d[0], o[1] + t * d[1]);
-            let (s_q, d_q, _) = curve.project(qx, qy, Some(s_top + (t - t_top) * (d[0] * cp_top.tx + d[1] * cp_top.ty)));
+            let (s_q, d_q, _) =
+                curve.project(qx, qy, Some(s_top + (t - t_top) * (d[0] * cp_top.tx + d[1] * cp_top.ty)));
             t = (t + (b - d_q) / slope).clamp(t_top, t_g);
             let (qx, qy) = (o[0] + t * d[0], o[1] + t * d[1]);
             let (s_q2, _, cp_q) = curve.project(qx, qy, Some(s_q));

@@ -21,16 +21,19 @@ pub fn smoothstep(e0: f32, e1: f32, x: f32) -> f32 {
     t * t * (3.0 - 2.0 * t)
 }
 
-/// `x.floor()` without a libm call (baseline x86-64 has no SSE4.1 `roundsd`): exact for
-/// |x| < 2⁵², passes larger values (already integers) and NaN through.
+/// 1.5·2⁵²: adding it to a double rounds it to an integer held in the low mantissa bits.
+const ROUND_MAGIC: f64 = 6_755_399_441_055_744.0;
+
+/// `x.floor()` without a libm call (baseline x86-64 has no SSE4.1 `roundsd`) and without the
+/// slow float↔int conversions: exact for |x| < 2⁵¹, passes larger values and NaN through.
 #[inline(always)]
 pub fn ffloor(x: f64) -> f64 {
-    if x.abs() < 4.0e15 {
-        let t = x as i64 as f64;
-        if t > x {
-            t - 1.0
+    if x.abs() < 2.0e15 {
+        let r = (x + ROUND_MAGIC) - ROUND_MAGIC;
+        if r > x {
+            r - 1.0
         } else {
-            t
+            r
         }
     } else {
         x
@@ -53,7 +56,8 @@ pub fn fmod_pos(x: f64, p: f64) -> f64 {
 /// 32-bit integer hash of a lattice point (murmur3 finaliser over a linear combination).
 #[inline]
 pub fn hash2(ix: i32, iy: i32, seed: u32) -> u32 {
-    let mut h = (ix as u32).wrapping_mul(0x8DA6_B343) ^ (iy as u32).wrapping_mul(0xD816_3841) ^ seed.wrapping_mul(0xCB1A_B31F);
+    let mut h =
+        (ix as u32).wrapping_mul(0x8DA6_B343) ^ (iy as u32).wrapping_mul(0xD816_3841) ^ seed.wrapping_mul(0xCB1A_B31F);
     h ^= h >> 16;
     h = h.wrapping_mul(0x85EB_CA6B);
     h ^= h >> 13;
@@ -67,24 +71,60 @@ pub fn hash2f(ix: i32, iy: i32, seed: u32) -> f32 {
     (hash2(ix, iy, seed) >> 8) as f32 * (1.0 / 16_777_216.0)
 }
 
-/// Integer cell and fractional part of a lattice coordinate (wraps far coordinates harmlessly).
-#[inline]
-fn cell(x: f64) -> (i32, f32) {
-    let f = ffloor(x);
-    (f as i64 as i32, (x - f) as f32)
+/// Side of the lattice value table (a power of two).
+const TABLE: usize = 128;
+
+/// Random lattice values in [0, 1] (128×128 f32 = 64 KiB), built at compile time.
+static LATTICE: [f32; TABLE * TABLE] = {
+    let mut t = [0f32; TABLE * TABLE];
+    let mut i = 0;
+    while i < TABLE * TABLE {
+        let mut h = (i as u32).wrapping_mul(0x9E37_79B9) ^ 0x5BD1_E995;
+        h ^= h >> 16;
+        h = h.wrapping_mul(0x7FEB_352D);
+        h ^= h >> 15;
+        h = h.wrapping_mul(0x846C_A68B);
+        h ^= h >> 16;
+        t[i] = (h >> 24) as f32 * (1.0 / 255.0);
+        i += 1;
+    }
+    t
+};
+
+/// Integer cell and fractional part of a lattice coordinate (|x| clamped to 1e9), by the
+/// round-to-integer magic constant (no float↔int conversion instructions).
+#[inline(always)]
+fn cell(x: f64) -> (i64, f32) {
+    let x = x.clamp(-1e9, 1e9);
+    let t = x + ROUND_MAGIC;
+    let mut r = t - ROUND_MAGIC;
+    let mut i = t.to_bits() as i32 as i64;
+    if r > x {
+        r -= 1.0;
+        i -= 1;
+    }
+    (i, (x - r) as f32)
 }
 
-/// 2-D value noise in [0, 1] on the unit lattice, smoothstep-interpolated (C¹).
-#[inline]
+/// 2-D value noise in [0, 1] on the unit lattice, smoothstep-interpolated (C¹). The lattice
+/// values come from a 128×128 table; `seed` shifts the lattice so different seeds decorrelate.
+#[inline(always)]
 pub fn value_noise(x: f64, y: f64, seed: u32) -> f32 {
     let (ix, tx) = cell(x);
     let (iy, ty) = cell(y);
     let sx = tx * tx * (3.0 - 2.0 * tx);
     let sy = ty * ty * (3.0 - 2.0 * ty);
-    let a = hash2f(ix, iy, seed);
-    let b = hash2f(ix.wrapping_add(1), iy, seed);
-    let c = hash2f(ix, iy.wrapping_add(1), seed);
-    let d = hash2f(ix.wrapping_add(1), iy.wrapping_add(1), seed);
+    let m = TABLE - 1;
+    let ox = (seed & 0xFFFF) as i64;
+    let oy = (seed >> 16) as i64;
+    let x0 = ((ix + ox) as usize) & m;
+    let x1 = (x0 + 1) & m;
+    let y0 = (((iy + oy) as usize) & m) * TABLE;
+    let y1 = (y0 + TABLE) & (TABLE * TABLE - 1);
+    let a = LATTICE[y0 + x0];
+    let b = LATTICE[y0 + x1];
+    let c = LATTICE[y1 + x0];
+    let d = LATTICE[y1 + x1];
     let ab = a + (b - a) * sx;
     let cd = c + (d - c) * sx;
     ab + (cd - ab) * sy
@@ -99,28 +139,36 @@ pub fn octave_fade(lambda: f64, ext: f64) -> f32 {
 
 /// Fractal value noise, zero-mean, roughly in [−1, 1]: octaves of wavelength
 /// `base, base/2, …` (at most `octaves`), amplitude `gain^k`, each faded out by the footprint
-/// `ext` (metres) so that nothing finer than ~2 footprints remains. The normalisation is by the
-/// full amplitude sum, so a filtered-out octave contributes its mean (0).
+/// `ext` (metres) so that nothing finer than ~2 footprints remains. Each octave's lattice is
+/// rotated and shifted against the previous one (no axis-aligned artefacts, no common period).
+/// The normalisation is by the full amplitude sum, so a filtered-out octave contributes its mean (0).
 #[inline]
 pub fn fbm(x: f64, y: f64, base: f64, octaves: u32, gain: f32, ext: f64, seed: u32) -> f32 {
+    // Rotation by ~36.87° (3-4-5 triangle) combined with the ×2 frequency step.
+    const C: f64 = 0.8 * 2.0;
+    const S: f64 = 0.6 * 2.0;
+    let inv_ext = 1.0 / ext.max(1e-12);
     let mut sum = 0.0f32;
-    let mut norm = 0.0f32;
     let mut amp = 1.0f32;
-    let mut inv = 1.0 / base;
     let mut lambda = base;
-    for k in 0..octaves {
-        norm += amp;
-        let fade = octave_fade(lambda, ext);
-        if fade > 0.0 {
-            // Offset each octave so lattice points of different octaves do not coincide.
-            let off = 17.31 * k as f64;
-            let n = value_noise(x * inv + off, y * inv - off, seed.wrapping_add(k.wrapping_mul(0x9E37_79B9)));
-            sum += amp * fade * (2.0 * n - 1.0);
+    let (mut u, mut v) = (x / base, y / base);
+    let mut k = 0;
+    while k < octaves {
+        let fade = (((lambda * inv_ext) - 2.0) * 0.5).clamp(0.0, 1.0) as f32;
+        if fade <= 0.0 {
+            break;
         }
+        let n = value_noise(u, v, seed.wrapping_add(k.wrapping_mul(0x3C6E_F372)));
+        sum += amp * fade * (2.0 * n - 1.0);
         amp *= gain;
-        inv *= 2.0;
         lambda *= 0.5;
+        let (nu, nv) = (C * u - S * v + 17.31, S * u + C * v - 5.77);
+        u = nu;
+        v = nv;
+        k += 1;
     }
+    let norm =
+        if (gain - 1.0).abs() < 1e-6 { octaves as f32 } else { (1.0 - gain.powi(octaves as i32)) / (1.0 - gain) };
     sum / norm
 }
 
@@ -199,7 +247,8 @@ mod tests {
     fn fbm_loses_fine_octaves_with_the_footprint() {
         // Variance over a patch shrinks as the footprint grows.
         let var = |ext: f64| {
-            let vals: Vec<f32> = (0..4000).map(|i| fbm(i as f64 * 0.013, (i % 61) as f64 * 0.07, 2.0, 8, 0.6, ext, 3)).collect();
+            let vals: Vec<f32> =
+                (0..4000).map(|i| fbm(i as f64 * 0.013, (i % 61) as f64 * 0.07, 2.0, 8, 0.6, ext, 3)).collect();
             let m = vals.iter().sum::<f32>() / vals.len() as f32;
             vals.iter().map(|v| (v - m) * (v - m)).sum::<f32>() / vals.len() as f32
         };
