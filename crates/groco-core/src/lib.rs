@@ -7,6 +7,7 @@
 pub mod calib;
 pub mod camera;
 pub mod camera_file;
+pub mod ddad;
 pub mod depth_map;
 pub mod ground;
 pub mod gt;
