@@ -14,6 +14,7 @@ pub mod gt;
 pub mod io;
 pub mod kitti;
 pub mod metrics;
+pub mod pointcloud;
 pub mod rotation;
 
 pub use camera::{CameraMount, Intrinsics};

@@ -3,7 +3,9 @@
 pub mod atomic;
 pub mod colormap;
 pub mod depth_png;
+pub mod image;
 pub mod npy;
+pub mod ply;
 pub mod rgb_png;
 
 pub use atomic::write_atomic;
