@@ -2,6 +2,7 @@
 //! z up), local axis-aligned boxes (slab test) and vertical cylinders.
 
 /// A ray in some frame: origin, unit direction, precomputed reciprocal direction.
+use super::texture::{pmax, pmin};
 #[derive(Clone, Copy, Debug)]
 pub struct Ray {
     pub o: [f64; 3],
@@ -10,9 +11,17 @@ pub struct Ray {
 }
 
 impl Ray {
+    #[cfg_attr(not(test), allow(dead_code))]
     #[inline]
     pub fn new(o: [f64; 3], d: [f64; 3]) -> Self {
         Self { o, d, inv: [1.0 / d[0], 1.0 / d[1], 1.0 / d[2]] }
+    }
+
+    /// A world-frame ray: only the vertical reciprocal is needed (object tests use local rays,
+    /// which share it since yaw frames keep z).
+    #[inline]
+    pub fn world(o: [f64; 3], d: [f64; 3]) -> Self {
+        Self { o, d, inv: [f64::NAN, f64::NAN, 1.0 / d[2]] }
     }
 
     #[inline]
@@ -42,7 +51,16 @@ impl Frame2 {
         let (dx, dy) = (r.o[0] - self.cx, r.o[1] - self.cy);
         let o = [self.c * dx + self.s * dy, -self.s * dx + self.c * dy, r.o[2]];
         let d = [self.c * r.d[0] + self.s * r.d[1], -self.s * r.d[0] + self.c * r.d[1], r.d[2]];
-        Ray::new(o, d)
+        Ray { o, d, inv: [1.0 / d[0], 1.0 / d[1], r.inv[2]] }
+    }
+
+    /// The world ray in local coordinates without the reciprocal direction (for shading).
+    #[inline]
+    pub fn local_od(&self, r: &Ray) -> Ray {
+        let (dx, dy) = (r.o[0] - self.cx, r.o[1] - self.cy);
+        let o = [self.c * dx + self.s * dy, -self.s * dx + self.c * dy, r.o[2]];
+        let d = [self.c * r.d[0] + self.s * r.d[1], -self.s * r.d[0] + self.c * r.d[1], r.d[2]];
+        Ray { o, d, inv: [f64::NAN, f64::NAN, r.inv[2]] }
     }
 
     /// A local direction in world coordinates.
@@ -72,8 +90,8 @@ impl Aabb {
 
     pub fn union(&self, o: &Aabb) -> Aabb {
         Aabb {
-            lo: [self.lo[0].min(o.lo[0]), self.lo[1].min(o.lo[1]), self.lo[2].min(o.lo[2])],
-            hi: [self.hi[0].max(o.hi[0]), self.hi[1].max(o.hi[1]), self.hi[2].max(o.hi[2])],
+            lo: [pmin(self.lo[0], o.lo[0]), pmin(self.lo[1], o.lo[1]), pmin(self.lo[2], o.lo[2])],
+            hi: [pmax(self.hi[0], o.hi[0]), pmax(self.hi[1], o.hi[1]), pmax(self.hi[2], o.hi[2])],
         }
     }
 
@@ -84,13 +102,13 @@ impl Aabb {
         let slab = |a: usize| {
             let lo = (self.lo[a] - r.o[a]) * r.inv[a];
             let hi = (self.hi[a] - r.o[a]) * r.inv[a];
-            (lo.min(hi), lo.max(hi))
+            (pmin(lo, hi), pmax(lo, hi))
         };
         let (nx, fx) = slab(0);
         let (ny, fy) = slab(1);
         let (nz, fz) = slab(2);
-        let t0 = nx.max(ny).max(nz);
-        let t1 = fx.min(fy).min(fz);
+        let t0 = pmax(pmax(nx, ny), nz);
+        let t1 = pmin(pmin(fx, fy), fz);
         if t0 <= t1 && t0 > tmin && t0 < tmax {
             let a = if t0 == nx {
                 0
@@ -104,6 +122,24 @@ impl Aabb {
         } else {
             None
         }
+    }
+}
+
+impl Aabb {
+    /// The parameter interval `[t0, t1]` in which the ray is inside the box, if it meets it.
+    #[inline]
+    pub fn span(&self, r: &Ray) -> Option<(f64, f64)> {
+        let slab = |a: usize| {
+            let lo = (self.lo[a] - r.o[a]) * r.inv[a];
+            let hi = (self.hi[a] - r.o[a]) * r.inv[a];
+            (pmin(lo, hi), pmax(lo, hi))
+        };
+        let (nx, fx) = slab(0);
+        let (ny, fy) = slab(1);
+        let (nz, fz) = slab(2);
+        let t0 = pmax(pmax(nx, ny), nz);
+        let t1 = pmin(pmin(fx, fy), fz);
+        (t0 <= t1).then_some((t0, t1))
     }
 }
 

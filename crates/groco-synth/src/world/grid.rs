@@ -2,6 +2,7 @@
 //! per-cell top heights), traversed by a 2-D DDA along the ray's ground projection.
 
 use super::texture::ffloor;
+use super::texture::{pmax, pmin};
 
 /// What the grid needs of an object: its x–y bounding box, its top, and optionally the convex
 /// quadrilateral of its footprint (cells of the box it does not touch are left out).
@@ -28,16 +29,16 @@ impl Footprint {
             let (mut a0, mut a1) = (f64::INFINITY, f64::NEG_INFINITY);
             for p in q {
                 let v = proj(p.0, p.1);
-                a0 = a0.min(v);
-                a1 = a1.max(v);
+                a0 = pmin(a0, v);
+                a1 = pmax(a1, v);
             }
             let (mut b0, mut b1) = (f64::INFINITY, f64::NEG_INFINITY);
             for (x, y) in [(cx0, cy0), (cx0 + c, cy0), (cx0, cy0 + c), (cx0 + c, cy0 + c)] {
                 let v = proj(x, y);
-                b0 = b0.min(v);
-                b1 = b1.max(v);
+                b0 = pmin(b0, v);
+                b1 = pmax(b1, v);
             }
-            let eps = 1e-9 * (a1 - a0).abs().max(1.0);
+            let eps = 1e-9 * pmax((a1 - a0).abs(), 1.0);
             if b1 < a0 - eps || b0 > a1 + eps {
                 return false;
             }
@@ -89,11 +90,11 @@ impl Grid {
         let (mut bx0, mut bx1, mut by0, mut by1) = (f64::INFINITY, f64::NEG_INFINITY, f64::INFINITY, f64::NEG_INFINITY);
         let mut zmax_all: f64 = 0.0;
         for b in &boxes {
-            bx0 = bx0.min(b.0);
-            bx1 = bx1.max(b.1);
-            by0 = by0.min(b.2);
-            by1 = by1.max(b.3);
-            zmax_all = zmax_all.max(b.4);
+            bx0 = pmin(bx0, b.0);
+            bx1 = pmax(bx1, b.1);
+            by0 = pmin(by0, b.2);
+            by1 = pmax(by1, b.3);
+            zmax_all = pmax(zmax_all, b.4);
         }
         let x0 = (bx0 / cell).floor() * cell - cell;
         let y0 = (by0 / cell).floor() * cell - cell;
@@ -101,8 +102,8 @@ impl Grid {
         let ny = ((by1 - y0) / cell).ceil() as usize + 1;
         let inv = 1.0 / cell;
         let range = |lo: f64, hi: f64, o: f64, n: usize| {
-            let a = (((lo - o) * inv).floor().max(0.0) as usize).min(n - 1);
-            let b = (((hi - o) * inv).floor().max(0.0) as usize).min(n - 1);
+            let a = pmin(pmax(((lo - o) * inv).floor(), 0.0) as usize, n - 1);
+            let b = pmin(pmax(((hi - o) * inv).floor(), 0.0) as usize, n - 1);
             a..=b
         };
         let mut counts = vec![0u32; nx * ny];
@@ -134,7 +135,7 @@ impl Grid {
                     let c = iy * nx + ix;
                     items[fill[c] as usize] = i as u32;
                     fill[c] += 1;
-                    zmax[c] = zmax[c].max(b.4 as f32 + 1e-3);
+                    zmax[c] = pmax(zmax[c], b.4 as f32 + 1e-3);
                 }
             }
         }
@@ -152,7 +153,7 @@ impl Grid {
                 for (dx, dy) in [(-1i64, 0i64), (-1, -1), (0, -1), (1, -1)] {
                     let (x, y) = (ix as i64 + dx, iy as i64 + dy);
                     if x >= 0 && y >= 0 && (x as usize) < nx {
-                        m = m.min(dist[y as usize * nx + x as usize].saturating_add(1));
+                        m = pmin(m, dist[y as usize * nx + x as usize].saturating_add(1));
                     }
                 }
                 dist[c] = m;
@@ -165,7 +166,7 @@ impl Grid {
                 for (dx, dy) in [(1i64, 0i64), (1, 1), (0, 1), (-1, 1)] {
                     let (x, y) = (ix as i64 + dx, iy as i64 + dy);
                     if x >= 0 && (x as usize) < nx && (y as usize) < ny {
-                        m = m.min(dist[y as usize * nx + x as usize].saturating_add(1));
+                        m = pmin(m, dist[y as usize * nx + x as usize].saturating_add(1));
                     }
                 }
                 dist[c] = m;
@@ -189,15 +190,15 @@ impl Grid {
         let (mut tn, mut tf) = (t0, t1);
         if dx != 0.0 {
             let (ta, tb) = ((xa - ox) / dx, (xb - ox) / dx);
-            tn = tn.max(ta.min(tb));
-            tf = tf.min(ta.max(tb));
+            tn = pmax(tn, pmin(ta, tb));
+            tf = pmin(tf, pmax(ta, tb));
         } else if ox < xa || ox >= xb {
             return;
         }
         if dy != 0.0 {
             let (ta, tb) = ((ya - oy) / dy, (yb - oy) / dy);
-            tn = tn.max(ta.min(tb));
-            tf = tf.min(ta.max(tb));
+            tn = pmax(tn, pmin(ta, tb));
+            tf = pmin(tf, pmax(ta, tb));
         } else if oy < ya || oy >= yb {
             return;
         }
@@ -230,7 +231,7 @@ impl Grid {
                     let r = (skip - 1) as i64;
                     let tx = boundary(ix + sx * r, sx, self.x0, ox, dx);
                     let ty = boundary(iy + sy * r, sy, self.y0, oy, dy);
-                    let tj = tx.min(ty);
+                    let tj = pmin(tx, ty);
                     if tj >= tf {
                         return;
                     }
@@ -239,10 +240,10 @@ impl Grid {
                         continue 'restart;
                     }
                 }
-                let t_exit = tnx.min(tny).min(tf);
+                let t_exit = pmin(pmin(tnx, tny), tf);
                 let (a, b) = (self.start[c] as usize, self.start[c + 1] as usize);
                 if a < b {
-                    let zlo = (o[2] + d[2] * t).min(o[2] + d[2] * t_exit);
+                    let zlo = pmin(o[2] + d[2] * t, o[2] + d[2] * t_exit);
                     if zlo <= self.zmax[c] as f64 {
                         let best = visit(&self.items[a..b]);
                         if best <= t_exit {

@@ -35,7 +35,7 @@ use grid::Grid;
 use objects::{Building, Car, CarModel, Object, Pole, RawHit, Sign};
 use rng::{Rng, Smooth};
 use road::{curb_hit, Layout, RoadCurve};
-use texture::{fbm, mix, smoothstep, Rgb};
+use texture::{detail, mix, pmax, pmin, smoothstep, Rgb};
 
 /// Scene parameters of one drive. `Default` is a KITTI-like residential drive.
 #[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
@@ -206,6 +206,20 @@ struct FrameCtx<'a> {
     illum: f32,
 }
 
+/// A shaded surface point along a ray.
+struct Px {
+    t: f64,
+    normal: [f64; 3],
+    class: SurfaceClass,
+    rgb: Rgb,
+}
+
+/// `[0, 1]` → `0..=255`, rounded.
+#[inline(always)]
+fn to_u8(c: f32) -> u8 {
+    (c.clamp(0.0, 1.0) * 255.0 + 0.5) as u8
+}
+
 /// Where a ray's object candidates come from.
 enum Source<'a> {
     /// The static grid (DDA) and all moving cars.
@@ -252,7 +266,17 @@ const TILE: usize = 16;
 const BOX_EDGES: [(usize, usize); 12] =
     [(0, 1), (2, 3), (4, 5), (6, 7), (0, 2), (1, 3), (4, 6), (5, 7), (0, 4), (1, 5), (2, 6), (3, 7)];
 
+/// The state of a ray after the object stage.
+struct Partial {
+    winner: Option<Winner>,
+    t_best: f64,
+    ground_t: f64,
+    t_top: f64,
+    need_ground: bool,
+}
+
 /// Which surface won along a ray.
+#[derive(Clone, Copy)]
 enum Winner {
     Ground { s: f64, d: f64, tx: f64, ty: f64 },
     Curb(road::CurbHit),
@@ -271,11 +295,11 @@ impl Drive {
     /// Generates the drive (deterministic in `params`).
     pub fn generate(params: &DriveParams) -> Drive {
         let seed = params.seed;
-        let frames = params.frames.max(1);
+        let frames = pmax(params.frames, 1);
         let (lo, hi) = {
             let (a, b) = params.speed_range_m;
-            let (a, b) = (a.max(0.0), b.max(0.0));
-            (a.min(b), a.max(b))
+            let (a, b) = (pmax(a, 0.0), pmax(b, 0.0));
+            (pmin(a, b), pmax(a, b))
         };
         let layout = Layout::generate(&mut Rng::stream(seed, 2));
         let mut traj = Rng::stream(seed, 3);
@@ -330,7 +354,7 @@ impl Drive {
         let s_end = *ego_s.last().unwrap_or(&0.0);
         let (s_from, s_to) = (-BEHIND_M, s_end + AHEAD_M);
 
-        let density = params.object_density.max(0.0);
+        let density = pmax(params.object_density, 0.0);
         let mut objects = Vec::new();
         gen_buildings(&mut Rng::stream(seed, 4), &curve, &layout, s_from, s_to, density, &mut objects);
         gen_parked(&mut Rng::stream(seed, 5), &curve, &layout, s_from + 20.0, s_to - 60.0, density, &mut objects);
@@ -347,6 +371,7 @@ impl Drive {
             }
         }
 
+        texture::init_detail();
         let mut light = Rng::stream(seed, 8);
         let az = light.range(0.0, std::f64::consts::TAU);
         let el = light.range(25f64.to_radians(), 60f64.to_radians());
@@ -482,16 +507,20 @@ impl Drive {
         let mut class = vec![0u8; w * h];
         rgb.par_chunks_mut(w * 3).zip(depth.par_chunks_mut(w)).zip(class.par_chunks_mut(w)).enumerate().for_each(
             |(v, ((rgb_row, depth_row), class_row))| {
-                let vf = v as f64;
+                let vf = v as u32 as f64;
+                let vs = v as u32 as f32;
                 for u in 0..w {
-                    let uf = u as f64;
-                    let (c, z, cl) = match cam.pixel(self, &fc, uf, vf, bins.tile(u, v)) {
-                        Some((hit, z)) => (hit.rgb, z as f32, hit.class as u8),
-                        None => (self.sky_colour(&cam.dir(uf, vf).0, cam.footprint(uf, vf), fc.illum), 0.0, 0),
+                    let uf = u as u32 as f64;
+                    let (d, inv_n) = cam.dir(uf, vf);
+                    let fp = cam.inv_f * inv_n;
+                    let src = Source::Cands { list: bins.tile(u, v), u: u as u32 as f32, v: vs };
+                    let (c, z, cl) = match self.trace_px(&fc, &cam.o, &d, fp, f64::INFINITY, src) {
+                        Some(p) => (p.rgb, cam.depth(&d, p.t) as f32, p.class as u8),
+                        None => (self.sky_colour(&d, fp, fc.illum), 0.0, 0),
                     };
-                    for ch in 0..3 {
-                        rgb_row[3 * u + ch] = (c[ch].clamp(0.0, 1.0) * 255.0 + 0.5) as u8;
-                    }
+                    rgb_row[3 * u] = to_u8(c[0]);
+                    rgb_row[3 * u + 1] = to_u8(c[1]);
+                    rgb_row[3 * u + 2] = to_u8(c[2]);
                     depth_row[u] = z;
                     class_row[u] = cl;
                 }
@@ -503,17 +532,79 @@ impl Drive {
     /// The core ray cast: `d` must be unit. Objects come either from the grid (any ray; all
     /// moving cars are tested) or from a pixel's candidate list (render).
     fn trace(&self, fc: &FrameCtx, o: &[f64; 3], d: &[f64; 3], footprint: f64, max_t: f64, src: Source) -> Option<Hit> {
-        let ray = Ray::new(*o, *d);
+        let p = self.trace_px(fc, o, d, footprint, max_t, src)?;
+        let q = [o[0] + p.t * d[0], o[1] + p.t * d[1], o[2] + p.t * d[2]];
+        Some(Hit {
+            t: p.t,
+            point_w: Point3::new(q[0], q[1], q[2]),
+            normal_w: Vector3::new(p.normal[0], p.normal[1], p.normal[2]),
+            class: p.class,
+            rgb: p.rgb,
+        })
+    }
+
+    /// [`Drive::trace`] without assembling a [`Hit`] (what the renderer needs).
+    #[inline]
+    fn trace_px(
+        &self,
+        fc: &FrameCtx,
+        o: &[f64; 3],
+        d: &[f64; 3],
+        footprint: f64,
+        max_t: f64,
+        src: Source,
+    ) -> Option<Px> {
+        let ray = Ray::world(*o, *d);
+        let (winner, ground_t) = self.find(fc, &ray, max_t, src);
+        Some(self.shade(fc, &ray, footprint, winner?, ground_t))
+    }
+
+    /// The nearest surface along `ray` (unit direction) and the ground distance (∞ if none).
+    #[inline]
+    fn find(&self, fc: &FrameCtx, ray: &Ray, max_t: f64, src: Source) -> (Option<Winner>, f64) {
+        let p = self.find_objects(fc, ray, max_t, src);
+        if p.need_ground {
+            let (gx, gy) = (ray.o[0] + p.ground_t * ray.d[0], ray.o[1] + p.ground_t * ray.d[1]);
+            let proj = self.curve.project(gx, gy, None);
+            (self.finish_ground(ray, &p, proj), p.ground_t)
+        } else {
+            (p.winner, p.ground_t)
+        }
+    }
+
+    /// The ground / curb stage of [`Drive::find`], given the projection of the ground point to
+    /// road coordinates.
+    #[inline]
+    fn finish_ground(&self, ray: &Ray, p: &Partial, (s, dd, cp): (f64, f64, road::CurvePoint)) -> Option<Winner> {
+        let curb = if ray.o[2] > self.layout.curb_h {
+            curb_hit(&self.curve, &self.layout, &ray.o, &ray.d, p.t_top, p.ground_t, s, dd, &cp)
+        } else {
+            None
+        };
+        match curb {
+            Some(c) if c.t < p.t_best => Some(Winner::Curb(c)),
+            _ => match &p.winner {
+                None => Some(Winner::Ground { s, d: dd, tx: cp.tx, ty: cp.ty }),
+                Some(w) => Some(*w),
+            },
+        }
+    }
+
+    /// The object stage of [`Drive::find`]: the nearest object and whether the ground (or a
+    /// curb) may still be nearer.
+    #[inline]
+    fn find_objects(&self, fc: &FrameCtx, ray: &Ray, max_t: f64, src: Source) -> Partial {
+        let (o, d) = (&ray.o, &ray.d);
         let ground_t = if d[2] < 0.0 && o[2] > 0.0 { -o[2] / d[2] } else { f64::INFINITY };
         let ground_t = if ground_t < max_t { ground_t } else { f64::INFINITY };
-        let mut t_best = ground_t.min(max_t);
+        let mut t_best = pmin(ground_t, max_t);
         let mut winner: Option<Winner> = None;
         match src {
             Source::Grid => {
                 // Static objects: DDA up to the ground hit / past the tallest object.
                 let mut t_walk = t_best;
                 if d[2] > 0.0 {
-                    t_walk = t_walk.min((self.grid.zmax_all - o[2]) / d[2]);
+                    t_walk = pmin(t_walk, (self.grid.zmax_all - o[2]) / d[2]);
                 }
                 let objects = &self.objects;
                 let mut best_static: Option<(u32, RawHit)> = None;
@@ -528,7 +619,7 @@ impl Drive {
                         }
                         recent[slot & 3] = i;
                         slot += 1;
-                        if let Some(h) = objects[i as usize].intersect(&ray, T_MIN, tb) {
+                        if let Some(h) = objects[i as usize].intersect(ray, T_MIN, tb) {
                             tb = h.t;
                             best_static = Some((i, h));
                         }
@@ -540,7 +631,7 @@ impl Drive {
                     winner = Some(Winner::Static(i, h));
                 }
                 for (i, fr) in fc.movers.iter().enumerate() {
-                    let lr = fr.local_ray(&ray);
+                    let lr = fr.local_ray(ray);
                     if let Some(h) = self.movers[i].model.intersect_local(&lr, T_MIN, t_best) {
                         t_best = h.t;
                         winner = Some(Winner::Mover(i, h));
@@ -558,13 +649,13 @@ impl Drive {
                         continue;
                     }
                     if c.id < n_static {
-                        if let Some(h) = self.objects[c.id as usize].intersect(&ray, T_MIN, t_best) {
+                        if let Some(h) = self.objects[c.id as usize].intersect(ray, T_MIN, t_best) {
                             t_best = h.t;
                             winner = Some(Winner::Static(c.id, h));
                         }
                     } else {
                         let i = (c.id - n_static) as usize;
-                        let lr = fc.movers[i].local_ray(&ray);
+                        let lr = fc.movers[i].local_ray(ray);
                         if let Some(h) = self.movers[i].model.intersect_local(&lr, T_MIN, t_best) {
                             t_best = h.t;
                             winner = Some(Winner::Mover(i, h));
@@ -573,47 +664,17 @@ impl Drive {
                 }
             }
         }
-        // Ground and curbs (only if nothing nearer than the curbs' top could occlude them).
+        // Ground and curbs matter only if nothing nearer than the curbs' top occludes them.
+        let mut t_top = ground_t;
+        let mut need_ground = false;
         if ground_t.is_finite() {
             let curb_h = self.layout.curb_h;
-            let t_top = if o[2] > curb_h { (curb_h - o[2]) / d[2] } else { ground_t };
-            if t_best > t_top || winner.is_none() {
-                let (gx, gy) = (o[0] + ground_t * d[0], o[1] + ground_t * d[1]);
-                let (s, dd, cp) = self.curve.project(gx, gy, None);
-                let curb = if o[2] > curb_h {
-                    curb_hit(&self.curve, &self.layout, o, d, t_top, ground_t, s, dd, &cp)
-                } else {
-                    None
-                };
-                match curb {
-                    Some(c) if c.t < t_best => winner = Some(Winner::Curb(c)),
-                    _ => {
-                        if winner.is_none() {
-                            winner = Some(Winner::Ground { s, d: dd, tx: cp.tx, ty: cp.ty });
-                        }
-                    }
-                }
+            if o[2] > curb_h {
+                t_top = (curb_h - o[2]) / d[2];
             }
+            need_ground = t_best > t_top || winner.is_none();
         }
-        let winner = winner?;
-        static NS: std::sync::OnceLock<bool> = std::sync::OnceLock::new();
-        if *NS.get_or_init(|| std::env::var_os("NOSHADE").is_some()) {
-            let t = match &winner {
-                Winner::Ground { .. } => ground_t,
-                Winner::Curb(c) => c.t,
-                Winner::Static(_, h) => h.t,
-                Winner::Mover(_, h) => h.t,
-            };
-            let p = ray.at(t);
-            return Some(Hit {
-                t,
-                point_w: Point3::new(p[0], p[1], p[2]),
-                normal_w: Vector3::z(),
-                class: SurfaceClass::Road,
-                rgb: [0.5; 3],
-            });
-        }
-        Some(self.shade(fc, &ray, footprint, winner, ground_t))
+        Partial { winner, t_best, ground_t, t_top, need_ground }
     }
 
     /// Conservative screen rectangle and depth lower bound of object `id` (statics first, then
@@ -641,14 +702,14 @@ impl Drive {
         let mut any = false;
         let mut add = |p: &[f64; 3]| {
             let (u, v) = (cam.k.fx * p[0] / p[2] + cam.k.cx, cam.k.fy * p[1] / p[2] + cam.k.cy);
-            u0 = u0.min(u);
-            u1 = u1.max(u);
-            v0 = v0.min(v);
-            v1 = v1.max(v);
+            u0 = pmin(u0, u);
+            u1 = pmax(u1, u);
+            v0 = pmin(v0, v);
+            v1 = pmax(v1, v);
             any = true;
         };
         for p in &pc {
-            zmin = zmin.min(p[2]);
+            zmin = pmin(zmin, p[2]);
             if p[2] > NEAR {
                 add(p);
             }
@@ -672,11 +733,11 @@ impl Drive {
             return None;
         }
         Some(Cand {
-            zmin: zmin.max(0.0),
-            u0: u0.max(-1.0) as f32,
-            u1: u1.min(w) as f32,
-            v0: v0.max(-1.0) as f32,
-            v1: v1.min(h) as f32,
+            zmin: pmax(zmin, 0.0),
+            u0: pmax(u0, -1.0) as f32,
+            u1: pmin(u1, w) as f32,
+            v0: pmax(v0, -1.0) as f32,
+            v1: pmin(v1, h) as f32,
             id,
         })
     }
@@ -688,10 +749,10 @@ impl Drive {
         let total = (self.objects.len() + self.movers.len()) as u32;
         let cands: Vec<Cand> = (0..total).filter_map(|id| self.screen_cand(fc, cam, id)).collect();
         let tiles = |c: &Cand| {
-            let tu0 = (c.u0.max(0.0) as usize / TILE).min(ntx - 1);
-            let tu1 = (c.u1.max(0.0) as usize / TILE).min(ntx - 1);
-            let tv0 = (c.v0.max(0.0) as usize / TILE).min(nty - 1);
-            let tv1 = (c.v1.max(0.0) as usize / TILE).min(nty - 1);
+            let tu0 = pmin(pmax(c.u0, 0.0) as usize / TILE, ntx - 1);
+            let tu1 = pmin(pmax(c.u1, 0.0) as usize / TILE, ntx - 1);
+            let tv0 = pmin(pmax(c.v0, 0.0) as usize / TILE, nty - 1);
+            let tv1 = pmin(pmax(c.v1, 0.0) as usize / TILE, nty - 1);
             (tu0, tu1, tv0, tv1)
         };
         let mut count = vec![0u32; ntx * nty + 1];
@@ -725,27 +786,30 @@ impl Drive {
         Bins { ntx, start, items }
     }
 
-    fn shade(&self, fc: &FrameCtx, ray: &Ray, footprint: f64, winner: Winner, ground_t: f64) -> Hit {
+    fn shade(&self, fc: &FrameCtx, ray: &Ray, footprint: f64, winner: Winner, ground_t: f64) -> Px {
         let (o, d) = (&ray.o, &ray.d);
         let (t, normal, class, albedo) = match winner {
             Winner::Ground { s, d: dd, tx, ty } => {
                 let t = ground_t;
                 let (x, y) = (o[0] + t * d[0], o[1] + t * d[1]);
                 let w = footprint * t;
-                let dz = d[2].abs().max(1e-3);
-                let qs = (d[0] * tx + d[1] * ty) / dz;
-                let qd = (-d[0] * ty + d[1] * tx) / dz;
-                let ext_s = w * (1.0 + qs * qs).sqrt();
-                let ext_d = w * (1.0 + qd * qd).sqrt();
-                let (class, c) = self.layout.ground(x, y, s, dd, ext_s, ext_d, ext_s.max(ext_d));
+                let inv_dz = 1.0 / pmax(d[2].abs(), 1e-3);
+                let qs = (d[0] * tx + d[1] * ty) * inv_dz;
+                let qd = (-d[0] * ty + d[1] * tx) * inv_dz;
+                let ext_s = w * objects::hyp1(qs.abs());
+                let ext_d = w * objects::hyp1(qd.abs());
+                // Isotropic noise uses the larger footprint, allowing 2:1 anisotropy (grazing road
+                // would otherwise lose all detail across the view direction).
+                let ext_iso = pmax(pmin(ext_s, ext_d), 0.5 * pmax(ext_s, ext_d));
+                let (class, c) = self.layout.ground(x, y, s, dd, ext_s, ext_d, ext_iso);
                 (t, [0.0, 0.0, 1.0], class, c)
             }
             Winner::Curb(c) => {
                 let w = footprint * c.t;
-                let dn = (d[0] * c.normal[0] + d[1] * c.normal[1] + d[2] * c.normal[2]).abs().max(0.02);
+                let dn = pmax((d[0] * c.normal[0] + d[1] * c.normal[1] + d[2] * c.normal[2]).abs(), 0.02);
                 let qs = (d[0] * c.tangent[0] + d[1] * c.tangent[1]) / dn;
-                let ext_s = w * (1.0 + qs * qs).sqrt();
-                let ext = ext_s.max(w / dn);
+                let ext_s = w * objects::hyp1(qs.abs());
+                let ext = pmax(ext_s, w / dn);
                 let p = ray.at(c.t);
                 let col = self.layout.curb(p[0], p[1], c.s, c.v, ext_s, ext);
                 (c.t, c.normal, SurfaceClass::Curb, col)
@@ -756,36 +820,29 @@ impl Drive {
                 (h.t, n, obj.class(h.part), c)
             }
             Winner::Mover(i, h) => {
-                let (n, c) = self.movers[i].model.shade(&fc.movers[i].local_ray(ray), &h, footprint * h.t);
+                let (n, c) = self.movers[i].model.shade(&fc.movers[i].local_od(ray), &h, footprint * h.t);
                 (h.t, fc.movers[i].world_dir(n), SurfaceClass::Car, c)
             }
         };
-        let ndl = (normal[0] * self.sun[0] + normal[1] * self.sun[1] + normal[2] * self.sun[2]).max(0.0) as f32;
+        let ndl = pmax(normal[0] * self.sun[0] + normal[1] * self.sun[1] + normal[2] * self.sun[2], 0.0) as f32;
         let k = (self.ambient + self.sun_k * ndl) * fc.illum;
         let rgb = [(albedo[0] * k).clamp(0.0, 1.0), (albedo[1] * k).clamp(0.0, 1.0), (albedo[2] * k).clamp(0.0, 1.0)];
-        let p = ray.at(t);
-        Hit {
-            t,
-            point_w: Point3::new(p[0], p[1], p[2]),
-            normal_w: Vector3::new(normal[0], normal[1], normal[2]),
-            class,
-            rgb,
-        }
+        Px { t, normal, class, rgb }
     }
 
     /// Sky colour of a (unit) direction: horizon-to-zenith gradient with a filtered cloud layer.
     /// Depends on the direction only (the sky is at infinity).
     fn sky_colour(&self, d: &[f64; 3], footprint: f64, illum: f32) -> Rgb {
-        let e = d[2].max(0.0);
+        let e = pmax(d[2], 0.0);
         let g = (e as f32).sqrt();
         let mut c = mix(self.sky.horizon, self.sky.zenith, g);
         if self.sky.cloud_cover > 0.0 && e > 0.02 {
             let h = 1500.0 / e;
             let (x, y) = (d[0] * h, d[1] * h);
             let ext = footprint * h / e;
-            let n = fbm(x, y, 900.0, 6, 0.55, ext, self.sky.seed);
+            let n = detail(x, y, 0.125, ext, self.sky.seed);
             let cover =
-                smoothstep(0.55 - 0.5 * self.sky.cloud_cover, 0.9, 0.5 + 0.8 * n) * smoothstep(0.02, 0.12, e as f32);
+                smoothstep(0.55 - 0.5 * self.sky.cloud_cover, 0.9, 0.5 + 1.6 * n) * smoothstep(0.02, 0.12, e as f32);
             c = mix(c, [0.93, 0.93, 0.95], 0.85 * cover);
         }
         [c[0] * illum, c[1] * illum, c[2] * illum]
@@ -799,6 +856,8 @@ struct CamSetup {
     z: [f64; 3],
     k: Intrinsics,
     inv_f: f64,
+    inv_fx: f64,
+    inv_fy: f64,
 }
 
 impl CamSetup {
@@ -808,13 +867,21 @@ impl CamSetup {
         let r =
             [[m[(0, 0)], m[(0, 1)], m[(0, 2)]], [m[(1, 0)], m[(1, 1)], m[(1, 2)]], [m[(2, 0)], m[(2, 1)], m[(2, 2)]]];
         let t = world_from_cam.translation.vector;
-        Self { r, o: [t.x, t.y, t.z], z: [r[0][2], r[1][2], r[2][2]], k: *k, inv_f: 1.0 / (k.fx * k.fy).sqrt() }
+        Self {
+            r,
+            o: [t.x, t.y, t.z],
+            z: [r[0][2], r[1][2], r[2][2]],
+            k: *k,
+            inv_f: 1.0 / (k.fx * k.fy).sqrt(),
+            inv_fx: 1.0 / k.fx,
+            inv_fy: 1.0 / k.fy,
+        }
     }
 
-    /// Unit world direction of pixel `(u, v)` and the norm of its unit-depth ray.
+    /// Unit world direction of pixel `(u, v)` and the reciprocal norm of its unit-depth ray.
     #[inline]
     fn dir(&self, u: f64, v: f64) -> ([f64; 3], f64) {
-        let c = [(u - self.k.cx) / self.k.fx, (v - self.k.cy) / self.k.fy, 1.0];
+        let c = [(u - self.k.cx) * self.inv_fx, (v - self.k.cy) * self.inv_fy, 1.0];
         let r = &self.r;
         let w = [
             r[0][0] * c[0] + r[0][1] * c[1] + r[0][2] * c[2],
@@ -823,14 +890,7 @@ impl CamSetup {
         ];
         let n = (w[0] * w[0] + w[1] * w[1] + w[2] * w[2]).sqrt();
         let inv = 1.0 / n;
-        ([w[0] * inv, w[1] * inv, w[2] * inv], n)
-    }
-
-    /// Angular size of pixel `(u, v)` (rad).
-    #[inline]
-    fn footprint(&self, u: f64, v: f64) -> f64 {
-        let c = [(u - self.k.cx) / self.k.fx, (v - self.k.cy) / self.k.fy];
-        self.inv_f / (1.0 + c[0] * c[0] + c[1] * c[1]).sqrt()
+        ([w[0] * inv, w[1] * inv, w[2] * inv], inv)
     }
 
     /// A world point in camera coordinates.
@@ -847,12 +907,34 @@ impl CamSetup {
 
     #[inline]
     fn pixel(&self, drive: &Drive, fc: &FrameCtx, u: f64, v: f64, cands: &[Cand]) -> Option<(Hit, f64)> {
-        let (d, n) = self.dir(u, v);
+        let (d, inv_n) = self.dir(u, v);
+        self.pixel_dir(drive, fc, &d, inv_n, u, v, cands)
+    }
+
+    /// The hit and depth of pixel `(u, v)` whose unit direction `d` (and reciprocal ray norm) is known.
+    #[allow(clippy::too_many_arguments)]
+    #[inline]
+    fn pixel_dir(
+        &self,
+        drive: &Drive,
+        fc: &FrameCtx,
+        d: &[f64; 3],
+        inv_n: f64,
+        u: f64,
+        v: f64,
+        cands: &[Cand],
+    ) -> Option<(Hit, f64)> {
         let src = Source::Cands { list: cands, u: u as f32, v: v as f32 };
-        let hit = drive.trace(fc, &self.o, &d, self.inv_f / n, f64::INFINITY, src)?;
-        let p = hit.point_w;
-        let depth = (p.x - self.o[0]) * self.z[0] + (p.y - self.o[1]) * self.z[1] + (p.z - self.o[2]) * self.z[2];
+        let hit = drive.trace(fc, &self.o, d, self.inv_f * inv_n, f64::INFINITY, src)?;
+        let depth = self.depth(d, hit.t);
         Some((hit, depth))
+    }
+
+    /// Depth (z in the camera) of the point at distance `t` along the unit direction `d`:
+    /// `(o + t·d − o)·z = t·(d·z)`.
+    #[inline(always)]
+    fn depth(&self, d: &[f64; 3], t: f64) -> f64 {
+        t * (d[0] * self.z[0] + d[1] * self.z[1] + d[2] * self.z[2])
     }
 }
 
@@ -877,7 +959,7 @@ fn gen_buildings(
             let mut s = s_from - rng.range(0.0, 10.0);
             while s < s_to {
                 let gap_p = if row == 0 { 0.15 } else { 0.3 } * density;
-                if rng.chance(gap_p.min(0.9)) {
+                if rng.chance(pmin(gap_p, 0.9)) {
                     s += rng.range(4.0, 16.0);
                     continue;
                 }
@@ -916,7 +998,7 @@ fn gen_parked(
         let sign = if side == 0 { -1.0 } else { 1.0 };
         let reversed_side = side == 1 && rng.chance(0.5);
         let mut s = s_from + rng.range(0.0, 8.0);
-        let p_car = (0.6 * density).min(0.97);
+        let p_car = pmin(0.6 * density, 0.97);
         while s < s_to {
             if !rng.chance(p_car) {
                 s += rng.range(3.0, 9.0);
@@ -997,7 +1079,7 @@ fn mean_speed(ego_s: &[f64]) -> f64 {
 /// four-lane roads, traffic in the other same-direction lane. Cars sharing a lane share its speed
 /// and keep ≥ 14 m apart.
 fn gen_movers(rng: &mut Rng, params: &DriveParams, layout: &Layout, ego_s: &[f64]) -> Vec<Mover> {
-    let count = params.moving_cars.unwrap_or_else(|| rng.below(5)).min(64);
+    let count = pmin(params.moving_cars.unwrap_or_else(|| rng.below(5)), 64);
     let frames = ego_s.len() as f64;
     let l = layout.lanes_per_dir;
     let ego_lane = ((-layout.ego_d / layout.lane_w) - 0.5).round() as usize;
@@ -1022,7 +1104,7 @@ fn gen_movers(rng: &mut Rng, params: &DriveParams, layout: &Layout, ego_s: &[f64
             let g = Smooth::new(rng, 120.0, 400.0);
             movers.push(Mover { model, d: layout.ego_d, dir: 1.0, motion: Motion::Lead { base: 36.0, amp: 13.0, g } });
         } else if l == 2 && roll < 0.55 {
-            let lane = 1 - ego_lane.min(1);
+            let lane = 1 - pmin(ego_lane, 1);
             let s0 = place(&mut placed, -(lane as i64) - 1, rng.range(-40.0, 150.0));
             movers.push(Mover {
                 model,

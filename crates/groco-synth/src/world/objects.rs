@@ -5,9 +5,10 @@ use super::geom::{cylinder_hit, face_normal, Aabb, Frame2, Ray};
 use super::grid::Footprint;
 use super::rng::Rng;
 use super::texture::{
-    fbm, ffloor, filtered_box, filtered_disc, filtered_pulse, filtered_rect, fmod_pos, hash2f, mix, octave_fade, scale,
-    Rgb,
+    detail, ffloor, filtered_box, filtered_disc, filtered_pulse, filtered_rect, hash2f, mix, octave_fade, scale,
+    Periodic, Rgb,
 };
+use super::texture::{pmax, pmin};
 use super::SurfaceClass;
 
 /// Where a ray met an object, as found by the intersection tests.
@@ -23,7 +24,6 @@ pub struct RawHit {
 /// A hit resolved for shading: texture coordinates are derived from `local` and `face`.
 #[derive(Clone, Copy, Debug)]
 pub struct ObjHit {
-    pub t: f64,
     /// Sub-part (car: 0 body, 1 cabin, 2.. wheels; pole: 0 shaft, 1 arm, 2 lamp; sign: 0 pole, 1 plate).
     pub part: u8,
     /// Box face `axis·2 + (normal > 0)`; cylinders: 6 = side, 7 = top cap.
@@ -37,7 +37,7 @@ pub struct ObjHit {
 impl ObjHit {
     #[inline]
     fn resolve(raw: &RawHit, local_ray: &Ray) -> Self {
-        ObjHit { t: raw.t, part: raw.part, face: raw.face, local: local_ray.at(raw.t), dir: local_ray.d }
+        ObjHit { part: raw.part, face: raw.face, local: local_ray.at(raw.t), dir: local_ray.d }
     }
 }
 
@@ -46,15 +46,21 @@ impl ObjHit {
 #[inline]
 fn face_ext(w: f64, dir: &[f64; 3], face: u8) -> [f64; 3] {
     let n = (face >> 1) as usize;
-    let dn = dir[n].abs().max(0.02);
+    let inv_dn = 1.0 / pmax(dir[n].abs(), 0.02);
     let mut e = [w; 3];
     for (a, ea) in e.iter_mut().enumerate() {
         if a != n {
-            let q = dir[a] / dn;
-            *ea = w * (1.0 + q * q).sqrt();
+            *ea = w * hyp1((dir[a] * inv_dn).abs());
         }
     }
     e
+}
+
+/// `√(1 + a²)` for `a ≥ 0` within ~7% (footprints need no more), without a square root.
+#[inline(always)]
+pub fn hyp1(a: f64) -> f64 {
+    let m = pmin(a, 1.0);
+    pmax(a, 1.0) + 0.4 * m * m
 }
 
 // ---------------------------------------------------------------------------------------------
@@ -81,8 +87,11 @@ pub struct Facade {
     parapet: f64,
     cornice: f64,
     pitch: f64,
+    inv_pitch: f64,
+    inv_floor: f64,
     win_w: f64,
     win_h: f64,
+    inv_win_h: f64,
     sill: f64,
     frame_w: f64,
     side_windows: bool,
@@ -158,14 +167,17 @@ impl Building {
             parapet: rng.range(0.3, 0.9),
             cornice: if rng.chance(0.6) { rng.range(0.12, 0.25) } else { 0.0 },
             pitch,
+            inv_pitch: 1.0 / pitch,
+            inv_floor: 1.0 / floor_h,
             win_w: pitch * rng.range(0.35, 0.6),
             win_h,
+            inv_win_h: 1.0 / win_h,
             sill: (floor_h - win_h) * rng.range(0.45, 0.65),
             frame_w: rng.range(0.06, 0.12),
             side_windows: rng.chance(0.4),
-            door_u: rng.range(1.5, (width - 1.5 - door_w).max(1.6)),
+            door_u: rng.range(1.5, pmax(width - 1.5 - door_w, 1.6)),
             door_w,
-            door_h: rng.range(2.1, 2.5).min(ground_h - 0.4),
+            door_h: pmin(rng.range(2.1, 2.5), ground_h - 0.4),
             door: rng.pick(&[[0.30, 0.20, 0.12], [0.20, 0.20, 0.22], [0.45, 0.30, 0.18], [0.15, 0.25, 0.20]]),
             shop: rng.chance(0.35),
             seed: rng.next_u64() as u32,
@@ -186,7 +198,7 @@ impl Building {
     }
 
     pub fn shade(&self, r: &Ray, raw: &RawHit, w: f64) -> ([f64; 3], Rgb) {
-        let h = &ObjHit::resolve(raw, &self.frame.local_ray(r));
+        let h = &ObjHit::resolve(raw, &self.frame.local_od(r));
         let n = self.frame.world_dir(face_normal(h.face));
         let e = face_ext(w, &h.dir, h.face);
         let p = h.local;
@@ -194,11 +206,11 @@ impl Building {
         let c = match h.face >> 1 {
             2 => {
                 // Roof: gravel with a parapet rim.
-                let g = fbm(p[0], p[1], 2.0, 6, 0.6, e[0].max(e[1]), f.seed ^ 0x600F);
+                let g = detail(p[0], p[1], 60.0, pmax(e[0], e[1]), f.seed ^ 0x600F);
                 let rim = 1.0
                     - filtered_box(p[0], -self.hx + 0.3, self.hx - 0.3, e[0])
                         * filtered_box(p[1], -self.hy + 0.3, self.hy - 0.3, e[1]);
-                mix(scale([0.36, 0.35, 0.34], 1.0 + 0.2 * g), f.trim, rim)
+                mix(scale([0.36, 0.35, 0.34], 1.0 + 0.5 * g), f.trim, rim)
             }
             1 => {
                 let u = p[0] + self.hx;
@@ -218,121 +230,130 @@ impl Facade {
     /// Albedo at `(u, v)` (m along the face, m up) of a face `width` × `height`, footprints `eu`, `ev`.
     #[allow(clippy::too_many_arguments)]
     fn shade(&self, u: f64, v: f64, width: f64, height: f64, eu: f64, ev: f64, windows: bool, front: bool) -> Rgb {
-        let emax = eu.max(ev);
-        // Wall material.
-        let noise = fbm(u, v, 3.0, 8, 0.58, emax, self.seed);
-        let mut wall = scale(self.wall, 1.0 + 0.10 * noise);
+        let emax = pmax(eu, ev);
+        let (ieu, iev) = (1.0 / pmax(eu, 1e-12), 1.0 / pmax(ev, 1e-12));
+        // Wall material: multi-octave grain (1.25 cm texels: 5 cm … 3 m) plus the pattern.
+        let noise = detail(u, v, 80.0, emax, self.seed);
+        let mut c = scale(self.wall, 1.0 + 0.28 * noise);
         match self.material {
             Material::Plaster => {
-                // Weathering streaks running down from the floors' sills.
-                let streak = fbm(u * 3.0, v * 0.25, 1.0, 3, 0.5, emax * 3.0, self.seed ^ 0xA1);
-                wall = scale(wall, 1.0 + 0.06 * streak);
+                // Grime darkening towards the ground.
+                let g = pmax(1.0 - (v as f32) * 0.25, 0.0);
+                c = scale(c, 1.0 - 0.12 * g * g);
             }
             Material::Brick => {
-                let course = 0.075;
-                let row = ffloor(v / course);
-                let shift = if (row as i64) & 1 == 1 { 0.12 } else { 0.0 };
-                let mv = filtered_pulse(v, course, 0.0, 0.012, ev);
-                let course_fade = octave_fade(course, ev);
-                let mu = filtered_pulse(u + shift, 0.24, 0.0, 0.012, eu);
-                let mu = mu + (0.05 - mu) * (1.0 - course_fade);
-                let mortar = 1.0 - (1.0 - mv) * (1.0 - mu);
-                let tint = (hash2f(ffloor((u + shift) / 0.24) as i64 as i32, row as i64 as i32, self.seed) - 0.5)
-                    * course_fade
-                    * octave_fade(0.24, eu);
-                wall = scale(wall, 1.0 + 0.22 * tint);
-                wall = mix(wall, [0.72, 0.70, 0.66], 0.8 * mortar);
+                const COURSE: f64 = 0.075;
+                const BRICK: f64 = 0.24;
+                let course_fade = octave_fade(COURSE, ev);
+                let mv = Periodic::with_inv(v, COURSE, 1.0 / COURSE, ev, iev).cover(0.0, 0.012);
+                let mortar = if course_fade > 0.0 {
+                    let row = ffloor(v * (1.0 / COURSE));
+                    let shift = if (row as i64) & 1 == 1 { 0.12 } else { 0.0 };
+                    let mu = Periodic::with_inv(u + shift, BRICK, 1.0 / BRICK, eu, ieu).cover(0.0, 0.012);
+                    let mu = mu + (0.05 - mu) * (1.0 - course_fade);
+                    let tint =
+                        (hash2f(ffloor((u + shift) * (1.0 / BRICK)) as i64 as i32, row as i64 as i32, self.seed) - 0.5)
+                            * course_fade
+                            * octave_fade(BRICK, eu);
+                    c = scale(c, 1.0 + 0.22 * tint);
+                    1.0 - (1.0 - mv) * (1.0 - mu)
+                } else {
+                    1.0 - (1.0 - mv) * 0.95
+                };
+                c = mix(c, [0.72, 0.70, 0.66], 0.8 * mortar);
             }
             Material::Panel => {
-                let su = filtered_pulse(u, self.pitch, 0.0, 0.025, eu);
-                let sv = filtered_pulse(v - self.ground_h, self.floor_h, 0.0, 0.025, ev);
+                let su = Periodic::with_inv(u, self.pitch, self.inv_pitch, eu, ieu).cover(0.0, 0.025);
+                let sv = Periodic::with_inv(v - self.ground_h, self.floor_h, self.inv_floor, ev, iev).cover(0.0, 0.025);
                 let seam = 1.0 - (1.0 - su) * (1.0 - sv);
                 let tint = (hash2f(
-                    ffloor(u / self.pitch) as i32,
-                    ffloor((v - self.ground_h) / self.floor_h) as i32,
+                    ffloor(u * self.inv_pitch) as i32,
+                    ffloor((v - self.ground_h) * self.inv_floor) as i32,
                     self.seed,
                 ) - 0.5)
                     * octave_fade(self.pitch, emax);
-                wall = scale(mix(wall, scale(wall, 0.55), seam), 1.0 + 0.1 * tint);
+                c = scale(mix(c, scale(c, 0.55), seam), 1.0 + 0.1 * tint);
             }
         }
-        let mut c = wall;
         // Horizontal bands: plinth, cornices at floor boundaries, parapet at the top.
-        let plinth = filtered_box(v, -1.0, self.plinth_h, ev);
-        if plinth > 0.0 {
-            c = mix(c, scale(self.plinth, 1.0 + 0.1 * noise), plinth);
+        if v < self.plinth_h + ev {
+            let plinth = filtered_box(v, -1.0, self.plinth_h, ev);
+            c = mix(c, scale(self.plinth, 1.0 + 0.25 * noise), plinth);
         }
-        if self.cornice > 0.0 && v > self.ground_h - 0.5 {
-            let band = filtered_pulse(v - self.ground_h + 0.5 * self.cornice, self.floor_h, 0.0, self.cornice, ev)
-                * filtered_box(v, 0.0, height - self.parapet, ev);
-            c = mix(c, self.trim, band);
+        let top = height - self.parapet;
+        if v > top - ev {
+            let parapet = filtered_box(v, top, height + 1.0, ev);
+            c = mix(c, scale(self.trim, 0.85 + 0.25 * noise), parapet);
         }
-        let parapet = filtered_box(v, height - self.parapet, height + 1.0, ev);
-        if parapet > 0.0 {
-            c = mix(c, scale(self.trim, 0.85 + 0.1 * noise), parapet);
-        }
-        let body_top = height - self.parapet - 0.3;
-        if windows && width > self.pitch + 0.8 {
-            // Upper-floor windows: a grid of framed panes centred on the face.
-            let ncols = ffloor((width - 0.8) / self.pitch);
-            let u0 = 0.5 * (width - ncols * self.pitch);
-            let uu = u - u0;
-            let in_cols = filtered_box(uu, 0.0, ncols * self.pitch, eu);
-            let in_rows = filtered_box(v, self.ground_h, body_top, ev);
-            if in_cols > 0.0 && in_rows > 0.0 {
-                let mask = in_cols * in_rows;
-                let vv = v - self.ground_h;
+        let vv = v - self.ground_h;
+        if vv > -0.5 && v < top + ev {
+            let floors = Periodic::with_inv(vv, self.floor_h, self.inv_floor, ev, iev);
+            if self.cornice > 0.0 {
+                // The band [−c/2, c/2) around each floor line = the complement of [c/2, h − c/2).
+                let band = 1.0 - floors.cover(0.5 * self.cornice, self.floor_h - 0.5 * self.cornice);
+                c = mix(c, self.trim, band * filtered_box(v, 0.0, top, ev));
+            }
+            let body_top = top - 0.3;
+            if windows && vv > 0.0 && v < body_top + ev && width > self.pitch + 0.8 {
+                // Upper-floor windows: a grid of framed panes centred on the face.
+                let ncols = ffloor((width - 0.8) * self.inv_pitch);
+                let uu = u - 0.5 * (width - ncols * self.pitch);
                 let a = 0.5 * (self.pitch - self.win_w);
                 let (b0, b1) = (self.sill, self.sill + self.win_h);
                 let fw = self.frame_w;
-                let outer = filtered_pulse(uu, self.pitch, a - fw, a + self.win_w + fw, eu)
-                    * filtered_pulse(vv, self.floor_h, b0 - fw, b1 + fw, ev);
-                let inner = filtered_pulse(uu, self.pitch, a, a + self.win_w, eu)
-                    * filtered_pulse(vv, self.floor_h, b0, b1, ev);
-                // Sill ledge under each window.
-                let ledge = filtered_pulse(uu, self.pitch, a - 2.0 * fw, a + self.win_w + 2.0 * fw, eu)
-                    * filtered_pulse(vv, self.floor_h, b0 - fw - 0.07, b0 - fw, ev);
-                let col = ffloor(uu / self.pitch) as i32;
-                let row = ffloor(vv / self.floor_h) as i32;
-                let glass = self.glass_colour(
-                    uu - col as f64 * self.pitch - a,
-                    vv - row as f64 * self.floor_h - b0,
-                    col,
-                    row,
-                    emax,
-                );
-                c = mix(c, scale(self.trim, 0.9), mask * ledge);
-                c = mix(c, self.frame, mask * (outer - inner).max(0.0));
-                c = mix(c, glass, mask * inner);
+                let cols = Periodic::with_inv(uu, self.pitch, self.inv_pitch, eu, ieu);
+                let ou = cols.cover(a - fw, a + self.win_w + fw);
+                let ov = if ou > 0.0 { floors.cover(b0 - fw, b1 + fw) } else { 0.0 };
+                if ov > 0.0 {
+                    let mask =
+                        filtered_box(uu, 0.0, ncols * self.pitch, eu) * filtered_box(v, self.ground_h, body_top, ev);
+                    let inner = cols.cover(a, a + self.win_w) * floors.cover(b0, b1);
+                    c = mix(c, self.frame, mask * (ou * ov - inner));
+                    if inner > 0.0 {
+                        let col = ffloor(uu * self.inv_pitch);
+                        let row = ffloor(vv * self.inv_floor);
+                        let glass = self.glass_colour(vv - row * self.floor_h - b0, col as i32, row as i32, emax);
+                        c = mix(c, glass, mask * inner);
+                    }
+                }
             }
         }
-        if front {
+        if front && v < self.ground_h + ev {
             // Ground floor: shop windows and a door.
-            if self.shop {
+            let in_door = filtered_box(u, self.door_u - 0.4, self.door_u + self.door_w + 0.4, eu);
+            if self.shop && in_door < 1.0 && v > 0.6 - ev && v < self.ground_h - 0.5 + ev {
                 let sp = 2.0 * self.pitch;
-                let n = ffloor((width - 1.0) / sp).max(1.0);
-                let u0 = 0.5 * (width - n * sp);
-                let uu = u - u0;
-                let cover = filtered_box(uu, 0.0, n * sp, eu)
-                    * filtered_pulse(uu, sp, 0.25, sp - 0.25, eu)
-                    * filtered_box(v, 0.7, self.ground_h - 0.6, ev)
-                    * (1.0 - filtered_box(u, self.door_u - 0.4, self.door_u + self.door_w + 0.4, eu));
-                let frame = filtered_box(uu, 0.0, n * sp, eu)
-                    * filtered_pulse(uu, sp, 0.15, sp - 0.15, eu)
-                    * filtered_box(v, 0.6, self.ground_h - 0.5, ev)
-                    * (1.0 - filtered_box(u, self.door_u - 0.4, self.door_u + self.door_w + 0.4, eu));
-                c = mix(c, scale(self.frame, 0.7), (frame - cover).max(0.0));
-                let g = self.glass_colour(fmod_pos(uu, sp), v - 0.7, ffloor(uu / sp) as i32, -1, emax);
-                c = mix(c, scale(g, 1.3), cover);
+                let n = pmax(ffloor((width - 1.0) * 0.5 * self.inv_pitch), 1.0);
+                let uu = u - 0.5 * (width - n * sp);
+                let span = filtered_box(uu, 0.0, n * sp, eu) * (1.0 - in_door);
+                if span > 0.0 {
+                    let bays = Periodic::with_inv(uu, sp, 0.5 * self.inv_pitch, eu, ieu);
+                    let frame = span * bays.cover(0.15, sp - 0.15) * filtered_box(v, 0.6, self.ground_h - 0.5, ev);
+                    let cover = span * bays.cover(0.25, sp - 0.25) * filtered_box(v, 0.7, self.ground_h - 0.6, ev);
+                    c = mix(c, scale(self.frame, 0.7), frame - cover);
+                    if cover > 0.0 {
+                        let g = self.glass_colour(v - 0.7, ffloor(uu / sp) as i32, -1, emax);
+                        c = mix(c, scale(g, 1.3), cover);
+                    }
+                }
             }
-            let frame =
-                filtered_rect(u, v, self.door_u - 0.1, self.door_u + self.door_w + 0.1, 0.0, self.door_h + 0.1, eu, ev);
-            if frame > 0.0 {
+            if v < self.door_h + 0.1 + ev && in_door > 0.0 {
+                let frame = filtered_rect(
+                    u,
+                    v,
+                    self.door_u - 0.1,
+                    self.door_u + self.door_w + 0.1,
+                    0.0,
+                    self.door_h + 0.1,
+                    eu,
+                    ev,
+                );
                 let door = filtered_rect(u, v, self.door_u, self.door_u + self.door_w, 0.0, self.door_h, eu, ev);
-                // Panels on the door leaf.
-                let panel = filtered_pulse(u - self.door_u, self.door_w * 0.5, 0.08, self.door_w * 0.5 - 0.08, eu)
+                // Two panels on the door leaf.
+                let half = self.door_w * 0.5;
+                let panel = Periodic::with_inv(u - self.door_u, half, 1.0 / half, eu, ieu).cover(0.08, half - 0.08)
                     * filtered_box(v, 0.3, self.door_h - 0.3, ev);
-                let leaf = scale(self.door, 1.0 + 0.25 * panel + 0.05 * noise);
+                let leaf = scale(self.door, 1.0 + 0.25 * panel + 0.1 * noise);
                 c = mix(c, self.frame, frame - door);
                 c = mix(c, leaf, door);
             }
@@ -340,30 +361,26 @@ impl Facade {
         c
     }
 
-    /// Glass of pane `(col, row)` at `(x, y)` metres within it: dark with a sky-reflection
-    /// gradient upwards, per-pane blinds/curtains (faded when panes are sub-pixel).
-    fn glass_colour(&self, x: f64, y: f64, col: i32, row: i32, ext: f64) -> Rgb {
-        let refl = (y / self.win_h).clamp(0.0, 1.0) as f32;
-        let mut g = scale(self.glass, 0.75 + 0.9 * refl);
+    /// Glass of pane `(col, row)` at height `y` metres above its sill: dark with a sky-reflection
+    /// gradient upwards and a per-pane tone (curtains, blinds over the top part), the per-pane
+    /// variation faded when panes are sub-pixel.
+    #[inline]
+    fn glass_colour(&self, y: f64, col: i32, row: i32, ext: f64) -> Rgb {
+        let refl = (y * self.inv_win_h).clamp(0.0, 1.0) as f32;
+        let g = scale(self.glass, 0.75 + 0.9 * refl);
         let fade = octave_fade(self.pitch, ext);
-        let hv = hash2f(col, row, self.seed ^ 0xB11D);
-        if fade > 0.0 {
-            if hv > 0.72 {
-                // Blinds: light horizontal slats over the top part of the pane.
-                let cover = (hv - 0.72) / 0.28;
-                let slats = 0.7 + 0.3 * filtered_pulse(y, 0.05, 0.0, 0.03, ext);
-                let drawn = filtered_box(y, self.win_h * (1.0 - cover as f64), self.win_h + 1.0, ext);
-                g = mix(g, scale([0.78, 0.74, 0.66], slats), drawn * fade);
-            } else if hv < 0.2 {
-                // A curtain: a soft coloured panel at one side.
-                let cw = 0.4 * self.win_w;
-                let cur = filtered_box(x, 0.0, cw, ext);
-                g = mix(g, [0.55, 0.35, 0.30], 0.7 * cur * fade);
-            }
+        if fade <= 0.0 {
+            return g;
         }
-        // A diagonal reflection streak.
-        let streak = filtered_pulse(x + 0.6 * y, 1.3, 0.0, 0.25, ext);
-        mix(g, scale(g, 1.6), 0.35 * streak)
+        let hv = hash2f(col, row, self.seed ^ 0xB11D);
+        if hv > 0.7 {
+            // Blinds drawn over the top part of the pane.
+            let cover = ((hv - 0.7) * (1.0 / 0.3)) as f64;
+            let drawn = filtered_box(y, self.win_h * (1.0 - cover), self.win_h + 1.0, ext);
+            mix(g, [0.78, 0.74, 0.66], drawn * fade)
+        } else {
+            scale(g, 1.0 + (hv - 0.35) * 0.6 * fade)
+        }
     }
 }
 
@@ -440,15 +457,18 @@ impl CarModel {
     /// Intersection with the ray already in the car's local frame.
     #[inline]
     pub fn intersect_local(&self, lr: &Ray, tmin: f64, tmax: f64) -> Option<RawHit> {
-        self.bound.hit(lr, tmin, tmax).or_else(|| {
-            // A ray starting inside the bound (never for cameras) still tests the parts.
-            let inside = (0..3).all(|a| lr.o[a] >= self.bound.lo[a] && lr.o[a] <= self.bound.hi[a]);
-            inside.then_some((tmin, 0))
-        })?;
+        let (t0, t1) = self.bound.span(lr)?;
+        if t1 <= tmin || t0 >= tmax {
+            return None;
+        }
         let mut best: Option<(f64, u8, u8)> = None;
         let mut tm = tmax;
         let parts = [&self.body, &self.cabin, &self.wheels[0], &self.wheels[1], &self.wheels[2], &self.wheels[3]];
-        for (i, b) in parts.iter().enumerate() {
+        // The wheels sit under the body, inset from its sides: a ray staying above the body's
+        // underside inside the bound meets the body before any wheel.
+        let low = pmin(lr.o[2] + t0 * lr.d[2], lr.o[2] + t1 * lr.d[2]) < self.body.lo[2];
+        let n = if low { 6 } else { 2 };
+        for (i, b) in parts.iter().enumerate().take(n) {
             if let Some((t, f)) = b.hit(lr, tmin, tm) {
                 best = Some((t, i as u8, f));
                 tm = t;
@@ -464,9 +484,9 @@ impl CarModel {
         let e = face_ext(w, &h.dir, h.face);
         let p = h.local;
         let (x, y, z) = (p[0], p[1], p[2]);
-        let emax = e[0].max(e[1]).max(e[2]);
-        let dirt = fbm(x + 3.1 * y, z + 1.7 * y, 0.8, 6, 0.55, emax, self.seed);
-        let paint = scale(self.paint, 1.0 + 0.05 * dirt);
+        let emax = pmax(pmax(e[0], e[1]), e[2]);
+        let dirt = detail(x + 0.6 * y, z + 0.8 * y, 200.0, emax, self.seed);
+        let paint = scale(self.paint, 1.0 + 0.12 * dirt);
         let glass = [0.07, 0.08, 0.10];
         let c = match h.part {
             0 => {
@@ -482,7 +502,7 @@ impl CarModel {
                         for sx in [-1.0, 1.0] {
                             let dx = x - sx * self.wheel_x;
                             let dz = z - self.wheel_r;
-                            let arch = filtered_disc((dx * dx + dz * dz).sqrt(), self.wheel_r + 0.06, e[0].max(e[2]));
+                            let arch = filtered_disc((dx * dx + dz * dz).sqrt(), self.wheel_r + 0.06, pmax(e[0], e[2]));
                             c = mix(c, [0.05, 0.05, 0.05], arch);
                         }
                         let cab = &self.cabin;
@@ -490,14 +510,14 @@ impl CarModel {
                         let seams = filtered_box(x, cab.hi[0] + 0.1 - 0.006, cab.hi[0] + 0.1 + 0.006, e[0])
                             + filtered_box(x, mid - 0.006, mid + 0.006, e[0])
                             + filtered_box(x, cab.lo[0] + 0.05 - 0.006, cab.lo[0] + 0.05 + 0.006, e[0]);
-                        let seams = seams.min(1.0) * filtered_box(z, z0 + 0.12, z1 - 0.03, e[2]);
+                        let seams = pmin(seams, 1.0) * filtered_box(z, z0 + 0.12, z1 - 0.03, e[2]);
                         c = mix(c, scale(paint, 0.45), seams);
                         let trim = filtered_box(z, z1 - 0.17, z1 - 0.14, e[2]);
                         c = mix(c, scale(paint, 0.7), trim);
                         let handles = (filtered_box(x, mid + 0.12, mid + 0.32, e[0])
                             + filtered_box(x, cab.lo[0] + 0.2, cab.lo[0] + 0.4, e[0]))
                             * filtered_box(z, z1 - 0.1, z1 - 0.06, e[2]);
-                        c = mix(c, scale(paint, 0.5), handles.min(1.0));
+                        c = mix(c, scale(paint, 0.5), pmin(handles, 1.0));
                     }
                     0 | 1 => {
                         // Front (face 1) / rear (face 0): lights, grille, plate.
@@ -550,7 +570,7 @@ impl CarModel {
                         let hw = 0.5 * (b.hi[1] - b.lo[1]);
                         let screen =
                             filtered_rect(y, z, -hw + 0.1, hw - 0.1, b.lo[2] + 0.04, b.hi[2] - 0.06, e[1], e[2]);
-                        let refl = filtered_pulse(y + 0.8 * z, 0.9, 0.0, 0.2, e[1].max(e[2]));
+                        let refl = filtered_pulse(y + 0.8 * z, 0.9, 0.0, 0.2, pmax(e[1], e[2]));
                         mix(paint, mix(glass, [0.3, 0.32, 0.36], 0.5 * refl), screen)
                     }
                     _ => paint,
@@ -563,7 +583,7 @@ impl CarModel {
                 if h.face == 2 || h.face == 3 {
                     let (dx, dz) = (x - xc, z - self.wheel_r);
                     let r = (dx * dx + dz * dz).sqrt();
-                    let ext = e[0].max(e[2]);
+                    let ext = pmax(e[0], e[2]);
                     let outside = 1.0 - filtered_disc(r, self.wheel_r, ext);
                     let rim = filtered_disc(r, 0.62 * self.wheel_r, ext);
                     let hub = filtered_disc(r, 0.15 * self.wheel_r, ext);
@@ -579,7 +599,7 @@ impl CarModel {
                     c = mix(c, [0.25, 0.25, 0.26], hub);
                     mix(c, [0.03, 0.03, 0.03], outside)
                 } else {
-                    let tread = filtered_pulse(x + z, 0.04, 0.0, 0.015, e[0].max(e[2]));
+                    let tread = filtered_pulse(x + z, 0.04, 0.0, 0.015, pmax(e[0], e[2]));
                     scale(tyre, 1.0 + 0.6 * tread)
                 }
             }
@@ -637,7 +657,7 @@ impl Pole {
         if let Some((fr, _, head)) = &self.arm {
             for (lx, ly) in [(head.hi[0], head.lo[1]), (head.hi[0], head.hi[1])] {
                 let (x, y) = fr.world_point(lx, ly);
-                b = (b.0.min(x), b.1.max(x), b.2.min(y), b.3.max(y));
+                b = (pmin(b.0, x), pmax(b.1, x), pmin(b.2, y), pmax(b.3, y));
             }
         }
         b
@@ -665,7 +685,7 @@ impl Pole {
     /// World normal and albedo.
     pub fn shade(&self, r: &Ray, raw: &RawHit, w: f64) -> ([f64; 3], Rgb) {
         let h = &match (raw.part, &self.arm) {
-            (1 | 2, Some((fr, ..))) => ObjHit::resolve(raw, &fr.local_ray(r)),
+            (1 | 2, Some((fr, ..))) => ObjHit::resolve(raw, &fr.local_od(r)),
             _ => ObjHit::resolve(raw, r),
         };
         match h.part {
@@ -675,12 +695,12 @@ impl Pole {
                 if h.face == 7 {
                     return ([0.0, 0.0, 1.0], self.col);
                 }
-                let cosi = (nx * h.dir[0] + ny * h.dir[1]).abs().max(0.05);
+                let cosi = pmax((nx * h.dir[0] + ny * h.dir[1]).abs(), 0.05);
                 let eu = w / cosi;
                 let ang = ny.atan2(nx) * self.r;
                 let ev = w;
-                let g = fbm(ang * 4.0, p[2], 0.7, 6, 0.6, ev.max(eu * 4.0), self.seed);
-                let mut c = scale(self.col, 1.0 + 0.12 * g);
+                let g = detail(ang * 4.0, p[2], 150.0, pmax(ev, eu * 4.0), self.seed);
+                let mut c = scale(self.col, 1.0 + 0.3 * g);
                 // Base sleeve, a ring band, and rust streaks low on the shaft.
                 let base = filtered_box(p[2], -1.0, 0.35, ev);
                 c = mix(c, scale(self.col, 0.6), base);
@@ -766,7 +786,7 @@ impl Sign {
             (self.plate.hi[0], self.plate.hi[1]),
         ] {
             let (x, y) = self.frame.world_point(lx, ly);
-            b = (b.0.min(x), b.1.max(x), b.2.min(y), b.3.max(y));
+            b = (pmin(b.0, x), pmax(b.1, x), pmin(b.2, y), pmax(b.3, y));
         }
         b
     }
@@ -776,12 +796,12 @@ impl Sign {
     fn inside(&self, y: f64, z: f64) -> f64 {
         let a = 0.5 * self.size;
         match self.shape {
-            SignShape::Square => a - y.abs().max(z.abs()),
+            SignShape::Square => a - pmax(y.abs(), z.abs()),
             SignShape::Circle => a - (y * y + z * z).sqrt(),
             SignShape::Triangle => {
                 // Apex up: half width (a − z)/2 at height z ∈ [−a, a]; distance-ish to the edges.
                 let hw = 0.5 * (a - z);
-                (hw - y.abs()).min(z + a) * 0.894
+                pmin(hw - y.abs(), z + a) * 0.894
             }
         }
     }
@@ -805,25 +825,27 @@ impl Sign {
         if raw.part == 0 {
             return self.pole.shade(r, raw, w);
         }
-        let h = &ObjHit::resolve(raw, &self.frame.local_ray(r));
+        let h = &ObjHit::resolve(raw, &self.frame.local_od(r));
         let n = self.frame.world_dir(face_normal(h.face));
         let e = face_ext(w, &h.dir, h.face);
-        let ext = e[1].max(e[2]);
+        let ext = pmax(e[1], e[2]);
         let (y, z) = (h.local[1], h.local[2] - self.zc);
         if h.face != self.front {
             // Back and edges: galvanised metal.
-            let g = fbm(y, z, 0.3, 4, 0.6, ext, self.pole.seed);
-            return (n, scale([0.6, 0.61, 0.62], 1.0 + 0.1 * g));
+            let g = detail(y, z, 300.0, ext, self.pole.seed);
+            return (n, scale([0.6, 0.61, 0.62], 1.0 + 0.25 * g));
         }
         let inset = self.inside(y, z);
         let a = 0.5 * self.size;
-        let border = 1.0 - ((inset - 0.14 * a) / ext.max(1e-6) + 0.5).clamp(0.0, 1.0) as f32;
-        let rim = 1.0 - ((inset - 0.02) / ext.max(1e-6) + 0.5).clamp(0.0, 1.0) as f32;
+        let border = 1.0 - ((inset - 0.14 * a) / pmax(ext, 1e-6) + 0.5).clamp(0.0, 1.0) as f32;
+        let rim = 1.0 - ((inset - 0.02) / pmax(ext, 1e-6) + 0.5).clamp(0.0, 1.0) as f32;
         let mut c = mix(self.field, self.border, border);
         c = mix(c, [0.9, 0.9, 0.9], 0.5 * rim);
         let sym = match self.shape {
-            SignShape::Square => filtered_rect(y, z, -0.12 * a, 0.12 * a, -0.55 * a, 0.55 * a, e[1], e[2])
-                .max(filtered_rect(y, z, -0.12 * a, 0.45 * a, 0.2 * a, 0.55 * a, e[1], e[2])),
+            SignShape::Square => pmax(
+                filtered_rect(y, z, -0.12 * a, 0.12 * a, -0.55 * a, 0.55 * a, e[1], e[2]),
+                filtered_rect(y, z, -0.12 * a, 0.45 * a, 0.2 * a, 0.55 * a, e[1], e[2]),
+            ),
             SignShape::Circle => filtered_rect(y, z, -0.6 * a, 0.6 * a, -0.13 * a, 0.13 * a, e[1], e[2]),
             SignShape::Triangle => filtered_rect(y, z, -0.07 * a, 0.07 * a, -0.35 * a, 0.2 * a, e[1], e[2]),
         };
@@ -863,7 +885,7 @@ impl Object {
             let mut r = (f64::INFINITY, f64::NEG_INFINITY, f64::INFINITY, f64::NEG_INFINITY);
             for (lx, ly) in [(b.lo[0], b.lo[1]), (b.lo[0], b.hi[1]), (b.hi[0], b.lo[1]), (b.hi[0], b.hi[1])] {
                 let (x, y) = fr.world_point(lx, ly);
-                r = (r.0.min(x), r.1.max(x), r.2.min(y), r.3.max(y));
+                r = (pmin(r.0, x), pmax(r.1, x), pmin(r.2, y), pmax(r.3, y));
             }
             r
         };
@@ -907,7 +929,7 @@ impl Object {
             Object::Building(b) => b.h,
             Object::Car(c) => c.model.height(),
             Object::Pole(p) => p.h,
-            Object::Sign(s) => s.plate.hi[2].max(s.pole.h),
+            Object::Sign(s) => pmax(s.plate.hi[2], s.pole.h),
         }
     }
 
@@ -926,7 +948,7 @@ impl Object {
         match self {
             Object::Building(b) => b.shade(r, h, w),
             Object::Car(c) => {
-                let (n, col) = c.model.shade(&c.frame.local_ray(r), h, w);
+                let (n, col) = c.model.shade(&c.frame.local_od(r), h, w);
                 (c.frame.world_dir(n), col)
             }
             Object::Pole(p) => p.shade(r, h, w),

@@ -8,6 +8,7 @@
 pub struct Rng(u64);
 
 impl Rng {
+    #[cfg_attr(not(test), allow(dead_code))]
     pub fn new(seed: u64) -> Self {
         Self(seed)
     }
@@ -89,6 +90,7 @@ impl Smooth {
     }
 
     /// `g'(x)`.
+    #[cfg_attr(not(test), allow(dead_code))]
     #[inline]
     pub fn derivative(&self, x: f64) -> f64 {
         self.terms.iter().map(|&(a, w, p)| a * w * (w * x + p).cos()).sum()

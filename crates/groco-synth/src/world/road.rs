@@ -4,7 +4,10 @@
 //! centre line), the ground's textures and the curb strips' ray intersection.
 
 use super::rng::{Rng, Smooth};
-use super::texture::{fbm, ffloor, filtered_box, filtered_pulse, hash2f, mix, octave_fade, value_noise, Rgb};
+use super::texture::{
+    detail, ffloor, filtered_box, filtered_pulse, hash2f, mix, octave_fade, value_noise, Periodic, Rgb,
+};
+use super::texture::{pmax, pmin};
 use super::SurfaceClass;
 
 /// Centre-line sample spacing (m).
@@ -64,17 +67,30 @@ pub struct RoadCurve {
     /// the heading stays within ±1 rad).
     xt_x0: f64,
     xt: Vec<f64>,
-    /// Arc-length guesses on a coarse grid over the road's surroundings (NaN far from the road):
-    /// `lut[iy·lut_nx + ix]` for the cell with lower corner `(lut_x0 + ix·LUT_CELL, lut_y0 + iy·LUT_CELL)`.
+    /// A coarse grid over the road's surroundings holding, per cell, the centre line's foot point
+    /// of the cell centre (`s` NaN far from the road); cell `iy·lut_nx + ix` has its lower corner
+    /// at `(lut_x0 + ix·LUT_CELL, lut_y0 + iy·LUT_CELL)`.
     lut_x0: f64,
     lut_y0: f64,
     lut_nx: usize,
     lut_ny: usize,
-    lut: Vec<f32>,
+    lut: Vec<LutCell>,
+}
+
+/// The foot point of a lookup cell's centre: arc length, offset from the cell centre, unit
+/// tangent and curvature there.
+#[derive(Clone, Copy, Debug)]
+struct LutCell {
+    s: f64,
+    ox: f32,
+    oy: f32,
+    tx: f32,
+    ty: f32,
+    k: f32,
 }
 
 const XT_STEP: f64 = 2.0;
-const LUT_CELL: f64 = 8.0;
+const LUT_CELL: f64 = 4.0;
 /// The lookup grid covers points up to this far from the centre line.
 const LUT_REACH: f64 = 90.0;
 
@@ -86,11 +102,11 @@ impl RoadCurve {
         // 15% of drives straight, the rest with a random share of the allowed curvature.
         let curviness = if rng.chance(0.15) { 0.0 } else { rng.range(0.4, 1.0) };
         let mut amp =
-            if g.max_derivative() > 0.0 { max_curvature.max(0.0) * curviness / g.max_derivative() } else { 0.0 };
-        amp = amp.min(0.5); // |θ| ≤ 2·amp ≤ 1 rad
+            if g.max_derivative() > 0.0 { pmax(max_curvature, 0.0) * curviness / g.max_derivative() } else { 0.0 };
+        amp = pmin(amp, 0.5); // |θ| ≤ 2·amp ≤ 1 rad
         let theta = |s: f64| amp * (g.eval(s) - g.eval(0.0));
-        let n_back = ((-s_min) / DS).ceil().max(1.0) as usize;
-        let n_fwd = (s_max / DS).ceil().max(1.0) as usize;
+        let n_back = pmax(((-s_min) / DS).ceil(), 1.0) as usize;
+        let n_fwd = pmax((s_max / DS).ceil(), 1.0) as usize;
         let s_min = -(n_back as f64) * DS;
         let n = n_back + n_fwd + 1;
         let mut samples = vec![Sample { x: 0.0, y: 0.0, tx: 1.0, ty: 0.0, k: 0.0 }; n];
@@ -145,19 +161,26 @@ impl RoadCurve {
         // Coarse arc-length lookup: exact projections of the cell centres.
         let (mut y0, mut y1) = (f64::INFINITY, f64::NEG_INFINITY);
         for smp in &curve.samples {
-            y0 = y0.min(smp.y);
-            y1 = y1.max(smp.y);
+            y0 = pmin(y0, smp.y);
+            y1 = pmax(y1, smp.y);
         }
         let (lx0, ly0) = (x0 - LUT_REACH, y0 - LUT_REACH);
         let nx = ((x1 + LUT_REACH - lx0) / LUT_CELL).ceil() as usize + 1;
         let ny = ((y1 + LUT_REACH - ly0) / LUT_CELL).ceil() as usize + 1;
-        let mut lut = vec![f32::NAN; nx * ny];
+        let mut lut = vec![LutCell { s: f64::NAN, ox: 0.0, oy: 0.0, tx: 1.0, ty: 0.0, k: 0.0 }; nx * ny];
         for iy in 0..ny {
             for ix in 0..nx {
                 let (cx, cy) = (lx0 + (ix as f64 + 0.5) * LUT_CELL, ly0 + (iy as f64 + 0.5) * LUT_CELL);
-                let (s, d, _) = curve.project_robust(cx, cy, curve.guess(cx));
+                let (s, d, cp) = curve.project_robust(cx, cy, curve.guess(cx));
                 if d.abs() < LUT_REACH + LUT_CELL {
-                    lut[iy * nx + ix] = s as f32;
+                    lut[iy * nx + ix] = LutCell {
+                        s,
+                        ox: (cp.x - cx) as f32,
+                        oy: (cp.y - cy) as f32,
+                        tx: cp.tx as f32,
+                        ty: cp.ty as f32,
+                        k: cp.kappa as f32,
+                    };
                 }
             }
         }
@@ -169,14 +192,6 @@ impl RoadCurve {
         curve
     }
 
-    pub fn s_min(&self) -> f64 {
-        self.s_min
-    }
-
-    pub fn s_max(&self) -> f64 {
-        self.s_min + (self.samples.len() - 1) as f64 * DS
-    }
-
     /// The centre line at arc length `s` (straight extensions outside the sampled range).
     #[inline]
     pub fn at(&self, s: f64) -> CurvePoint {
@@ -184,14 +199,14 @@ impl RoadCurve {
         let last = self.samples.len() - 1;
         let (i, k) = if f < 0.0 {
             (0, 0.0)
-        } else if f >= last as f64 {
+        } else if f >= last as i64 as f64 {
             (last, 0.0)
         } else {
-            let i = f as usize;
+            let i = to_index(f);
             (i, self.samples[i].k)
         };
         let smp = &self.samples[i];
-        let dl = s - (self.s_min + i as f64 * DS);
+        let dl = s - (self.s_min + i as i64 as f64 * DS);
         let (nx, ny) = (-smp.ty, smp.tx);
         let h = 0.5 * k * dl * dl;
         let x = smp.x + smp.tx * dl + h * nx;
@@ -211,45 +226,92 @@ impl RoadCurve {
         let last = self.xt.len() - 1;
         if f <= 0.0 {
             let p = self.samples[0];
-            return self.xt[0] + (x - self.xt_x0) / p.tx.max(0.3);
+            return self.xt[0] + (x - self.xt_x0) / pmax(p.tx, 0.3);
         }
-        if f >= last as f64 {
+        if f >= last as i64 as f64 {
             let p = self.samples[self.samples.len() - 1];
-            return self.xt[last] + (x - (self.xt_x0 + last as f64 * XT_STEP)) / p.tx.max(0.3);
+            return self.xt[last] + (x - (self.xt_x0 + last as i64 as f64 * XT_STEP)) / pmax(p.tx, 0.3);
         }
-        let i = f as usize;
-        let fr = f - i as f64;
+        let i = to_index(f);
+        let fr = f - i as i64 as f64;
         self.xt[i] + (self.xt[i + 1] - self.xt[i]) * fr
     }
 
+    /// Road coordinates from the lookup grid, if `(x, y)` is within its reach: the centre line is
+    /// taken as the osculating circle at the cell centre's foot point, whose foot point of
+    /// `(x, y)` is solved to third order, and the frame there follows from the same circle.
+    #[inline(always)]
+    fn lut_project(&self, x: f64, y: f64) -> Option<(f64, f64, CurvePoint)> {
+        let fx = (x - self.lut_x0) * (1.0 / LUT_CELL);
+        let fy = (y - self.lut_y0) * (1.0 / LUT_CELL);
+        if !(fx >= 0.0 && fy >= 0.0 && fx < self.lut_nx as i64 as f64 && fy < self.lut_ny as i64 as f64) {
+            return None;
+        }
+        let (ix, iy) = (to_index(fx), to_index(fy));
+        let c = self.lut[iy * self.lut_nx + ix];
+        if c.s.is_nan() {
+            return None;
+        }
+        let cx = self.lut_x0 + (ix as i64 as f64 + 0.5) * LUT_CELL + c.ox as f64;
+        let cy = self.lut_y0 + (iy as i64 as f64 + 0.5) * LUT_CELL + c.oy as f64;
+        let (tx, ty, k) = (c.tx as f64, c.ty as f64, c.k as f64);
+        let (nx, ny) = (-ty, tx);
+        let (dx, dy) = (x - cx, y - cy);
+        let along = dx * tx + dy * ty;
+        let lat = dx * nx + dy * ny;
+        // Foot point on the circle: angle atan(κ·a / (1 − κ·l)), to third order.
+        let b = 1.0 / pmax(1.0 - k * lat, 0.25);
+        let q = along * b;
+        let kq = k * q;
+        let step = q * (1.0 - kq * kq * (1.0 / 3.0));
+        let a = k * step;
+        let h = 0.5 * a * step;
+        let r = 1.0 - 0.5 * a * a;
+        let cp = CurvePoint {
+            x: cx + tx * step + h * nx,
+            y: cy + ty * step + h * ny,
+            tx: (tx + a * nx) * r,
+            ty: (ty + a * ny) * r,
+            kappa: k,
+        };
+        let d = (x - cp.x) * cp.nx() + (y - cp.y) * cp.ny();
+        Some((c.s + step, d, cp))
+    }
+
+    /// One Newton step from `s0` and the resulting road coordinates.
+    #[inline(always)]
+    fn refine(&self, x: f64, y: f64, s0: f64) -> (f64, f64, CurvePoint) {
+        let c0 = self.at(s0);
+        let step = Self::newton_step(&c0, x, y);
+        // The frame at s0 + step by the local second-order expansion (no second lookup).
+        let k = c0.kappa;
+        let h = 0.5 * k * step * step;
+        let (nx, ny) = (c0.nx(), c0.ny());
+        let a = k * step;
+        let r = 1.0 - 0.5 * a * a;
+        let cp = CurvePoint {
+            x: c0.x + c0.tx * step + h * nx,
+            y: c0.y + c0.ty * step + h * ny,
+            tx: (c0.tx + a * nx) * r,
+            ty: (c0.ty + a * ny) * r,
+            kappa: k,
+        };
+        let d = (x - cp.x) * cp.nx() + (y - cp.y) * cp.ny();
+        (s0 + step, d, cp)
+    }
+
     /// Road coordinates `(s, d)` of the ground point `(x, y)` (foot point of the perpendicular on the
-    /// centre line) and the centre-line frame there; `hint` is an arc length within a few metres of
-    /// the answer. Near the road (within ~90 m) this is a coarse-grid guess plus two Newton steps
-    /// (accurate to ~1e-6 m), farther away an iterated projection whose `s` is approximate (only `d`
-    /// matters there).
+    /// centre line) and the centre-line frame there; `hint` is an arc length within a few cm of the
+    /// answer (a Newton step from it is exact to ~1e-6 m). Without a hint, near the road (within
+    /// ~90 m) the coarse grid's osculating circle gives `d` to ~1e-4 m and `s` to a few mm;
+    /// farther away an iterated projection (whose `s` is approximate: only `d` matters there).
     #[inline]
     pub fn project(&self, x: f64, y: f64, hint: Option<f64>) -> (f64, f64, CurvePoint) {
-        let guess = hint.or_else(|| {
-            let fx = (x - self.lut_x0) * (1.0 / LUT_CELL);
-            let fy = (y - self.lut_y0) * (1.0 / LUT_CELL);
-            if fx >= 0.0 && fy >= 0.0 && fx < self.lut_nx as f64 && fy < self.lut_ny as f64 {
-                let g = self.lut[fy as usize * self.lut_nx + fx as usize];
-                (!g.is_nan()).then_some(g as f64)
-            } else {
-                None
-            }
-        });
-        match guess {
-            Some(s0) => {
-                let mut s = s0;
-                let mut cp = self.at(s);
-                for _ in 0..2 {
-                    s += Self::newton_step(&cp, x, y);
-                    cp = self.at(s);
-                }
-                let d = (x - cp.x) * cp.nx() + (y - cp.y) * cp.ny();
-                (s, d, cp)
-            }
+        if let Some(s0) = hint {
+            return self.refine(x, y, s0);
+        }
+        match self.lut_project(x, y) {
+            Some(r) => r,
             None => self.project_robust(x, y, self.guess(x)),
         }
     }
@@ -260,7 +322,7 @@ impl RoadCurve {
         let (dx, dy) = (x - cp.x, y - cp.y);
         let along = dx * cp.tx + dy * cp.ty;
         let d = dx * cp.nx() + dy * cp.ny();
-        let denom = (1.0 - cp.kappa * d).max(0.25);
+        let denom = pmax(1.0 - cp.kappa * d, 0.25);
         (along / denom).clamp(-400.0, 400.0)
     }
 
@@ -314,7 +376,6 @@ pub struct Layout {
     pub lane_w: f64,
     /// |d| of the outer edge lines (driving lanes end here).
     pub half_lanes: f64,
-    pub park_w: f64,
     pub sides: [Side; 2],
     pub curb_h: f64,
     pub lines: Vec<Line>,
@@ -387,7 +448,6 @@ impl Layout {
             lanes_per_dir,
             lane_w,
             half_lanes,
-            park_w,
             sides,
             curb_h,
             lines,
@@ -422,17 +482,20 @@ impl Layout {
         let ad = d.abs();
         let seed = self.seed;
         if ad < side.road_edge {
-            // Asphalt: large patches + fine grain (multi-octave), wheel tracks, repairs.
-            let grain = fbm(x, y, 1.6, 7, 0.62, ext, seed);
-            let patch = fbm(x, y, 14.0, 2, 0.5, ext, seed ^ 0x51);
-            let mut lum = 1.0 + 0.16 * grain + 0.10 * patch;
+            // Asphalt: fine grain (2.5 mm texels: features 1 cm … 64 cm, repeating every 2.6 m)
+            // under one octave of 5 m value noise that hides the repeat (both footprint-filtered);
+            // darker wheel tracks.
+            let grain = detail(x, y, 400.0, ext, seed);
+            let coarse = (2.0 * value_noise(x * 0.2, y * 0.2, seed) - 1.0) * octave_fade(5.0, ext);
+            let mut lum = 1.0 + 0.55 * grain + 0.15 * coarse;
             let base = if ad > self.half_lanes { self.park_asphalt } else { self.asphalt };
             if ad < self.half_lanes {
-                // Darker wheel tracks, 0.75 m either side of each lane centre.
+                // Wheel tracks, 0.78 m either side of each lane centre (a smooth bump, faded
+                // once it is narrower than the footprint).
                 let lane_pos = (ad / self.lane_w).fract() * self.lane_w - 0.5 * self.lane_w;
-                let q = (lane_pos.abs() - 0.78) / 0.28;
-                let track = (-q * q).exp() as f32 * octave_fade(0.6, ext_d);
-                lum -= 0.10 * track;
+                let q = ((lane_pos.abs() - 0.78) / 0.45) as f32;
+                let bump = pmax(1.0 - q * q, 0.0);
+                lum -= 0.10 * bump * bump * octave_fade(0.6, ext_d);
             }
             let mut c = [base[0] * lum, base[1] * lum, base[2] * lum];
             // Painted lines.
@@ -447,10 +510,10 @@ impl Layout {
                         cov *= filtered_pulse(s + phase, period, 0.0, dash, ext_s);
                     }
                 }
-                paint = paint.max(cov);
+                paint = pmax(paint, cov);
             }
             if paint > 0.0 {
-                let wear = 0.88 + 0.12 * grain;
+                let wear = 0.9 + 0.25 * grain;
                 c = mix(c, [self.paint[0] * wear, self.paint[1] * wear, self.paint[2] * wear], paint);
             }
             let class = if paint > 0.5 { SurfaceClass::LaneMarking } else { SurfaceClass::Road };
@@ -463,32 +526,33 @@ impl Layout {
         if ad < side.sidewalk_out {
             // Paving slabs: joints (box-filtered), per-slab tint faded by the footprint, grain.
             let p = self.slab_size;
+            let ip = 1.0 / p;
             let dd = ad - side.curb_out();
             let jw = 0.012;
-            let js = filtered_pulse(s, p, 0.0, jw, ext_s);
-            let jd = filtered_pulse(dd, p, 0.0, jw, ext_d);
+            let js = Periodic::new(s, p, ip, ext_s).cover(0.0, jw);
+            let jd = Periodic::new(dd, p, ip, ext_d).cover(0.0, jw);
             let joint = 1.0 - (1.0 - js) * (1.0 - jd);
             let tint =
-                (hash2f(ffloor(s / p) as i64 as i32, ffloor(dd / p) as i32, seed ^ 0x77) - 0.5) * octave_fade(p, ext);
-            let grain = fbm(x, y, 2.5, 6, 0.6, ext, seed ^ 0x99);
-            let lum = 1.0 + 0.12 * tint + 0.12 * grain;
+                (hash2f(ffloor(s * ip) as i64 as i32, ffloor(dd * ip) as i32, seed ^ 0x77) - 0.5) * octave_fade(p, ext);
+            let grain = detail(x, y, 160.0, ext, seed ^ 0x0099_0000);
+            let lum = 1.0 + 0.12 * tint + 0.3 * grain;
             let c = [self.slab[0] * lum, self.slab[1] * lum, self.slab[2] * lum];
             return (SurfaceClass::Sidewalk, mix(c, [0.3, 0.3, 0.3], 0.6 * joint));
         }
         // Terrain beyond the sidewalk (forecourts, verges, behind buildings): grass / gravel.
-        let m = value_noise(x * 0.08, y * 0.08, seed ^ 0x1234);
-        let grain = fbm(x, y, 3.0, 7, 0.62, ext, seed ^ 0x4321);
-        let c = mix(self.grass, self.gravel, smooth01((m - 0.45) * 6.0));
-        let lum = 1.0 + 0.22 * grain;
+        let m = detail(x, y, 4.0, ext, seed ^ 0x1234_0000);
+        let grain = detail(x, y, 90.0, ext, seed ^ 0x4321);
+        let c = mix(self.grass, self.gravel, smooth01(0.5 + 2.5 * m));
+        let lum = 1.0 + 0.5 * grain;
         (SurfaceClass::Sidewalk, [c[0] * lum, c[1] * lum, c[2] * lum])
     }
 
     /// Albedo of a curb at arc length `s`; `v` is the second texture coordinate (height on the
     /// faces, lateral position on the top); `ext` the footprint.
     pub fn curb(&self, x: f64, y: f64, s: f64, v: f64, ext_s: f64, ext: f64) -> Rgb {
-        let joint = filtered_pulse(s, 1.0, 0.0, 0.012, ext_s);
-        let grain = fbm(x + v, y - v, 0.8, 5, 0.6, ext, self.seed ^ 0xC0B);
-        let lum = 1.0 + 0.12 * grain;
+        let joint = Periodic::new(s, 1.0, 1.0, ext_s).cover(0.0, 0.012);
+        let grain = detail(x + v, y - v, 250.0, ext, self.seed ^ 0xC0B);
+        let lum = 1.0 + 0.3 * grain;
         let c = [self.curb_col[0] * lum, self.curb_col[1] * lum, self.curb_col[2] * lum];
         mix(c, [0.35, 0.35, 0.34], 0.7 * joint)
     }
@@ -522,6 +586,15 @@ pub fn curb_hit(
     d_g: f64,
     cp_g: &CurvePoint,
 ) -> Option<CurbHit> {
+    // The lateral coordinate changes by at most the horizontal run between t_top and t_g.
+    let reach = (t_g - t_top) + 0.06 + 1e-3 * d_g.abs();
+    let near = |side: &Side, sign: f64| {
+        let (b0, b1) = if sign < 0.0 { (-side.curb_out(), -side.road_edge) } else { (side.road_edge, side.curb_out()) };
+        d_g + reach >= b0 && d_g - reach <= b1
+    };
+    if !near(&layout.sides[0], -1.0) && !near(&layout.sides[1], 1.0) {
+        return None;
+    }
     let (px, py) = (o[0] + t_top * d[0], o[1] + t_top * d[1]);
     let (gx, gy) = (o[0] + t_g * d[0], o[1] + t_g * d[1]);
     let (ex, ey) = (px - gx, py - gy);
@@ -529,7 +602,7 @@ pub fn curb_hit(
     let lat = ex * cp_g.nx() + ey * cp_g.ny();
     let d_top_lin = d_g + lat;
     let margin = 0.05 + cp_g.kappa.abs() * (ex * ex + ey * ey) + 1e-3 * d_g.abs();
-    let (lo, hi) = (d_top_lin.min(d_g) - margin, d_top_lin.max(d_g) + margin);
+    let (lo, hi) = (pmin(d_top_lin, d_g) - margin, pmax(d_top_lin, d_g) + margin);
     let mut best: Option<CurbHit> = None;
     let mut top: Option<(f64, f64, CurvePoint)> = None;
     for (i, side) in layout.sides.iter().enumerate() {
@@ -580,6 +653,15 @@ pub fn curb_hit(
     best
 }
 
+/// `f as usize` for `0 ≤ f < 2⁵³` (callers check the range) in one truncating conversion
+/// (`as usize` from a float adds saturation and unsigned fix-ups).
+#[inline(always)]
+fn to_index(f: f64) -> usize {
+    debug_assert!((0.0..9.0e15).contains(&f));
+    // SAFETY: the callers guarantee 0 ≤ f < 2⁵³, which an i64 holds.
+    unsafe { f.to_int_unchecked::<i64>() as usize }
+}
+
 #[inline]
 fn smooth01(x: f32) -> f32 {
     let t = x.clamp(0.0, 1.0);
@@ -615,12 +697,21 @@ mod tests {
     fn projection_inverts_offsets() {
         let mut rng = Rng::new(5);
         let c = RoadCurve::generate(&mut rng, 1.0 / 200.0, -100.0, 800.0, (0.0, 0.0));
-        for i in 0..400 {
-            let s = -80.0 + i as f64 * 2.1;
-            let d = ((i * 37) % 80) as f64 - 40.0;
+        let (mut es, mut ed) = (0.0f64, 0.0f64);
+        for i in 0..4000 {
+            let s = -80.0 + i as f64 * 0.21;
+            let d = ((i * 37) % 80) as f64 - 40.0 + (i % 7) as f64 * 0.13;
             let (x, y) = c.at(s).offset(d);
             let (s2, d2, _) = c.project(x, y, None);
-            assert!((s2 - s).abs() < 1e-6 && (d2 - d).abs() < 1e-6, "{s} {d} -> {s2} {d2}");
+            es = es.max((s2 - s).abs());
+            ed = ed.max((d2 - d).abs());
         }
+        // Near the road: the coarse grid's osculating circle.
+        eprintln!("max projection errors near the road: s {es:.2e}, d {ed:.2e}");
+        assert!(es < 5e-3 && ed < 2e-4, "max errors: s {es}, d {ed}");
+        // Far from the road: the iterated fallback.
+        let (x, y) = c.at(300.0).offset(250.0);
+        let (_, d2, _) = c.project(x, y, None);
+        assert!((d2 - 250.0).abs() < 1e-3, "{d2}");
     }
 }

@@ -2,6 +2,26 @@
 //! octaves fade out once their wavelength falls below ~2 ray footprints, and box-filtered
 //! (alias-free) stripes, pulse trains and rectangles for bricks, windows, lane markings.
 
+/// `min` without NaN handling (a single `minsd`, unlike `f64::min`): `a` if `a < b`, else `b`.
+#[inline(always)]
+pub fn pmin<T: PartialOrd>(a: T, b: T) -> T {
+    if a < b {
+        a
+    } else {
+        b
+    }
+}
+
+/// `max` without NaN handling (a single `maxsd`): `a` if `a > b`, else `b`.
+#[inline(always)]
+pub fn pmax<T: PartialOrd>(a: T, b: T) -> T {
+    if a > b {
+        a
+    } else {
+        b
+    }
+}
+
 /// Linear RGB-ish colour in [0, 1] (values are used directly as display values).
 pub type Rgb = [f32; 3];
 
@@ -134,42 +154,235 @@ pub fn value_noise(x: f64, y: f64, seed: u32) -> f32 {
 /// wavelength spans ≥ 4 footprints, 0 at ≤ 2 footprints (it would alias), linear between.
 #[inline]
 pub fn octave_fade(lambda: f64, ext: f64) -> f32 {
-    (((lambda / ext.max(1e-12)) - 2.0) * 0.5).clamp(0.0, 1.0) as f32
+    (((lambda / pmax(ext, 1e-12)) - 2.0) * 0.5).clamp(0.0, 1.0) as f32
 }
 
-/// Fractal value noise, zero-mean, roughly in [−1, 1]: octaves of wavelength
-/// `base, base/2, …` (at most `octaves`), amplitude `gain^k`, each faded out by the footprint
-/// `ext` (metres) so that nothing finer than ~2 footprints remains. Each octave's lattice is
-/// rotated and shifted against the previous one (no axis-aligned artefacts, no common period).
-/// The normalisation is by the full amplitude sum, so a filtered-out octave contributes its mean (0).
-#[inline]
-pub fn fbm(x: f64, y: f64, base: f64, octaves: u32, gain: f32, ext: f64, seed: u32) -> f32 {
-    // Rotation by ~36.87° (3-4-5 triangle) combined with the ×2 frequency step.
-    const C: f64 = 0.8 * 2.0;
-    const S: f64 = 0.6 * 2.0;
-    let inv_ext = 1.0 / ext.max(1e-12);
-    let mut sum = 0.0f32;
-    let mut amp = 1.0f32;
-    let mut lambda = base;
-    let (mut u, mut v) = (x / base, y / base);
-    let mut k = 0;
-    while k < octaves {
-        let fade = (((lambda * inv_ext) - 2.0) * 0.5).clamp(0.0, 1.0) as f32;
-        if fade <= 0.0 {
-            break;
-        }
-        let n = value_noise(u, v, seed.wrapping_add(k.wrapping_mul(0x3C6E_F372)));
-        sum += amp * fade * (2.0 * n - 1.0);
-        amp *= gain;
-        lambda *= 0.5;
-        let (nu, nv) = (C * u - S * v + 17.31, S * u + C * v - 5.77);
-        u = nu;
-        v = nv;
-        k += 1;
+// ---------------------------------------------------------------------------------------------
+// Detail texture: a tileable multi-octave noise, precomputed once per process as a pyramid whose
+// level L holds the noise with every octave finer than ~2 texels of that level faded out (the
+// `octave_fade` rule). Sampling trilinearly at the level matching the footprint is therefore the
+// footprint-filtered fractal noise, at the cost of 8 table reads instead of one value-noise
+// evaluation per octave.
+
+/// Level-0 size (texels); the pattern repeats every `DN` texels.
+const DN: usize = 1024;
+/// Levels 0..DL (sizes 1024 … 4).
+const DL: usize = 9;
+/// Octave wavelengths of the tile noise: 256, 128, …, 2 texels.
+const D_OCTAVES: u32 = 8;
+const D_GAIN: f32 = 0.65;
+
+struct Detail {
+    data: Vec<u8>,
+    off: [usize; DL],
+}
+
+static DETAIL: std::sync::OnceLock<Detail> = std::sync::OnceLock::new();
+
+/// Smoothstep weight and lattice cell of texel centres: `(cell, weight)` for `i in 0..n` at
+/// coordinate `(i + 0.5)·texel / lambda`.
+fn lattice_weights(n: usize, texel: f64, lambda: f64, period: usize) -> Vec<(usize, f32)> {
+    (0..n)
+        .map(|i| {
+            let x = (i as f64 + 0.5) * texel / lambda;
+            let f = ffloor(x);
+            let t = (x - f) as f32;
+            ((f as usize) % period, t * t * (3.0 - 2.0 * t))
+        })
+        .collect()
+}
+
+fn build_detail() -> Detail {
+    use rayon::prelude::*;
+    let mut off = [0usize; DL];
+    let mut total = 0;
+    for (l, o) in off.iter_mut().enumerate() {
+        *o = total;
+        total += (DN >> l) * (DN >> l);
     }
-    let norm =
-        if (gain - 1.0).abs() < 1e-6 { octaves as f32 } else { (1.0 - gain.powi(octaves as i32)) / (1.0 - gain) };
-    sum / norm
+    let norm: f32 = (0..D_OCTAVES).map(|k| D_GAIN.powi(k as i32)).sum();
+    let mut data = vec![0u8; total];
+    for l in 0..DL {
+        let n = DN >> l;
+        let texel = (1usize << l) as f64;
+        // Octaves that survive at this level's texel size, with their fade and lattice.
+        let octaves: Vec<(f32, usize, Vec<f32>, Vec<(usize, f32)>)> = (0..D_OCTAVES)
+            .filter_map(|k| {
+                let lambda = (256u32 >> k) as f64;
+                let fade = octave_fade(lambda, texel);
+                if fade <= 0.0 {
+                    return None;
+                }
+                let period = (DN as f64 / lambda) as usize;
+                let seed = 0xD37A_11u32.wrapping_add(k * 7919);
+                let lattice: Vec<f32> = (0..period * period)
+                    .map(|c| 2.0 * hash2f((c % period) as i32, (c / period) as i32, seed) - 1.0)
+                    .collect();
+                let amp = D_GAIN.powi(k as i32) * fade / norm;
+                Some((amp, period, lattice, lattice_weights(n, texel, lambda, period)))
+            })
+            .collect();
+        data[off[l]..off[l] + n * n].par_chunks_mut(n).enumerate().for_each(|(j, row)| {
+            let mut acc = vec![0f32; n];
+            for (amp, period, lattice, w) in &octaves {
+                let (b0, wy) = w[j];
+                let b1 = (b0 + 1) % period;
+                let (r0, r1) = (&lattice[b0 * period..(b0 + 1) * period], &lattice[b1 * period..(b1 + 1) * period]);
+                for (i, a) in acc.iter_mut().enumerate() {
+                    let (c0, wx) = w[i];
+                    let c1 = (c0 + 1) % period;
+                    let top = r0[c0] + (r0[c1] - r0[c0]) * wx;
+                    let bot = r1[c0] + (r1[c1] - r1[c0]) * wx;
+                    *a += amp * (top + (bot - top) * wy);
+                }
+            }
+            for (px, v) in row.iter_mut().zip(&acc) {
+                // Scale so the level-0 values span about ±1 (std ≈ 0.3), then quantise.
+                *px = ((v * 1.5).clamp(-1.0, 1.0) * 127.5 + 127.5).round() as u8;
+            }
+        });
+    }
+    Detail { data, off }
+}
+
+/// Builds the detail pyramid now (it is otherwise built by the first lookup, ~0.1 s).
+pub fn init_detail() {
+    DETAIL.get_or_init(build_detail);
+}
+
+/// Fixed-point bits of the texel coordinates used for sampling.
+const FIX: u32 = 16;
+
+impl Detail {
+    /// Bilinear sample of level `l` at level-0 texel coordinates given in fixed point
+    /// (`FIX` fractional bits), in [−1, 1]. Integer shifts replace floors: level `l`'s texel
+    /// index is the coordinate shifted by `FIX + l` after the half-texel offset.
+    #[inline(always)]
+    fn bilinear(&self, l: u32, u: i64, v: i64) -> f32 {
+        let half = 1i64 << (FIX - 1 + l);
+        let (ul, vl) = (u - half, v - half);
+        let sh = FIX + l;
+        let fmask = (1i64 << FIX) - 1;
+        let fx = ((ul >> l) & fmask) as f32 * (1.0 / (1u32 << FIX) as f32);
+        let fy = ((vl >> l) & fmask) as f32 * (1.0 / (1u32 << FIX) as f32);
+        let size_sh = 10 - l;
+        let m = (1usize << size_sh) - 1;
+        let i = (ul >> sh) as usize;
+        let j = (vl >> sh) as usize;
+        let (i0, i1) = (i & m, i.wrapping_add(1) & m);
+        let base = self.off[l as usize];
+        let (j0, j1) = (base + ((j & m) << size_sh), base + ((j.wrapping_add(1) & m) << size_sh));
+        let d = &self.data;
+        let a = d[j0 + i0] as f32;
+        let b = d[j0 + i1] as f32;
+        let c = d[j1 + i0] as f32;
+        let e = d[j1 + i1] as f32;
+        let ab = a + (b - a) * fx;
+        let ce = c + (e - c) * fx;
+        (ab + (ce - ab) * fy) * (1.0 / 127.5) - 1.0
+    }
+}
+
+/// Rotations (cos, sin) applied per key so materials do not share one layout.
+const ROT: [(f64, f64); 8] =
+    [(1.0, 0.0), (0.8, 0.6), (0.28, 0.96), (-0.6, 0.8), (-0.96, 0.28), (-0.8, -0.6), (0.6, -0.8), (0.96, -0.28)];
+
+/// Zero-mean multi-octave detail noise (≈ ±1, std ≈ 0.33) at `(x, y)` metres, for a texture whose
+/// texels are `1/scale` metres (features from 4 texels to 256 texels; period 1024 texels), seen
+/// with footprint `ext` metres: octaves finer than ~2 footprints are faded out (trilinear
+/// sampling of the pre-filtered pyramid, blending levels over the middle of each octave of
+/// footprint). `key` rotates and shifts the pattern.
+#[inline]
+pub fn detail(x: f64, y: f64, scale: f64, ext: f64, key: u32) -> f32 {
+    let t = DETAIL.get_or_init(build_detail);
+    let (c, s) = ROT[(key & 7) as usize];
+    let ox = ((key >> 3) & 1023) as f64;
+    let oy = ((key >> 13) & 1023) as f64;
+    let fs = scale * (1u64 << FIX) as f64;
+    // Fixed-point texel coordinates (saturating casts keep absurd distances harmless).
+    let u = ((c * x - s * y) * fs + ox * (1u64 << FIX) as f64) as i64;
+    let v = ((s * x + c * y) * fs + oy * (1u64 << FIX) as f64) as i64;
+    let e = ext * scale;
+    if e <= 1.0 {
+        return t.bilinear(0, u, v);
+    }
+    // log2 of the footprint in texels (piecewise-linear in the mantissa).
+    let b = e.to_bits();
+    let ex = ((b >> 52) & 0x7FF) as i64 - 1023;
+    if ex >= (DL - 1) as i64 {
+        return t.bilinear(DL as u32 - 1, u, v);
+    }
+    let f = (f64::from_bits((b & 0x000F_FFFF_FFFF_FFFF) | 0x3FF0_0000_0000_0000) - 1.0) as f32;
+    let l0 = ex as u32;
+    // Levels blend over the middle quarter of each octave of footprint only (continuous, and a
+    // single bilinear lookup for most samples).
+    let f = ((f - 0.375) * 4.0).clamp(0.0, 1.0);
+    if f <= 0.0 {
+        return t.bilinear(l0, u, v);
+    }
+    if f >= 1.0 {
+        return t.bilinear(l0 + 1, u, v);
+    }
+    let a = t.bilinear(l0, u, v);
+    let b = t.bilinear(l0 + 1, u, v);
+    a + (b - a) * f
+}
+
+/// Box-filtered periodic pattern: the footprint `[x − w/2, x + w/2]` against intervals
+/// `[lo, hi)` (mod `period`, 0 ≤ lo < hi ≤ period), sharing the floor/division work of one
+/// coordinate between several intervals. Fades to the duty cycle once `w` exceeds the period.
+#[derive(Clone, Copy, Debug)]
+pub struct Periodic {
+    dn: f64,
+    r0: f64,
+    r1: f64,
+    inv_w: f64,
+    inv_p: f64,
+    fade: f32,
+    point: bool,
+}
+
+impl Periodic {
+    #[inline]
+    pub fn new(x: f64, period: f64, inv_period: f64, w: f64) -> Self {
+        Self::with_inv(x, period, inv_period, w, 1.0 / w)
+    }
+
+    /// As [`Periodic::new`] with the footprint's reciprocal `inv_w = 1/w` supplied.
+    #[inline]
+    pub fn with_inv(x: f64, period: f64, inv_period: f64, w: f64, inv_w: f64) -> Self {
+        if w <= 1e-9 {
+            let n = ffloor(x * inv_period);
+            return Self {
+                dn: 0.0,
+                r0: x - n * period,
+                r1: 0.0,
+                inv_w: 0.0,
+                inv_p: inv_period,
+                fade: 0.0,
+                point: true,
+            };
+        }
+        let (xa, xb) = (x - 0.5 * w, x + 0.5 * w);
+        let (na, nb) = (ffloor(xa * inv_period), ffloor(xb * inv_period));
+        let fade = ((w * inv_period) as f32 - 1.0).clamp(0.0, 1.0);
+        Self { dn: nb - na, r0: xa - na * period, r1: xb - nb * period, inv_w, inv_p: inv_period, fade, point: false }
+    }
+
+    /// Coverage of `[lo, hi)` in [0, 1].
+    #[inline]
+    pub fn cover(&self, lo: f64, hi: f64) -> f32 {
+        let a = hi - lo;
+        let duty = (a * self.inv_p) as f32;
+        if self.point {
+            return (self.r0 >= lo && self.r0 < hi) as u8 as f32;
+        }
+        if self.fade >= 1.0 {
+            return duty;
+        }
+        let c = ((self.dn * a + (self.r1 - lo).clamp(0.0, a) - (self.r0 - lo).clamp(0.0, a)) * self.inv_w) as f32;
+        c + (duty - c) * self.fade
+    }
 }
 
 /// ∫₀ˣ of the periodic pulse train that is 1 on `[lo, hi)` (mod `period`).
@@ -201,12 +414,16 @@ pub fn filtered_pulse(x: f64, period: f64, lo: f64, hi: f64, w: f64) -> f32 {
 /// Coverage in [0, 1] of the single interval `[lo, hi)` over a box footprint of width `w` at `x`.
 #[inline]
 pub fn filtered_box(x: f64, lo: f64, hi: f64, w: f64) -> f32 {
-    if w <= 1e-9 {
-        return (x >= lo && x < hi) as u8 as f32;
+    let h = 0.5 * w;
+    let (a, b) = (x - h, x + h);
+    // Entirely outside or inside (the common cases) need no division.
+    if b <= lo || a >= hi {
+        return 0.0;
     }
-    let a = (x - 0.5 * w).clamp(lo, hi);
-    let b = (x + 0.5 * w).clamp(lo, hi);
-    ((b - a) / w) as f32
+    if a >= lo && b <= hi {
+        return 1.0;
+    }
+    ((pmin(b, hi) - pmax(a, lo)) / w) as f32
 }
 
 /// Coverage of a rectangle `[u0, u1) × [v0, v1)` over a `wu × wv` footprint (separable).
@@ -223,7 +440,7 @@ pub fn filtered_rect(u: f64, v: f64, u0: f64, u1: f64, v0: f64, v1: f64, wu: f64
 /// footprint `w` (smooth edge of width ≈ w).
 #[inline]
 pub fn filtered_disc(dist: f64, r: f64, w: f64) -> f32 {
-    let w = w.max(1e-9);
+    let w = pmax(w, 1e-9);
     ((r - dist) / w + 0.5).clamp(0.0, 1.0) as f32
 }
 
@@ -244,20 +461,6 @@ mod tests {
     }
 
     #[test]
-    fn fbm_loses_fine_octaves_with_the_footprint() {
-        // Variance over a patch shrinks as the footprint grows.
-        let var = |ext: f64| {
-            let vals: Vec<f32> =
-                (0..4000).map(|i| fbm(i as f64 * 0.013, (i % 61) as f64 * 0.07, 2.0, 8, 0.6, ext, 3)).collect();
-            let m = vals.iter().sum::<f32>() / vals.len() as f32;
-            vals.iter().map(|v| (v - m) * (v - m)).sum::<f32>() / vals.len() as f32
-        };
-        let (a, b, c) = (var(0.001), var(0.1), var(10.0));
-        assert!(a > b && b > c, "{a} {b} {c}");
-        assert_eq!(c, 0.0);
-    }
-
-    #[test]
     fn filtered_pulse_matches_coverage() {
         // A point sample, a footprint fully inside, straddling, and a wide footprint → duty.
         assert_eq!(filtered_pulse(0.5, 2.0, 0.0, 1.0, 0.0), 1.0);
@@ -268,5 +471,38 @@ mod tests {
         assert!((filtered_pulse(-1.0, 2.0, 0.0, 1.0, 0.5) - 0.5).abs() < 1e-6);
         assert!((filtered_box(1.0, 0.0, 1.0, 0.5) - 0.5).abs() < 1e-6);
         assert!((filtered_rect(0.5, 0.5, 0.0, 1.0, 0.0, 1.0, 0.1, 0.1) - 1.0).abs() < 1e-6);
+    }
+}
+
+#[cfg(test)]
+mod detail_tests {
+    use super::*;
+
+    #[test]
+    fn detail_texture_statistics_and_filtering() {
+        let t = std::time::Instant::now();
+        init_detail();
+        eprintln!("detail pyramid built in {:.0} ms", t.elapsed().as_secs_f64() * 1e3);
+        let stats = |ext: f64| {
+            let vals: Vec<f32> =
+                (0..20000).map(|i| detail(i as f64 * 0.0371, (i % 97) as f64 * 0.113, 100.0, ext, 5)).collect();
+            let m = vals.iter().sum::<f32>() / vals.len() as f32;
+            let v = vals.iter().map(|x| (x - m) * (x - m)).sum::<f32>() / vals.len() as f32;
+            (m, v.sqrt())
+        };
+        let (m0, s0) = stats(0.001);
+        let (_, s1) = stats(0.1);
+        let (_, s2) = stats(10.0);
+        eprintln!("mean {m0} std {s0} / {s1} / {s2}");
+        assert!(m0.abs() < 0.1 && s0 > 0.15 && s0 < 0.6, "{m0} {s0}");
+        assert!(s1 < s0 && s2 < 0.05, "{s0} {s1} {s2}");
+        // Continuity: neighbouring samples differ little.
+        let mut prev = detail(0.0, 0.3, 100.0, 0.001, 1);
+        for i in 1..5000 {
+            let x = i as f64 * 1e-4;
+            let d = detail(x, 0.3, 100.0, 0.001, 1);
+            assert!((d - prev).abs() < 0.05, "jump at {x}");
+            prev = d;
+        }
     }
 }
