@@ -1,8 +1,8 @@
 //! Render-speed benchmark of the synthetic world: a KITTI-size frame (1242×375, f = 721.5377,
 //! camera 1.65 m above the ground, level, looking along the vehicle's x axis) with its dense depth.
-//! Prints per-run times and `median_ms=`. Usage: `synth_bench [runs] [seed] [threads] [png_dir]`
-//! (threads 0 = rayon's default); with `png_dir`, also writes the first frame's colour, depth
-//! (magma on disparity) and class images there.
+//! Prints per-run times and `median_ms=`. Usage:
+//! `synth_bench [runs] [seed] [threads] [png_dir] [png_frame]` (threads 0 = rayon's default); with
+//! `png_dir`, also writes frame `png_frame`'s colour, depth (magma on disparity) and class images.
 
 use std::time::Instant;
 
@@ -29,6 +29,11 @@ fn main() {
             0.0, 0.0, 1.0, -1.0, 0.0, 0.0, 0.0, -1.0, 0.0,
         ))),
     );
+    if let Some(dir) = args.get(4) {
+        let f = args.get(5).and_then(|s| s.parse().ok()).unwrap_or(0usize).min(drive.num_frames() - 1);
+        let out = drive.render(f, &(drive.world_from_vehicle(f) * vehicle_from_cam), &k);
+        write_pngs(std::path::Path::new(dir), seed, f, &k, &out);
+    }
     let mut times = Vec::new();
     for r in 0..runs {
         let f = (r * 13) % drive.num_frames();
@@ -36,14 +41,12 @@ fn main() {
         let t = Instant::now();
         let out = drive.render(f, &pose, &k);
         let ms = t.elapsed().as_secs_f64() * 1e3;
-        if r == 0 {
-            if let Some(dir) = args.get(4) {
-                write_pngs(std::path::Path::new(dir), seed, f, &k, &out);
-            }
-        }
         std::hint::black_box(&out);
         println!("frame {f:3}: {ms:7.2} ms");
         times.push(ms);
+    }
+    if times.is_empty() {
+        return;
     }
     times.sort_by(|a, b| a.total_cmp(b));
     let median = times[times.len() / 2];

@@ -151,6 +151,7 @@ pub fn face_normal(face: u8) -> [f64; 3] {
     n
 }
 
+#[allow(clippy::too_many_arguments)]
 /// Vertical cylinder `(x − cx)² + (y − cy)² ≤ r²`, `z ∈ [z0, z1]`: entry distance and whether the
 /// top cap was hit.
 #[inline]
@@ -185,7 +186,7 @@ pub fn cylinder_hit(
     // Top cap (seen from above).
     if r.d[2] < 0.0 && r.o[2] > z1 {
         let t = (z1 - r.o[2]) * r.inv[2];
-        if t > tmin && t < tmax && best.map_or(true, |(bt, _)| t < bt) {
+        if t > tmin && t < tmax && !best.is_some_and(|(bt, _)| t >= bt) {
             let (x, y) = (ox + t * r.d[0], oy + t * r.d[1]);
             if x * x + y * y <= rad * rad {
                 best = Some((t, true));

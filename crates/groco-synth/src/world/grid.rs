@@ -180,6 +180,7 @@ impl Grid {
     /// `visit` returns the nearest hit so far, and the walk stops once that lies before the
     /// current cell's exit.
     #[inline]
+    #[allow(clippy::neg_cmp_op_on_partial_ord)] // NaN-safe range checks
     pub fn traverse<F: FnMut(&[u32]) -> f64>(&self, o: &[f64; 3], d: &[f64; 3], t0: f64, t1: f64, mut visit: F) {
         if self.nx == 0 || !(t1 > t0) {
             return;

@@ -13,10 +13,20 @@
 //! y down, z forward, pixel `(u, v)` seeing `((u − cx)/fx, (v − cy)/fy, 1)`; depth is z in the
 //! camera, 0 for sky.
 //!
-//! Speed: static objects sit in a 2-D uniform grid over x–y traversed by a DDA (with empty-space
-//! skipping) that stops at the ground hit; textures are hash-based value noise and box-filtered
-//! patterns, shaded only for the nearest hit; moving cars are culled per pixel by their projected
-//! bounding box; rows are rendered in parallel with rayon.
+//! How it is cast. The ground is intersected analytically (`t = −o_z/d_z`, exact in f64) and
+//! projected to road coordinates `(s, d)` through a coarse lookup grid of the centre line's
+//! osculating circles; curbs are found between the ray's crossing of the curb height and the
+//! ground. Objects are yaw-oriented boxes (buildings; cars as body, cabin and wheels), vertical
+//! cylinders (poles) and plates (signs). [`Drive::render`] projects every object's bounding box
+//! once per frame into 16×16-pixel tiles, each tile's list sorted nearest-first by a lower bound
+//! of the distance, so a pixel tests ~1 object on average and stops at the first bound beyond its
+//! best hit; [`Drive::cast`] (arbitrary rays, e.g. a LiDAR) walks a 2-D uniform grid over x–y with
+//! a DDA (empty-space skipping, per-cell heights) up to the ground hit. Only the nearest hit is
+//! shaded. Textures are footprint-filtered: box-filtered analytic patterns (markings, slabs,
+//! bricks, windows, panels) and a multi-octave detail noise precomputed once per process as a
+//! pyramid whose level L has every octave finer than ~2 of its texels faded out, sampled at the
+//! level of the pixel's footprint on the surface. Rows are rendered in parallel with rayon; every
+//! pixel is a pure function of the drive, frame, pose and intrinsics.
 
 mod geom;
 mod grid;
@@ -465,7 +475,7 @@ impl Drive {
     ) -> Option<Hit> {
         let fc = self.frame_ctx(frame);
         let n = dir_w.norm();
-        if !(n > 0.0) || !n.is_finite() {
+        if !(n.is_finite() && n > 0.0) {
             return None;
         }
         let d = dir_w / n;
@@ -507,11 +517,11 @@ impl Drive {
         let mut class = vec![0u8; w * h];
         rgb.par_chunks_mut(w * 3).zip(depth.par_chunks_mut(w)).zip(class.par_chunks_mut(w)).enumerate().for_each(
             |(v, ((rgb_row, depth_row), class_row))| {
-                let vf = v as u32 as f64;
+                let row = cam.row(v as u32 as f64);
                 let vs = v as u32 as f32;
                 for u in 0..w {
                     let uf = u as u32 as f64;
-                    let (d, inv_n) = cam.dir(uf, vf);
+                    let (d, inv_n) = cam.dir_in_row(uf, &row);
                     let fp = cam.inv_f * inv_n;
                     let src = Source::Cands { list: bins.tile(u, v), u: u as u32 as f32, v: vs };
                     let (c, z, cl) = match self.trace_px(&fc, &cam.o, &d, fp, f64::INFINITY, src) {
@@ -595,7 +605,7 @@ impl Drive {
     #[inline]
     fn find_objects(&self, fc: &FrameCtx, ray: &Ray, max_t: f64, src: Source) -> Partial {
         let (o, d) = (&ray.o, &ray.d);
-        let ground_t = if d[2] < 0.0 && o[2] > 0.0 { -o[2] / d[2] } else { f64::INFINITY };
+        let ground_t = if d[2] < 0.0 && o[2] > 0.0 { -o[2] * ray.inv[2] } else { f64::INFINITY };
         let ground_t = if ground_t < max_t { ground_t } else { f64::INFINITY };
         let mut t_best = pmin(ground_t, max_t);
         let mut winner: Option<Winner> = None;
@@ -670,7 +680,7 @@ impl Drive {
         if ground_t.is_finite() {
             let curb_h = self.layout.curb_h;
             if o[2] > curb_h {
-                t_top = (curb_h - o[2]) / d[2];
+                t_top = (curb_h - o[2]) * ray.inv[2];
             }
             need_ground = t_best > t_top || winner.is_none();
         }
@@ -793,7 +803,7 @@ impl Drive {
                 let t = ground_t;
                 let (x, y) = (o[0] + t * d[0], o[1] + t * d[1]);
                 let w = footprint * t;
-                let inv_dz = 1.0 / pmax(d[2].abs(), 1e-3);
+                let inv_dz = pmin(ray.inv[2].abs(), 1e3);
                 let qs = (d[0] * tx + d[1] * ty) * inv_dz;
                 let qd = (-d[0] * ty + d[1] * tx) * inv_dz;
                 let ext_s = w * objects::hyp1(qs.abs());
@@ -881,13 +891,23 @@ impl CamSetup {
     /// Unit world direction of pixel `(u, v)` and the reciprocal norm of its unit-depth ray.
     #[inline]
     fn dir(&self, u: f64, v: f64) -> ([f64; 3], f64) {
-        let c = [(u - self.k.cx) * self.inv_fx, (v - self.k.cy) * self.inv_fy, 1.0];
+        self.dir_in_row(u, &self.row(v))
+    }
+
+    /// The part of the world ray of row `v` shared by its pixels: `R·(0, (v − cy)/fy, 1)`.
+    #[inline]
+    fn row(&self, v: f64) -> [f64; 3] {
+        let b = (v - self.k.cy) * self.inv_fy;
         let r = &self.r;
-        let w = [
-            r[0][0] * c[0] + r[0][1] * c[1] + r[0][2] * c[2],
-            r[1][0] * c[0] + r[1][1] * c[1] + r[1][2] * c[2],
-            r[2][0] * c[0] + r[2][1] * c[1] + r[2][2] * c[2],
-        ];
+        [r[0][1] * b + r[0][2], r[1][1] * b + r[1][2], r[2][1] * b + r[2][2]]
+    }
+
+    /// [`CamSetup::dir`] of pixel `(u, v)` given `row(v)`.
+    #[inline]
+    fn dir_in_row(&self, u: f64, row: &[f64; 3]) -> ([f64; 3], f64) {
+        let a = (u - self.k.cx) * self.inv_fx;
+        let r = &self.r;
+        let w = [r[0][0] * a + row[0], r[1][0] * a + row[1], r[2][0] * a + row[2]];
         let n = (w[0] * w[0] + w[1] * w[1] + w[2] * w[2]).sqrt();
         let inv = 1.0 / n;
         ([w[0] * inv, w[1] * inv, w[2] * inv], inv)
@@ -965,7 +985,7 @@ fn gen_buildings(
                 }
                 let width = rng.range(8.0, 30.0);
                 let depth = rng.range(10.0, 18.0);
-                let height = if row == 0 { rng.range(6.0, 25.0) } else { rng.range(10.0, 30.0) };
+                let height = if row == 0 { rng.range(6.0, 25.0) } else { rng.range(10.0, 25.0) };
                 let setback = if rng.chance(0.4) { 0.0 } else { rng.range(0.3, 2.5) };
                 let lateral = base + setback + if row == 0 { 0.0 } else { 22.0 + rng.range(0.0, 15.0) };
                 let cp = curve.at(s + 0.5 * width);

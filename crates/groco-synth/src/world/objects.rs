@@ -487,7 +487,7 @@ impl CarModel {
         let emax = pmax(pmax(e[0], e[1]), e[2]);
         let dirt = detail(x + 0.6 * y, z + 0.8 * y, 200.0, emax, self.seed);
         let paint = scale(self.paint, 1.0 + 0.12 * dirt);
-        let glass = [0.07, 0.08, 0.10];
+        let glass = scale([0.07, 0.08, 0.10], 1.0 + 0.3 * dirt);
         let c = match h.part {
             0 => {
                 let b = &self.body;
@@ -850,7 +850,9 @@ impl Sign {
             SignShape::Triangle => filtered_rect(y, z, -0.07 * a, 0.07 * a, -0.35 * a, 0.2 * a, e[1], e[2]),
         };
         c = mix(c, self.symbol, sym);
-        (n, c)
+        // Weathering: a little multi-scale grain on the printed face too.
+        let g = detail(y, z, 400.0, ext, self.pole.seed ^ 0x51);
+        (n, scale(c, 1.0 + 0.12 * g))
     }
 }
 

@@ -476,7 +476,8 @@ impl Layout {
     }
 
     /// Class and albedo of the ground (z = 0) at world `(x, y)`, road coordinates `(s, d)`, with
-    /// footprints `ext_s`, `ext_d` along the road tangent and normal and `ext` (the larger).
+    /// footprints `ext_s`, `ext_d` along the road tangent and normal and `ext` for isotropic noise.
+    #[allow(clippy::too_many_arguments)]
     pub fn ground(&self, x: f64, y: f64, s: f64, d: f64, ext_s: f64, ext_d: f64, ext: f64) -> (SurfaceClass, Rgb) {
         let side = self.side(d);
         let ad = d.abs();
@@ -487,7 +488,7 @@ impl Layout {
             // darker wheel tracks.
             let grain = detail(x, y, 400.0, ext, seed);
             let coarse = (2.0 * value_noise(x * 0.2, y * 0.2, seed) - 1.0) * octave_fade(5.0, ext);
-            let mut lum = 1.0 + 0.55 * grain + 0.15 * coarse;
+            let mut lum = 1.0 + 0.5 * grain + 0.08 * coarse;
             let base = if ad > self.half_lanes { self.park_asphalt } else { self.asphalt };
             if ad < self.half_lanes {
                 // Wheel tracks, 0.78 m either side of each lane centre (a smooth bump, faded
@@ -620,7 +621,7 @@ pub fn curb_hit(
                     v: d_top.abs(),
                     tangent: [cp_top.tx, cp_top.ty],
                 };
-                if best.map_or(true, |b| h.t < b.t) {
+                if !best.is_some_and(|b| h.t >= b.t) {
                     best = Some(h);
                 }
                 continue;
@@ -645,7 +646,7 @@ pub fn curb_hit(
                 v: z,
                 tangent: [cp_q.tx, cp_q.ty],
             };
-            if best.map_or(true, |bb| h.t < bb.t) {
+            if !best.is_some_and(|bb| h.t >= bb.t) {
                 best = Some(h);
             }
         }

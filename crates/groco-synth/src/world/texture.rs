@@ -192,6 +192,10 @@ fn lattice_weights(n: usize, texel: f64, lambda: f64, period: usize) -> Vec<(usi
         .collect()
 }
 
+/// One octave of the detail pyramid at one level: amplitude, lattice period, lattice values and
+/// the per-texel lattice cell and weight.
+type OctaveTable = (f32, usize, Vec<f32>, Vec<(usize, f32)>);
+
 fn build_detail() -> Detail {
     use rayon::prelude::*;
     let mut off = [0usize; DL];
@@ -206,7 +210,7 @@ fn build_detail() -> Detail {
         let n = DN >> l;
         let texel = (1usize << l) as f64;
         // Octaves that survive at this level's texel size, with their fade and lattice.
-        let octaves: Vec<(f32, usize, Vec<f32>, Vec<(usize, f32)>)> = (0..D_OCTAVES)
+        let octaves: Vec<OctaveTable> = (0..D_OCTAVES)
             .filter_map(|k| {
                 let lambda = (256u32 >> k) as f64;
                 let fade = octave_fade(lambda, texel);
@@ -214,7 +218,7 @@ fn build_detail() -> Detail {
                     return None;
                 }
                 let period = (DN as f64 / lambda) as usize;
-                let seed = 0xD37A_11u32.wrapping_add(k * 7919);
+                let seed = 0x00D3_7A11_u32.wrapping_add(k * 7919);
                 let lattice: Vec<f32> = (0..period * period)
                     .map(|c| 2.0 * hash2f((c % period) as i32, (c / period) as i32, seed) - 1.0)
                     .collect();
@@ -427,6 +431,7 @@ pub fn filtered_box(x: f64, lo: f64, hi: f64, w: f64) -> f32 {
 }
 
 /// Coverage of a rectangle `[u0, u1) × [v0, v1)` over a `wu × wv` footprint (separable).
+#[allow(clippy::too_many_arguments)]
 #[inline]
 pub fn filtered_rect(u: f64, v: f64, u0: f64, u1: f64, v0: f64, v1: f64, wu: f64, wv: f64) -> f32 {
     let cu = filtered_box(u, u0, u1, wu);
