@@ -15,6 +15,7 @@ pub mod io;
 pub mod kitti;
 pub mod metrics;
 pub mod pointcloud;
+pub mod dataset;
 pub mod rotation;
 
 pub use camera::{CameraMount, Intrinsics};

@@ -1,15 +1,27 @@
 //! groco-nn: the tensor half of groco, on tch 0.26 / libtorch 2.13.0.
 //!
-//! `tensor_map` converts [`groco_core::DepthMap`] to and from `tch::Tensor`;
-//! [`libtorch_info`] reports what libtorch this binary runs on.
+//! Networks (module paths equal the PyTorch checkpoint keys), the differentiable view synthesis
+//! and the losses of GroCo / Monodepth2. `tensor_map` converts [`groco_core::DepthMap`] to and
+//! from `tch::Tensor`; [`libtorch_info`] reports what libtorch this binary runs on.
 //!
 //! libtorch comes from `scripts/setup.sh` (`<repo>/.libtorch`, LIBTORCH set by
 //! `.cargo/config.toml`); `build.rs` adds an rpath so test binaries need no LD_LIBRARY_PATH.
 
+// Networks (spec §2).
+pub mod depth_decoder;
+pub mod depth_net;
+pub mod ground_attention;
+pub mod pose_net;
+pub mod resnet;
+pub mod weights;
+// View synthesis and losses (spec §3).
+pub mod geometry;
+pub mod losses;
+pub mod warp;
+
 pub mod tensor_map;
 
 pub use tensor_map::{depth_map_to_tensor, tensor_to_depth_map, TensorMapError};
-
 /// libtorch version as found at build time next to the linked lib dir
 /// (`build-version` or `version.py`), e.g. `2.13.0+cu130`; `"unknown"` if it could not be read.
 pub const LIBTORCH_VERSION: &str = env!("GROCO_LIBTORCH_VERSION");

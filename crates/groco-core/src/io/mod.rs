@@ -6,6 +6,8 @@ pub mod depth_png;
 pub mod image;
 pub mod npy;
 pub mod ply;
+pub mod plot;
 pub mod rgb_png;
+pub mod tensorboard;
 
 pub use atomic::write_atomic;

@@ -1,0 +1,1 @@
+//! (data helper: to be written)

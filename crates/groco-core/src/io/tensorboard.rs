@@ -1,0 +1,1 @@
+//! (logging helper: to be written)

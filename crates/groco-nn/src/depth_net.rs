@@ -1,0 +1,1 @@
+//! (networks helper: to be written)

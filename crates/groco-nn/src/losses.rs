@@ -1,0 +1,1 @@
+//! (losses helper: to be written)

@@ -1,0 +1,1 @@
+//! groco-train (to be written)
