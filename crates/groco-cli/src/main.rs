@@ -7,6 +7,7 @@ mod eval_depth;
 mod ground;
 mod gt;
 mod synth;
+mod train;
 
 use clap::{Parser, Subcommand};
 
@@ -30,6 +31,8 @@ enum Command {
     Gt(gt::GtArgs),
     /// Generate the built-in synthetic driving world in KITTI raw layout (images, dense GT, LiDAR, splits).
     Synth(synth::SynthArgs),
+    /// Train GroCo (or the monodepth2 baseline) self-supervised from monocular video.
+    Train(train::TrainArgs),
     /// Evaluate predicted depth maps (.npy) against GT (.npy or KITTI PNG).
     EvalDepth(eval_depth::EvalDepthArgs),
     /// Time groco's kernels (prints `median_ms=...` last).
@@ -48,6 +51,7 @@ fn main() {
         Command::Gt(a) => gt::run(a),
         Command::EvalDepth(a) => eval_depth::run(a),
         Command::Synth(a) => synth::run(a),
+        Command::Train(a) => train::run(a),
         Command::Bench(c) => bench::run(c),
         Command::Demo(a) => demo::run(a),
         Command::Info => info(),

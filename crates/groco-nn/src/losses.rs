@@ -1,1 +1,220 @@
-//! (losses helper: to be written)
+//! The training losses (spec §3.2–§3.5), one function per equation: Monodepth2's photometric
+//! error, per-pixel minimum with auto-masking and edge-aware smoothness, and GroCo's attention
+//! regularisation and ground constraint. All work in f32 and f64 and keep the autograd graph.
+
+use crate::geometry::{check_shape, GeometryError};
+use tch::{Kind, Tensor};
+
+/// SSIM stabilisers `C1 = 0.01²`, `C2 = 0.03²` (colours in [0, 1]).
+pub const SSIM_C1: f64 = 0.01 * 0.01;
+/// See [`SSIM_C1`].
+pub const SSIM_C2: f64 = 0.03 * 0.03;
+/// Weight of the SSIM term in the photometric error (Monodepth2's α = 0.85).
+pub const SSIM_WEIGHT: f64 = 0.85;
+/// Standard deviation of the tie-break noise added to the identity reprojection errors.
+pub const IDENTITY_NOISE_STD: f64 = 1e-5;
+/// Epsilon of the disparity mean normalisation.
+pub const MEAN_NORMALISE_EPS: f64 = 1e-7;
+
+/// Why a loss function rejected its input.
+#[derive(Debug, thiserror::Error)]
+pub enum LossError {
+    #[error(transparent)]
+    Shape(#[from] GeometryError),
+    #[error("{name}: {message}")]
+    Mismatch { name: &'static str, message: String },
+}
+
+fn mismatch(name: &'static str, message: String) -> LossError {
+    LossError::Mismatch { name, message }
+}
+
+fn check_4d(name: &'static str, t: &Tensor) -> Result<Vec<i64>, LossError> {
+    Ok(check_shape(name, t, &[None, None, None, None], "B×C×H×W")?)
+}
+
+fn check_same(name: &'static str, a: &Tensor, b: &Tensor) -> Result<Vec<i64>, LossError> {
+    let sa = check_4d(name, a)?;
+    let sb = check_4d(name, b)?;
+    if sa != sb {
+        return Err(mismatch(name, format!("shapes differ: {sa:?} vs {sb:?}")));
+    }
+    Ok(sa)
+}
+
+/// Structural dissimilarity (spec §3.2), per pixel and channel, `B×C×H×W`:
+/// reflection-pad `x, y` by 1, `μ, σ², σ_xy` by 3×3 mean pooling (stride 1),
+/// `ssim = ((2μxμy + C1)(2σxy + C2)) / ((μx² + μy² + C1)(σx² + σy² + C2))`,
+/// `ssim_loss = clamp((1 − ssim)/2, 0, 1)`. H, W ≥ 2.
+pub fn ssim_loss(x: &Tensor, y: &Tensor) -> Result<Tensor, LossError> {
+    let s = check_same("ssim_loss (x, y)", x, y)?;
+    if s[2] < 2 || s[3] < 2 {
+        return Err(mismatch("ssim_loss", format!("reflection padding needs H, W >= 2, got {s:?}")));
+    }
+    let pool = |t: &Tensor| t.avg_pool2d([3, 3], [1, 1], [0, 0], false, true, None::<i64>);
+    let x = x.reflection_pad2d([1, 1, 1, 1]);
+    let y = y.reflection_pad2d([1, 1, 1, 1]);
+    let mu_x = pool(&x);
+    let mu_y = pool(&y);
+    let sigma_x = pool(&(&x * &x)) - &mu_x * &mu_x;
+    let sigma_y = pool(&(&y * &y)) - &mu_y * &mu_y;
+    let sigma_xy = pool(&(&x * &y)) - &mu_x * &mu_y;
+    let n = (2.0 * &mu_x * &mu_y + SSIM_C1) * (2.0 * sigma_xy + SSIM_C2);
+    let d = (&mu_x * &mu_x + &mu_y * &mu_y + SSIM_C1) * (sigma_x + sigma_y + SSIM_C2);
+    let ssim: Tensor = n / d;
+    Ok(((1f64 - ssim) / 2f64).clamp(0f64, 1f64))
+}
+
+/// Photometric error (spec §3.2), `B×1×H×W`:
+/// `pe(a, b) = w·mean_c ssim_loss(a, b) + (1 − w)·mean_c |a − b|`, `w` = [`SSIM_WEIGHT`] (0.85).
+pub fn photometric_error(pred: &Tensor, target: &Tensor, ssim_weight: f64) -> Result<Tensor, LossError> {
+    check_same("photometric_error (pred, target)", pred, target)?;
+    let l1 = (pred - target).abs().mean_dim(1, true, None::<Kind>);
+    let ssim = ssim_loss(pred, target)?.mean_dim(1, true, None::<Kind>);
+    Ok(ssim_weight * ssim + (1.0 - ssim_weight) * l1)
+}
+
+/// The per-pixel minimum of [`min_reprojection`].
+#[derive(Debug)]
+pub struct MinReprojection {
+    /// `min(identity_f + noise, …, reproj_f, …)` per pixel, `B×1×H×W` (L_photo = its mean).
+    pub loss_per_pixel: Tensor,
+    /// Bool `B×1×H×W`: true where an identity (unwarped) term is the minimum, i.e. the pixel is
+    /// auto-masked (no gradient reaches the networks). All false without automasking.
+    pub identity_selected: Tensor,
+    /// Int64 `B×1×H×W`: index of the minimum in `[identity…, reprojection…]` (identity terms first).
+    pub selected_index: Tensor,
+}
+
+/// `N(0, 1)` samples shaped like the concatenated identity errors (`B×n×H×W`), from libtorch's
+/// global generator (seed it with `tch::manual_seed`); pass to [`min_reprojection`].
+pub fn identity_noise_like(identity: &[Tensor]) -> Result<Tensor, LossError> {
+    let first = identity.first().ok_or_else(|| mismatch("identity_noise_like", "no identity errors".into()))?;
+    let s = check_4d("identity_noise_like identity", first)?;
+    Ok(Tensor::randn([s[0], identity.len() as i64, s[2], s[3]], (first.kind(), first.device())))
+}
+
+/// Per-pixel minimum with auto-masking (spec §3.3):
+/// `L = min(identity_−1 + ε, identity_+1 + ε, reproj_−1, reproj_+1)` per pixel, with
+/// `identity_f = pe(I_f, I₀)` (unwarped source), `ε = 1e-5·N(0,1)` (`identity_noise`: standard
+/// normal samples `B×n_identity×H×W`, scaled here by [`IDENTITY_NOISE_STD`]; `None` = no noise).
+/// `reprojection`: the `pe(warp_f, I₀)`, each `B×1×H×W`; `identity = None` = no automasking.
+pub fn min_reprojection(
+    reprojection: &[Tensor],
+    identity: Option<&[Tensor]>,
+    identity_noise: Option<&Tensor>,
+) -> Result<MinReprojection, LossError> {
+    let first = reprojection.first().ok_or_else(|| mismatch("min_reprojection", "no reprojection errors".into()))?;
+    let s = check_shape("min_reprojection reprojection", first, &[None, Some(1), None, None], "B×1×H×W")?;
+    let identity = identity.unwrap_or(&[]);
+    for t in reprojection.iter().chain(identity) {
+        let st = check_4d("min_reprojection error", t)?;
+        if st != s {
+            return Err(mismatch("min_reprojection", format!("error maps must all be {s:?}, got {st:?}")));
+        }
+    }
+    let n_identity = identity.len() as i64;
+    let mut all = Vec::with_capacity(reprojection.len() + identity.len());
+    if n_identity > 0 {
+        let mut id = Tensor::cat(identity, 1);
+        if let Some(noise) = identity_noise {
+            let expected = vec![s[0], n_identity, s[2], s[3]];
+            if noise.size() != expected {
+                return Err(mismatch(
+                    "min_reprojection",
+                    format!("identity_noise must be {expected:?}, got {:?}", noise.size()),
+                ));
+            }
+            id += noise.to_kind(first.kind()) * IDENTITY_NOISE_STD;
+        }
+        all.push(id);
+    }
+    all.push(Tensor::cat(reprojection, 1));
+    let (loss_per_pixel, selected_index) = Tensor::cat(&all, 1).min_dim(1, true);
+    let identity_selected = selected_index.lt(n_identity);
+    Ok(MinReprojection { loss_per_pixel, identity_selected, selected_index })
+}
+
+/// Per-image mean normalisation of a disparity (spec §3.4): `nd = d / (mean_{H,W}(d) + 1e-7)`,
+/// `disp: B×1×H×W` → same shape.
+pub fn mean_normalise(disp: &Tensor) -> Result<Tensor, LossError> {
+    check_4d("mean_normalise disp", disp)?;
+    let mean = disp.mean_dim([2i64, 3].as_slice(), true, None::<Kind>);
+    Ok(disp / (mean + MEAN_NORMALISE_EPS))
+}
+
+/// Edge-aware smoothness of a disparity as given (monodepth2's `get_smooth_loss`; spec §3.4 with
+/// `nd` = `disp`): `mean(|∂x d|·exp(−mean_c|∂x I|)) + mean(|∂y d|·exp(−mean_c|∂y I|))`, forward
+/// differences, each mean over its own `(W−1)`/`(H−1)`-sized map. `disp: B×1×h×w`,
+/// `image: B×C×h×w` → scalar. See [`edge_aware_smoothness`] for the mean-normalised loss.
+pub fn smoothness(disp: &Tensor, image: &Tensor) -> Result<Tensor, LossError> {
+    let ds = check_shape("smoothness disp", disp, &[None, Some(1), None, None], "B×1×h×w")?;
+    let is = check_4d("smoothness image", image)?;
+    if ds[0] != is[0] || ds[2] != is[2] || ds[3] != is[3] || ds[2] < 2 || ds[3] < 2 {
+        return Err(mismatch("smoothness", format!("disp {ds:?} and image {is:?} must share B, h, w (>= 2)")));
+    }
+    let (h, w) = (ds[2], ds[3]);
+    let dx = |t: &Tensor| t.narrow(3, 0, w - 1) - t.narrow(3, 1, w - 1);
+    let dy = |t: &Tensor| t.narrow(2, 0, h - 1) - t.narrow(2, 1, h - 1);
+    let image = image.to_kind(disp.kind());
+    let grad_img_x = dx(&image).abs().mean_dim(1, true, None::<Kind>);
+    let grad_img_y = dy(&image).abs().mean_dim(1, true, None::<Kind>);
+    let sx = dx(disp).abs() * (-grad_img_x).exp();
+    let sy = dy(disp).abs() * (-grad_img_y).exp();
+    Ok(sx.mean(None::<Kind>) + sy.mean(None::<Kind>))
+}
+
+/// `L_sm` of spec §3.4: [`smoothness`] of [`mean_normalise`]`(disp)` (Monodepth2 applies it to the
+/// native-scale disparity and the image at that scale; the caller weights it by `1/2^s`).
+pub fn edge_aware_smoothness(disp: &Tensor, image: &Tensor) -> Result<Tensor, LossError> {
+    smoothness(&mean_normalise(disp)?, image)
+}
+
+/// Attention regularisation (spec §3.5): `L_reg = batch_mean( max(0, τ_b − mean_{HW} α'_b)² / τ_b² )`,
+/// `attention_masked: B×1×H×W` (the masked `α' = α·[G > 0]`), `tau: B` per sample (> 0) → scalar.
+pub fn loss_reg(attention_masked: &Tensor, tau: &Tensor) -> Result<Tensor, LossError> {
+    let s = check_shape("loss_reg attention_masked", attention_masked, &[None, Some(1), None, None], "B×1×H×W")?;
+    check_shape("loss_reg tau", tau, &[Some(s[0])], &format!("[{}] (one τ per sample)", s[0]))?;
+    let tau = tau.to_kind(attention_masked.kind());
+    let mean = attention_masked.mean_dim([1i64, 2, 3].as_slice(), false, None::<Kind>);
+    let hinge = (&tau - mean).relu();
+    Ok((&hinge * &hinge / (&tau * &tau)).mean(None::<Kind>))
+}
+
+/// Ground constraint (spec §3.5): `L_const = (1/N) Σ_i α'_i²·|D̂_i − G_i|` over all `B·H·W` pixels,
+/// gradients to both α' and D̂ (no stop-gradient), G constant (detached). `attention_masked,
+/// ground_m: B×1×H×W`; `depth_raw_m: B×1×h×w` is first upsampled to H×W ([`upsample_to`]) if smaller.
+pub fn loss_const(attention_masked: &Tensor, depth_raw_m: &Tensor, ground_m: &Tensor) -> Result<Tensor, LossError> {
+    let s = check_same("loss_const (attention_masked, ground_m)", attention_masked, ground_m)?;
+    if s[1] != 1 {
+        return Err(mismatch("loss_const", format!("attention_masked must be B×1×H×W, got {s:?}")));
+    }
+    let ds = check_shape("loss_const depth_raw_m", depth_raw_m, &[Some(s[0]), Some(1), None, None], "B×1×h×w")?;
+    let depth = if ds[2] != s[2] || ds[3] != s[3] {
+        upsample_to(depth_raw_m, s[2], s[3])?
+    } else {
+        depth_raw_m.shallow_clone()
+    };
+    let ground = ground_m.detach().to_kind(depth.kind());
+    Ok((attention_masked * attention_masked * (depth - ground).abs()).mean(None::<Kind>))
+}
+
+/// Disparity of a depth map, `1/D` (GroCo predicts metric depth directly, spec §2.3).
+pub fn disp_from_depth(depth_m: &Tensor) -> Tensor {
+    depth_m.reciprocal()
+}
+
+/// Depth of a disparity map, `1/d`.
+pub fn depth_from_disp(disp: &Tensor) -> Tensor {
+    disp.reciprocal()
+}
+
+/// Bilinear resize of `x: B×C×h×w` to `B×C×height×width`, `align_corners=False` (PyTorch's
+/// `F.interpolate(x, size, mode="bilinear")`, as Monodepth2 upsamples its multi-scale outputs).
+pub fn upsample_to(x: &Tensor, height: i64, width: i64) -> Result<Tensor, LossError> {
+    check_4d("upsample_to x", x)?;
+    if height < 1 || width < 1 {
+        return Err(mismatch("upsample_to", format!("target size must be positive, got {height}x{width}")));
+    }
+    Ok(x.upsample_bilinear2d([height, width], false, None::<f64>, None::<f64>))
+}

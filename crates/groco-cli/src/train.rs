@@ -1,0 +1,104 @@
+//! `groco train`: self-supervised training from a TOML config (see configs/).
+
+use std::path::PathBuf;
+
+use anyhow::{bail, Context};
+use clap::Args;
+use groco_train::{train, Config, TrainOptions};
+
+#[derive(Args)]
+pub struct TrainArgs {
+    /// Training configuration (configs/kitti.toml, configs/synth.toml, configs/overfit.toml, ...).
+    #[arg(long)]
+    pub config: PathBuf,
+    /// KITTI-raw-layout data root (overrides the config's data.root).
+    #[arg(long)]
+    pub data: Option<PathBuf>,
+    /// Directory with the split files (default: data.split_dir, else <data>/splits).
+    #[arg(long)]
+    pub split_dir: Option<PathBuf>,
+    /// Run directory for checkpoints and logs.
+    #[arg(long)]
+    pub out: PathBuf,
+    /// Continue the run in --out from its last checkpoint.
+    #[arg(long)]
+    pub resume: bool,
+    /// cpu or cuda (cuda:N for a given GPU).
+    #[arg(long, default_value = "cpu")]
+    pub device: String,
+    /// Stop after N optimiser steps (overrides train.max_steps).
+    #[arg(long)]
+    pub max_steps: Option<u64>,
+    /// Stop (with a checkpoint) after this many minutes of wall-clock time.
+    #[arg(long)]
+    pub minutes: Option<f64>,
+    /// libtorch threads (overrides train.threads).
+    #[arg(long)]
+    pub threads: Option<usize>,
+    /// No progress bar; one log line per train.log_every steps.
+    #[arg(long)]
+    pub no_progress: bool,
+}
+
+/// Parses `cpu`, `cuda`, `cuda:N`, with a clear error when CUDA is not usable.
+pub fn parse_device(s: &str) -> anyhow::Result<tch::Device> {
+    match s {
+        "cpu" => Ok(tch::Device::Cpu),
+        _ if s == "cuda" || s.starts_with("cuda:") => {
+            let index: usize = if s == "cuda" { 0 } else { s[5..].parse().with_context(|| format!("bad device '{s}'"))? };
+            if !tch::Cuda::is_available() {
+                bail!(
+                    "--device {s}: CUDA is not available to this libtorch (CPU-only install, no GPU, or the \
+                     CUDA libraries are missing; see the README's GPU section)"
+                );
+            }
+            Ok(tch::Device::Cuda(index))
+        }
+        _ => bail!("unknown device '{s}' (expected cpu, cuda or cuda:N)"),
+    }
+}
+
+pub fn run(a: TrainArgs) -> anyhow::Result<()> {
+    let mut config = Config::read(&a.config)?;
+    if let Some(n) = a.max_steps {
+        config.train.max_steps = Some(n);
+    }
+    if let Some(t) = a.threads {
+        config.train.threads = t;
+    }
+    let data_root = a
+        .data
+        .clone()
+        .or_else(|| config.data.root.clone())
+        .context("no data root: pass --data ROOT or set data.root in the config")?;
+    if !data_root.is_dir() {
+        bail!("data root {} is not a directory", data_root.display());
+    }
+    let split_dir =
+        a.split_dir.clone().or_else(|| config.data.split_dir.clone()).unwrap_or_else(|| data_root.join("splits"));
+    config.data.root = Some(data_root.clone());
+    config.data.split_dir = Some(split_dir.clone());
+    let device = parse_device(&a.device)?;
+    let opts = TrainOptions {
+        config,
+        data_root,
+        split_dir,
+        out_dir: a.out.clone(),
+        resume: a.resume,
+        device,
+        progress: !a.no_progress,
+        time_budget_s: a.minutes.map(|m| m * 60.0),
+    };
+    let s = train(&opts)?;
+    println!(
+        "{} after {} steps ({:.1} min): {}",
+        if s.interrupted { "interrupted" } else { "done" },
+        s.steps,
+        s.seconds / 60.0,
+        s.run_dir.display()
+    );
+    if let Some(v) = &s.val {
+        println!("{}", v.summary_line());
+    }
+    Ok(())
+}

@@ -1,0 +1,409 @@
+//! [`KittiDataset`]: split lines of a KITTI-layout tree → augmented, network-size [`Sample`]s.
+
+use std::collections::HashMap;
+use std::path::{Path, PathBuf};
+use std::sync::{Arc, Mutex};
+
+use nalgebra::Matrix3;
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use rayon::prelude::*;
+
+use super::augment::{ImageF32, JitterParams};
+use super::ground_source::GroundModel;
+use super::options::{ColorJitter, DatasetOptions, GroundSource, GtSource, TauSetting};
+use super::DatasetError;
+use crate::calib::KittiCalib;
+use crate::camera::{Intrinsics, Rotation};
+use crate::camera_file::CameraFile;
+use crate::ground::{tau_rule, GROCO_GROUND_OFFSET_BELOW_LIDAR_M};
+use crate::gt::{velodyne_depth_map, DepthSource, GtMode};
+use crate::io::depth_png::read_depth_png;
+use crate::io::image::{read_image_rgb8, resize_rgb8_antialiased};
+use crate::io::rgb_png::Rgb8;
+use crate::kitti::{depth_gt_path, neighbours, read_velodyne, velodyne_path, CalibCache, SplitLine};
+use crate::rotation::RotationWarp;
+use crate::DepthMap;
+
+/// How many missing files an open error lists.
+const MISSING_LISTED: usize = 10;
+
+/// The frame files and GT file of one split line.
+type FilesOfLine = (Vec<PathBuf>, Option<PathBuf>);
+
+/// One training / evaluation example at network resolution.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Sample {
+    /// Position in the dataset.
+    pub index: usize,
+    pub line: SplitLine,
+    /// Per frame offset (in `frame_offsets` order): the un-jittered frame (flipped / rotated like
+    /// the sample), 3×H×W in `[0, 1]`. The losses use these.
+    pub images: Vec<ImageF32>,
+    /// The colour-jittered copies that feed the networks (equal to `images` when no jitter was drawn).
+    pub images_aug: Vec<ImageF32>,
+    /// Ground prior G, H×W metres, 0 = no ground, zeroed beyond `max_ground_depth_m`; computed in
+    /// the unflipped geometry and mirrored when `flipped`.
+    pub ground_m: Vec<f32>,
+    /// Network-size intrinsics of `images` (after rotation crop/resize, and `c_x ← W − c_x` when flipped).
+    pub intrinsics: Intrinsics,
+    pub tau: f64,
+    /// Height of the camera centre above the ground plane, metres.
+    pub camera_height_m: f64,
+    pub flipped: bool,
+    /// The drawn rotation (identity without rotation augmentation).
+    pub rotation: Rotation,
+    /// Ground truth at native resolution (rotated and cropped through `RotationWarp::warp_depth`
+    /// when the rotation path is used, mirrored when flipped), if requested.
+    pub gt_depth_m: Option<DepthMap>,
+}
+
+/// A camera of the dataset: one per (date, calibration camera, drive with its own camera.toml).
+#[derive(Debug)]
+struct CameraInfo {
+    calib: Arc<KittiCalib>,
+    cam: usize,
+    k_native: Intrinsics,
+    ground: GroundModel,
+    /// The unrotated, unflipped prior at network size (the same for every sample of the camera).
+    ground_plain: Vec<f32>,
+}
+
+#[derive(Debug)]
+struct Entry {
+    line: SplitLine,
+    frames: Vec<PathBuf>,
+    camera: usize,
+    gt_path: Option<PathBuf>,
+}
+
+/// Decoded, resized un-augmented frames kept in memory, up to a byte budget.
+#[derive(Debug, Default)]
+struct ImageCache {
+    inner: Mutex<(HashMap<PathBuf, Arc<Rgb8>>, usize)>,
+    budget_bytes: usize,
+}
+
+impl ImageCache {
+    fn get(&self, path: &Path) -> Option<Arc<Rgb8>> {
+        self.inner.lock().unwrap_or_else(|e| e.into_inner()).0.get(path).cloned()
+    }
+
+    fn insert(&self, path: &Path, img: &Arc<Rgb8>) {
+        let mut guard = self.inner.lock().unwrap_or_else(|e| e.into_inner());
+        let (map, bytes) = &mut *guard;
+        let size = img.data.len();
+        if *bytes + size <= self.budget_bytes && !map.contains_key(path) {
+            map.insert(path.to_path_buf(), Arc::clone(img));
+            *bytes += size;
+        }
+    }
+
+    fn stats(&self) -> (usize, usize) {
+        let guard = self.inner.lock().unwrap_or_else(|e| e.into_inner());
+        (guard.0.len(), guard.1)
+    }
+}
+
+/// A KITTI raw split (Monodepth2 layout, spec §7.1) ready to produce samples; cheap to share
+/// between loader threads (`Arc<KittiDataset>`), every method takes `&self`.
+#[derive(Debug)]
+pub struct KittiDataset {
+    root: PathBuf,
+    opts: DatasetOptions,
+    entries: Vec<Entry>,
+    cameras: Vec<CameraInfo>,
+    cache: ImageCache,
+}
+
+impl KittiDataset {
+    /// Opens the split `lines` under `root`: validates the options, loads each date's calibration
+    /// and each drive's `camera.toml` once, and checks that every frame (target and neighbours)
+    /// and GT file exists, listing the first missing ones with their split lines.
+    pub fn open(root: &Path, lines: Vec<SplitLine>, opts: DatasetOptions) -> Result<Self, DatasetError> {
+        opts.validate().map_err(DatasetError::Options)?;
+        let offsets: Vec<i64> = opts.frame_offsets.iter().map(|&o| o as i64).collect();
+
+        // Files first (in parallel: a stat per frame), so a missing frame is reported up front.
+        let checked: Vec<Result<FilesOfLine, String>> = lines
+            .par_iter()
+            .map(|line| {
+                let frames = neighbours(root, line, &offsets).map_err(|e| e.to_string())?;
+                let gt_path = match opts.gt {
+                    GtSource::None => None,
+                    GtSource::Dense => Some(depth_gt_path(root, line)),
+                    GtSource::Velodyne => Some(velodyne_path(root, &line.drive, line.frame)),
+                };
+                if let Some(p) = &gt_path {
+                    if !p.is_file() {
+                        return Err(format!("split {line}: ground truth {} is missing", p.display()));
+                    }
+                }
+                Ok((frames, gt_path))
+            })
+            .collect();
+        let missing: Vec<&String> = checked.iter().filter_map(|r| r.as_ref().err()).collect();
+        if !missing.is_empty() {
+            let listing = missing.iter().take(MISSING_LISTED).map(|m| format!("\n  {m}")).collect::<String>();
+            return Err(DatasetError::MissingFiles { count: missing.len(), total: lines.len(), listing });
+        }
+
+        let calibs = CalibCache::new();
+        let fixed_plane = match &opts.ground {
+            GroundSource::Camera { path } => Some(CameraFile::read(path)?.ground_plane()),
+            _ => None,
+        };
+        let mut drive_planes: HashMap<String, Option<crate::camera::GroundPlane>> = HashMap::new();
+        let mut camera_of: HashMap<(String, usize, String), usize> = HashMap::new();
+        let mut cameras: Vec<CameraInfo> = Vec::new();
+        let mut entries = Vec::with_capacity(lines.len());
+        for (line, files) in lines.into_iter().zip(checked) {
+            let (frames, gt_path) = files.expect("checked above");
+            let cam = if opts.side_uses_own_calib { line.cam_index() } else { 2 };
+            // The drive-specific plane, if this source uses one.
+            let drive_plane = match &opts.ground {
+                GroundSource::Auto => {
+                    if !drive_planes.contains_key(&line.drive) {
+                        let p = root.join(&line.drive).join("camera.toml");
+                        let plane = if p.is_file() { Some(CameraFile::read(&p)?.ground_plane()) } else { None };
+                        drive_planes.insert(line.drive.clone(), plane);
+                    }
+                    drive_planes[&line.drive]
+                }
+                _ => None,
+            };
+            let key =
+                (line.date().to_string(), cam, if drive_plane.is_some() { line.drive.clone() } else { String::new() });
+            let camera = match camera_of.get(&key) {
+                Some(&c) => c,
+                None => {
+                    let calib = calibs.for_line(root, &line)?;
+                    let fallback = calib.image_size.get(2).copied().flatten();
+                    let size = calib.image_size(cam, fallback)?;
+                    let k_native = calib.intrinsics(cam, size)?;
+                    let ground = match (&opts.ground, drive_plane.or(fixed_plane)) {
+                        (_, Some(plane)) => GroundModel::Plane(plane),
+                        (GroundSource::Groco { offset_below_lidar_m }, None) => GroundModel::Groco {
+                            image_to_velo: calib.image_to_velo(cam)?,
+                            offset_below_lidar_m: *offset_below_lidar_m,
+                        },
+                        (_, None) => GroundModel::Groco {
+                            image_to_velo: calib.image_to_velo(cam)?,
+                            offset_below_lidar_m: GROCO_GROUND_OFFSET_BELOW_LIDAR_M,
+                        },
+                    };
+                    let k_net = k_native.scaled_to(opts.width, opts.height);
+                    let ground_plain =
+                        ground.prior(&k_native, &k_net, &Matrix3::identity(), opts.max_ground_depth_m, false).data_m;
+                    cameras.push(CameraInfo { calib, cam, k_native, ground, ground_plain });
+                    camera_of.insert(key, cameras.len() - 1);
+                    cameras.len() - 1
+                }
+            };
+            entries.push(Entry { line, frames, camera, gt_path });
+        }
+        let budget_bytes = if opts.cache_images { opts.cache_max_mib.saturating_mul(1 << 20) } else { 0 };
+        Ok(Self {
+            root: root.to_path_buf(),
+            opts,
+            entries,
+            cameras,
+            cache: ImageCache { inner: Mutex::default(), budget_bytes },
+        })
+    }
+
+    /// Number of samples (split lines).
+    pub fn len(&self) -> usize {
+        self.entries.len()
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.entries.is_empty()
+    }
+
+    pub fn options(&self) -> &DatasetOptions {
+        &self.opts
+    }
+
+    pub fn root(&self) -> &Path {
+        &self.root
+    }
+
+    /// The split line of sample `index`.
+    pub fn line(&self, index: usize) -> Option<&SplitLine> {
+        self.entries.get(index).map(|e| &e.line)
+    }
+
+    /// The frame files of sample `index`, in `frame_offsets` order.
+    pub fn frame_paths(&self, index: usize) -> Option<&[PathBuf]> {
+        self.entries.get(index).map(|e| &e.frames[..])
+    }
+
+    /// Native intrinsics and ground model of sample `index`'s camera (no augmentation).
+    pub fn camera(&self, index: usize) -> Option<(Intrinsics, &GroundModel)> {
+        self.entries.get(index).map(|e| {
+            let c = &self.cameras[e.camera];
+            (c.k_native, &c.ground)
+        })
+    }
+
+    /// Frames held by the image cache and their bytes.
+    pub fn cache_stats(&self) -> (usize, usize) {
+        self.cache.stats()
+    }
+
+    /// Sample `index` with the augmentations drawn from `seed` (ChaCha8): the same `(index, seed)`
+    /// gives the same sample bit for bit, on any thread, cached or not.
+    pub fn get(&self, index: usize, seed: u64) -> Result<Sample, DatasetError> {
+        let entry = self.entries.get(index).ok_or(DatasetError::IndexOutOfRange { index, len: self.len() })?;
+        let cam = &self.cameras[entry.camera];
+        let opts = &self.opts;
+        let (w, h) = (opts.width, opts.height);
+
+        // A fixed sequence of draws, whatever is enabled: flip, jitter (apply, order, 4 factors),
+        // rotation (axis, amplitude).
+        let mut rng = ChaCha8Rng::seed_from_u64(seed);
+        let u_flip: f64 = rng.gen();
+        let jitter = opts.jitter.unwrap_or(ColorJitter { prob: 0.0, ..ColorJitter::default() }).draw(&mut rng);
+        let (u_axis, u_amp): (f64, f64) = (rng.gen(), rng.gen());
+        let flipped = opts.train && u_flip < opts.flip_prob;
+        let jitter: Option<JitterParams> = jitter.filter(|_| opts.train);
+
+        // With rotation augmentation every sample takes the warp path, even a zero rotation
+        // (which still crops to the output aspect ratio), as GroCo does.
+        let drawn = opts.active_rotation().map(|aug| aug.sampler().sample(u_axis, u_amp));
+        let rotation = drawn.unwrap_or_default();
+        let rotation_err =
+            |source| DatasetError::Rotation { line: entry.line.to_string(), rotation, source: Box::new(source) };
+        let warp = match drawn {
+            Some(r) => Some(RotationWarp::new(&cam.k_native, r, w, h).map_err(rotation_err)?),
+            None => None,
+        };
+
+        let mut images = Vec::with_capacity(entry.frames.len());
+        for path in &entry.frames {
+            let rgb = match &warp {
+                Some(warp) => {
+                    let native = self.read_native(path, &cam.k_native, &entry.line)?;
+                    let data = warp.warp_image_rgb(&native.data, native.width, native.height).map_err(rotation_err)?;
+                    Arc::new(Rgb8 { width: w, height: h, data })
+                }
+                None => self.read_resized(path, &cam.k_native, &entry.line)?,
+            };
+            let img = ImageF32::from_rgb8(&rgb);
+            images.push(if flipped { img.flipped_horizontally() } else { img });
+        }
+        let images_aug = match &jitter {
+            Some(p) => images
+                .iter()
+                .map(|img| {
+                    let mut a = img.clone();
+                    p.apply(&mut a);
+                    a
+                })
+                .collect(),
+            None => images.clone(),
+        };
+
+        let (k_unflipped, ground_m) = match &warp {
+            Some(warp) => {
+                // Analytic prior of the rotated camera at the output intrinsics (never a warped G).
+                let g = cam.ground.prior(&cam.k_native, &warp.k_out, &warp.rotation, opts.max_ground_depth_m, flipped);
+                (warp.k_out, g.data_m)
+            }
+            None => {
+                let k_net = cam.k_native.scaled_to(w, h);
+                let g = if flipped {
+                    DepthMap::from_vec(w, h, cam.ground_plain.clone()).flipped_horizontally().data_m
+                } else {
+                    cam.ground_plain.clone()
+                };
+                (k_net, g)
+            }
+        };
+        let intrinsics = if flipped { k_unflipped.flipped_horizontally() } else { k_unflipped };
+        let camera_height_m = cam.ground.camera_height_m();
+        let tau = match opts.tau {
+            TauSetting::Rule { pathway_width_m } => tau_rule(pathway_width_m, camera_height_m, h, w),
+            TauSetting::Fixed(t) => t,
+        };
+
+        let gt_depth_m = match &entry.gt_path {
+            None => None,
+            Some(p) => {
+                let gt = self.read_gt(p, cam, &entry.line)?;
+                let gt = match &warp {
+                    Some(warp) => warp.warp_depth(&gt).map_err(rotation_err)?,
+                    None => gt,
+                };
+                Some(if flipped { gt.flipped_horizontally() } else { gt })
+            }
+        };
+
+        Ok(Sample {
+            index,
+            line: entry.line.clone(),
+            images,
+            images_aug,
+            ground_m,
+            intrinsics,
+            tau,
+            camera_height_m,
+            flipped,
+            rotation,
+            gt_depth_m,
+        })
+    }
+
+    /// Decodes a frame and checks it has the calibration's native size.
+    fn read_native(&self, path: &Path, k_native: &Intrinsics, line: &SplitLine) -> Result<Rgb8, DatasetError> {
+        let img = read_image_rgb8(path)?;
+        if (img.width, img.height) != (k_native.width, k_native.height) {
+            return Err(DatasetError::ImageSize {
+                path: path.to_path_buf(),
+                line: line.to_string(),
+                width: img.width,
+                height: img.height,
+                expected_width: k_native.width,
+                expected_height: k_native.height,
+            });
+        }
+        Ok(img)
+    }
+
+    /// The frame resized to the network size with PIL's antialiased bilinear filter (what
+    /// GroCo's torchvision resize of a PIL image does, spec §4.2), through the cache.
+    fn read_resized(&self, path: &Path, k_native: &Intrinsics, line: &SplitLine) -> Result<Arc<Rgb8>, DatasetError> {
+        if let Some(img) = self.cache.get(path) {
+            return Ok(img);
+        }
+        let native = self.read_native(path, k_native, line)?;
+        let img = Arc::new(resize_rgb8_antialiased(&native, self.opts.width, self.opts.height));
+        if self.cache.budget_bytes > 0 {
+            self.cache.insert(path, &img);
+        }
+        Ok(img)
+    }
+
+    fn read_gt(&self, path: &Path, cam: &CameraInfo, line: &SplitLine) -> Result<DepthMap, DatasetError> {
+        let size = (cam.k_native.width, cam.k_native.height);
+        let gt = match self.opts.gt {
+            GtSource::Dense => read_depth_png(path)?,
+            _ => {
+                let points = read_velodyne(path)?;
+                velodyne_depth_map(&cam.calib, &points, cam.cam, size, GtMode::Monodepth2, DepthSource::VelodyneX)?
+            }
+        };
+        if (gt.width, gt.height) != size {
+            return Err(DatasetError::ImageSize {
+                path: path.to_path_buf(),
+                line: line.to_string(),
+                width: gt.width,
+                height: gt.height,
+                expected_width: size.0,
+                expected_height: size.1,
+            });
+        }
+        Ok(gt)
+    }
+}

@@ -1,0 +1,371 @@
+//! Training configuration: one TOML file (`configs/*.toml`) with `[model]`, `[loss]`, `[optim]`,
+//! `[train]` and `[data]` tables. Every departure from the paper is a named option here, with the
+//! paper's value as the default unless the option says otherwise.
+
+use std::path::{Path, PathBuf};
+
+use groco_core::dataset::DatasetOptions;
+use serde::{Deserialize, Serialize};
+
+/// Errors reading or checking a config file.
+#[derive(Debug, thiserror::Error)]
+pub enum ConfigError {
+    #[error("cannot read config {path}: {source}")]
+    Read { path: PathBuf, source: std::io::Error },
+    #[error("config {path}: {message}")]
+    Parse { path: PathBuf, message: String },
+    #[error("config {path}: {message}")]
+    Invalid { path: PathBuf, message: String },
+}
+
+/// Which model is trained: GroCo (ground channel, attention, metric output) or the Monodepth2 baseline.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum ModelKind {
+    Groco,
+    Monodepth2,
+}
+
+/// ResNet depth by name in configs.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum EncoderName {
+    Resnet18,
+    Resnet34,
+    Resnet50,
+}
+
+impl EncoderName {
+    pub fn resnet(self) -> groco_nn::resnet::ResnetDepth {
+        match self {
+            EncoderName::Resnet18 => groco_nn::resnet::ResnetDepth::R18,
+            EncoderName::Resnet34 => groco_nn::resnet::ResnetDepth::R34,
+            EncoderName::Resnet50 => groco_nn::resnet::ResnetDepth::R50,
+        }
+    }
+    pub fn as_str(self) -> &'static str {
+        match self {
+            EncoderName::Resnet18 => "resnet18",
+            EncoderName::Resnet34 => "resnet34",
+            EncoderName::Resnet50 => "resnet50",
+        }
+    }
+}
+
+/// Initial value of GroCo's output scale θ (D̂ = softplus(x)·exp(θ)).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(untagged)]
+pub enum ThetaInit {
+    /// A fixed value (the released code: 3.5, i.e. ≈ 23 m at init).
+    Value(f64),
+    /// `"median_ground"`: θ such that the initial depth equals the median valid ground-prior depth of
+    /// the first training batch (feasibility.md: a frozen θ far from the data's scale hurts).
+    Named(String),
+}
+
+/// `[model]`.
+#[derive(Clone, Debug, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct ModelConfig {
+    pub kind: ModelKind,
+    pub encoder: EncoderName,
+    /// Channel width multiplier of the encoders (1.0 = torchvision; 0.5 halves every layer).
+    pub width_mult: f64,
+    /// torchvision-layout ImageNet weights (.safetensors) for the encoders; needs width_mult 1.0.
+    pub pretrained: Option<PathBuf>,
+    pub theta_init: ThetaInit,
+    /// Baseline only: disparity range of the sigmoid output.
+    pub min_depth_m: f64,
+    pub max_depth_m: f64,
+    pub pose_encoder: EncoderName,
+    pub pose_width_mult: f64,
+    /// PoseDecoder output scale of the axis-angle (Monodepth2: 0.01).
+    pub rotation_scale: f64,
+    /// PoseDecoder output scale of the translation (Monodepth2: 0.01; metric training wants ~1).
+    pub translation_scale: f64,
+}
+
+impl Default for ModelConfig {
+    fn default() -> Self {
+        ModelConfig {
+            kind: ModelKind::Groco,
+            encoder: EncoderName::Resnet50,
+            width_mult: 1.0,
+            pretrained: None,
+            theta_init: ThetaInit::Value(3.5),
+            min_depth_m: 0.1,
+            max_depth_m: 100.0,
+            pose_encoder: EncoderName::Resnet18,
+            pose_width_mult: 1.0,
+            rotation_scale: 0.01,
+            translation_scale: 0.01,
+        }
+    }
+}
+
+/// Which depth the edge-aware smoothness regularises.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum SmoothOn {
+    /// 1/D_s of the fused full-resolution depth (spec §3.4 GroCo recommendation).
+    Fused,
+    /// The network's own scale-s disparity at scale-s resolution (Monodepth2).
+    Native,
+}
+
+/// `[loss]`.
+#[derive(Clone, Debug, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct LossConfig {
+    pub scales: usize,
+    pub ssim_weight: f64,
+    pub automask: bool,
+    pub smoothness: f64,
+    pub smooth_on: SmoothOn,
+    pub lambda_const: f64,
+    pub lambda_reg: f64,
+    /// Compute L_const at every scale (averaged) instead of only at scale 0.
+    pub const_per_scale: bool,
+    /// Clamp the warped depth to this range before back-projection (numerical safety).
+    pub warp_min_depth_m: f64,
+    pub warp_max_depth_m: f64,
+    /// groco addition, 0 = off (paper): weight of the ground-homography pose loss, the photometric
+    /// error of the views warped with the *ground prior* as depth on valid ground pixels. It gives the
+    /// pose network a metric motion cue that does not depend on the (still wrong) predicted depth.
+    pub ground_warp: f64,
+    /// Linearly fade the ground-warp weight to `ground_warp_final` over this many steps (0 = constant).
+    pub ground_warp_fade_steps: u64,
+    pub ground_warp_final: f64,
+}
+
+impl Default for LossConfig {
+    fn default() -> Self {
+        LossConfig {
+            scales: 4,
+            ssim_weight: 0.85,
+            automask: true,
+            smoothness: 1e-3,
+            smooth_on: SmoothOn::Fused,
+            lambda_const: 0.1,
+            lambda_reg: 0.1,
+            const_per_scale: true,
+            warp_min_depth_m: 0.1,
+            warp_max_depth_m: 100.0,
+            ground_warp: 0.0,
+            ground_warp_fade_steps: 0,
+            ground_warp_final: 0.0,
+        }
+    }
+}
+
+impl LossConfig {
+    /// Weight of the ground-warp pose loss at `step`.
+    pub fn ground_warp_at(&self, step: u64) -> f64 {
+        if self.ground_warp_fade_steps == 0 {
+            return self.ground_warp;
+        }
+        let t = (step as f64 / self.ground_warp_fade_steps as f64).min(1.0);
+        self.ground_warp + (self.ground_warp_final - self.ground_warp) * t
+    }
+}
+
+/// `[optim]`: Adam with per-group learning rates and a StepLR schedule.
+#[derive(Clone, Debug, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct OptimConfig {
+    pub lr: f64,
+    /// Learning rate of θ (None = same as `lr`).
+    pub theta_lr: Option<f64>,
+    /// Learning rate of the pose network (None = same as `lr`).
+    pub pose_lr: Option<f64>,
+    pub beta1: f64,
+    pub beta2: f64,
+    pub eps: f64,
+    /// StepLR: multiply every rate by `gamma` every `step_epochs` epochs (0 = never).
+    pub step_epochs: usize,
+    pub gamma: f64,
+}
+
+impl Default for OptimConfig {
+    fn default() -> Self {
+        OptimConfig {
+            lr: 1e-4,
+            theta_lr: None,
+            pose_lr: None,
+            beta1: 0.9,
+            beta2: 0.999,
+            eps: 1e-8,
+            step_epochs: 15,
+            gamma: 0.1,
+        }
+    }
+}
+
+/// `[train]`.
+#[derive(Clone, Debug, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct TrainConfig {
+    pub epochs: usize,
+    /// Stop after this many optimiser steps (overrides `epochs` when set).
+    pub max_steps: Option<u64>,
+    pub batch_size: usize,
+    pub seed: u64,
+    /// Data loading worker threads and prefetched batches.
+    pub workers: usize,
+    pub prefetch: usize,
+    /// libtorch intra-op threads (0 = libtorch's default).
+    pub threads: usize,
+    pub log_every: u64,
+    pub checkpoint_every: u64,
+    /// Validate every N steps (0 = only at the end of each epoch).
+    pub val_every: u64,
+    /// Number of validation lines used (0 = all).
+    pub val_max_images: usize,
+    /// Write TensorBoard images every N steps (0 = never).
+    pub image_every: u64,
+    /// Constant used for the "ground prior where valid, constant elsewhere" reference predictor.
+    pub trivial_constant_m: f64,
+    /// Validation depth cap (KITTI protocol: 80 m).
+    pub val_max_depth_m: f64,
+}
+
+impl Default for TrainConfig {
+    fn default() -> Self {
+        TrainConfig {
+            epochs: 20,
+            max_steps: None,
+            batch_size: 12,
+            seed: 0,
+            workers: 2,
+            prefetch: 4,
+            threads: 0,
+            log_every: 10,
+            checkpoint_every: 1000,
+            val_every: 0,
+            val_max_images: 0,
+            image_every: 0,
+            trivial_constant_m: 20.0,
+            val_max_depth_m: 80.0,
+        }
+    }
+}
+
+/// `[data]`: where the frames are and how they are prepared.
+#[derive(Clone, Debug, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct DataConfig {
+    /// KITTI-raw-layout root (real KITTI or `groco synth` output); `--data` overrides.
+    pub root: Option<PathBuf>,
+    /// Directory with train_files.txt / val_files.txt; `--split-dir` overrides. Default: `<root>/splits`.
+    pub split_dir: Option<PathBuf>,
+    pub train_split: String,
+    pub val_split: String,
+    /// Use only the first N training lines (0 = all): the overfit config.
+    pub max_train_lines: usize,
+    /// Sizes, augmentation, ground source, τ (see groco_core::dataset::DatasetOptions).
+    pub dataset: DatasetOptions,
+}
+
+impl Default for DataConfig {
+    fn default() -> Self {
+        DataConfig {
+            root: None,
+            split_dir: None,
+            train_split: "train_files.txt".into(),
+            val_split: "val_files.txt".into(),
+            max_train_lines: 0,
+            dataset: DatasetOptions::default(),
+        }
+    }
+}
+
+/// The whole configuration file.
+#[derive(Clone, Debug, Default, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct Config {
+    pub model: ModelConfig,
+    pub loss: LossConfig,
+    pub optim: OptimConfig,
+    pub train: TrainConfig,
+    pub data: DataConfig,
+}
+
+impl Config {
+    /// Parses TOML text (`path` only names the file in errors) and checks the values.
+    pub fn parse(text: &str, path: &Path) -> Result<Self, ConfigError> {
+        let cfg: Config =
+            toml::from_str(text).map_err(|e| ConfigError::Parse { path: path.to_owned(), message: e.to_string() })?;
+        cfg.validate(path)?;
+        Ok(cfg)
+    }
+
+    pub fn read(path: &Path) -> Result<Self, ConfigError> {
+        let text = std::fs::read_to_string(path).map_err(|source| ConfigError::Read { path: path.to_owned(), source })?;
+        Self::parse(&text, path)
+    }
+
+    pub fn to_toml(&self) -> String {
+        toml::to_string_pretty(self).unwrap_or_else(|e| format!("# config could not be serialised: {e}\n"))
+    }
+
+    /// Range checks with messages naming the key and value.
+    pub fn validate(&self, path: &Path) -> Result<(), ConfigError> {
+        let bad = |message: String| Err(ConfigError::Invalid { path: path.to_owned(), message });
+        let m = &self.model;
+        if !(m.width_mult > 0.0 && m.width_mult <= 4.0) {
+            return bad(format!("model.width_mult = {} must be in (0, 4]", m.width_mult));
+        }
+        if !(m.pose_width_mult > 0.0 && m.pose_width_mult <= 4.0) {
+            return bad(format!("model.pose_width_mult = {} must be in (0, 4]", m.pose_width_mult));
+        }
+        if m.pretrained.is_some() && (m.width_mult != 1.0 || m.pose_width_mult != 1.0) {
+            return bad("model.pretrained needs width_mult = pose_width_mult = 1.0 (torchvision layout)".into());
+        }
+        if let ThetaInit::Named(n) = &m.theta_init {
+            if n != "median_ground" {
+                return bad(format!("model.theta_init = \"{n}\": expected a number or \"median_ground\""));
+            }
+        }
+        if !(m.min_depth_m > 0.0 && m.max_depth_m > m.min_depth_m) {
+            return bad(format!("model.min_depth_m/max_depth_m = {}/{} must satisfy 0 < min < max", m.min_depth_m, m.max_depth_m));
+        }
+        let l = &self.loss;
+        if !(1..=4).contains(&l.scales) {
+            return bad(format!("loss.scales = {} must be 1..=4", l.scales));
+        }
+        if !(0.0..=1.0).contains(&l.ssim_weight) {
+            return bad(format!("loss.ssim_weight = {} must be in [0, 1]", l.ssim_weight));
+        }
+        for (k, v) in [
+            ("loss.smoothness", l.smoothness),
+            ("loss.lambda_const", l.lambda_const),
+            ("loss.lambda_reg", l.lambda_reg),
+            ("loss.ground_warp", l.ground_warp),
+            ("loss.ground_warp_final", l.ground_warp_final),
+        ] {
+            if !(v >= 0.0 && v.is_finite()) {
+                return bad(format!("{k} = {v} must be a finite value >= 0"));
+            }
+        }
+        let o = &self.optim;
+        for (k, v) in [("optim.lr", Some(o.lr)), ("optim.theta_lr", o.theta_lr), ("optim.pose_lr", o.pose_lr)] {
+            if let Some(v) = v {
+                if !(v > 0.0 && v.is_finite()) {
+                    return bad(format!("{k} = {v} must be > 0"));
+                }
+            }
+        }
+        let t = &self.train;
+        if t.batch_size == 0 {
+            return bad("train.batch_size must be >= 1".into());
+        }
+        if t.epochs == 0 && t.max_steps.is_none() {
+            return bad("train.epochs = 0 and no train.max_steps: nothing to train".into());
+        }
+        let d = &self.data.dataset;
+        if d.height % 32 != 0 || d.width % 32 != 0 || d.height == 0 || d.width == 0 {
+            return bad(format!("data.dataset height x width = {}x{} must be non-zero multiples of 32", d.height, d.width));
+        }
+        Ok(())
+    }
+}

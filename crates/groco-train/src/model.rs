@@ -1,0 +1,429 @@
+//! The trained model: depth network + pose network + the loss of one training step (spec §10).
+//!
+//! Networks are pure functions of tensors (groco-nn); this module wires them with the view
+//! synthesis and the losses. All parameters live in one `VarStore`: the depth network at the root
+//! (keys = GroCo's `encoder.pth` / `depth.pth` keys) and the pose network under `pose_encoder.` and
+//! `pose.` (keys = Monodepth2's `pose_encoder.pth` / `pose.pth` keys behind that prefix).
+
+use groco_nn::depth_net::{DepthNet, DepthNetConfig, DepthOutputKind, DepthOutputs, THETA_GROUP};
+use groco_nn::geometry::{inv_intrinsics_tensor, intrinsics_tensor, transformation_from_parameters};
+use groco_nn::losses::{
+    disp_from_depth, edge_aware_smoothness, identity_noise_like, loss_const, loss_reg, min_reprojection, photometric_error,
+    upsample_to,
+};
+use groco_nn::pose_net::{PoseNet, PoseNetConfig};
+use groco_nn::warp::warp_image;
+use tch::{nn, Device, Kind, Tensor};
+
+use crate::config::{LossConfig, ModelConfig, ModelKind, SmoothOn};
+
+/// Parameter group of the pose network (θ is [`THETA_GROUP`], everything else group 0).
+pub const POSE_GROUP: usize = 2;
+
+/// Errors of a model step.
+#[derive(Debug, thiserror::Error)]
+pub enum ModelError {
+    #[error("model input: {0}")]
+    Input(String),
+    #[error("tensor op failed in {stage}: {message}")]
+    Op { stage: &'static str, message: String },
+}
+
+fn op<E: std::fmt::Display>(stage: &'static str) -> impl Fn(E) -> ModelError {
+    move |e| ModelError::Op { stage, message: e.to_string() }
+}
+
+/// One batch as tensors on the model's device. `images[i]` / `images_aug[i]` belong to
+/// `frame_offsets[i]`; offset 0 (the target) must be present, plus at least one source.
+pub struct ModelBatch {
+    pub frame_offsets: Vec<i32>,
+    /// Un-augmented frames `B×3×H×W` in [0, 1] (the photometric loss compares these).
+    pub images: Vec<Tensor>,
+    /// Colour-jittered frames fed to the networks.
+    pub images_aug: Vec<Tensor>,
+    /// Ground prior `B×1×H×W` in metres, 0 = no ground (already zeroed beyond its maximum).
+    pub ground_m: Tensor,
+    /// Network-resolution intrinsics `B×3×3` and inverses.
+    pub k: Tensor,
+    pub inv_k: Tensor,
+    /// Per-sample attention proportion τ, `B`.
+    pub tau: Tensor,
+}
+
+impl ModelBatch {
+    /// Builds the tensors of a data-pipeline batch.
+    pub fn from_batch(batch: &groco_core::dataset::Batch, frame_offsets: &[i32], device: Device) -> Result<Self, ModelError> {
+        let (b, h, w) = (batch.batch_size as i64, batch.height as i64, batch.width as i64);
+        let nf = frame_offsets.len();
+        if batch.frames != nf {
+            return Err(ModelError::Input(format!("batch has {} frames, frame_offsets {:?}", batch.frames, frame_offsets)));
+        }
+        let frame_len = (b * 3 * h * w) as usize;
+        if batch.images.len() != nf * frame_len || batch.images_aug.len() != nf * frame_len {
+            return Err(ModelError::Input(format!(
+                "batch images hold {} / {} values, expected {} frames x {frame_len}",
+                batch.images.len(),
+                batch.images_aug.len(),
+                nf
+            )));
+        }
+        let frames = |data: &[f32]| -> Vec<Tensor> {
+            (0..nf)
+                .map(|i| Tensor::from_slice(&data[i * frame_len..(i + 1) * frame_len]).view([b, 3, h, w]).to_device(device))
+                .collect()
+        };
+        let ground_m = Tensor::from_slice(&batch.ground_m).view([b, 1, h, w]).to_device(device);
+        let opts = (Kind::Float, device);
+        let k = intrinsics_tensor(&batch.intrinsics, opts).map_err(op("intrinsics"))?;
+        let inv_k = inv_intrinsics_tensor(&batch.intrinsics, opts).map_err(op("intrinsics"))?;
+        Ok(ModelBatch {
+            frame_offsets: frame_offsets.to_vec(),
+            images: frames(&batch.images),
+            images_aug: frames(&batch.images_aug),
+            ground_m,
+            k,
+            inv_k,
+            tau: Tensor::from_slice(&batch.tau).to_device(device),
+        })
+    }
+
+    fn index_of(&self, offset: i32) -> Option<usize> {
+        self.frame_offsets.iter().position(|&o| o == offset)
+    }
+}
+
+/// Scalar values of one step, for logs and the NaN diagnosis.
+#[derive(Clone, Debug, Default, serde::Serialize)]
+pub struct LossTerms {
+    pub total: f64,
+    pub photometric: f64,
+    pub smoothness: f64,
+    pub loss_const: f64,
+    pub loss_reg: f64,
+    pub ground_warp: f64,
+    pub ground_warp_weight: f64,
+    pub mean_attention: f64,
+    pub theta: f64,
+    /// Mean |t| of the predicted frame-to-frame translation (metres once the scale is metric).
+    pub pose_translation_m: f64,
+    /// Fraction of pixels where an identity (unwarped) error won the minimum: automasked.
+    pub automasked: f64,
+}
+
+impl LossTerms {
+    /// The first non-finite term, by name.
+    pub fn first_non_finite(&self) -> Option<(&'static str, f64)> {
+        [
+            ("photometric", self.photometric),
+            ("smoothness", self.smoothness),
+            ("loss_const", self.loss_const),
+            ("loss_reg", self.loss_reg),
+            ("ground_warp", self.ground_warp),
+            ("total", self.total),
+        ]
+        .into_iter()
+        .find(|(_, v)| !v.is_finite())
+    }
+}
+
+/// Outputs of one training forward that the trainer may log as images.
+pub struct StepOutputs {
+    pub depth_fused_m: Tensor,
+    pub attention: Option<Tensor>,
+}
+
+/// Depth + pose networks with their losses.
+pub struct Model {
+    pub kind: ModelKind,
+    pub vs: nn::VarStore,
+    pub depth: DepthNet,
+    pub pose: PoseNet,
+    pub model_cfg: ModelConfig,
+    pub loss_cfg: LossConfig,
+    pub max_ground_depth_m: f64,
+}
+
+impl Model {
+    /// Builds freshly initialised networks on `device` (call `tch::manual_seed` before for
+    /// reproducible initial weights).
+    pub fn new(model_cfg: &ModelConfig, loss_cfg: &LossConfig, max_ground_depth_m: f64, device: Device) -> Result<Self, ModelError> {
+        let vs = nn::VarStore::new(device);
+        let root = vs.root();
+        let depth_cfg = depth_net_config(model_cfg);
+        let depth = DepthNet::new(&root, &depth_cfg).map_err(op("depth network"))?;
+        let pose_root = root.set_group(POSE_GROUP);
+        let pose_cfg = PoseNetConfig {
+            encoder: model_cfg.pose_encoder.resnet(),
+            width_mult: model_cfg.pose_width_mult,
+            num_input_frames: 2,
+            rotation_scale: model_cfg.rotation_scale,
+            translation_scale: model_cfg.translation_scale,
+        };
+        let pose = PoseNet::new(&(&pose_root / "pose_encoder"), &(&pose_root / "pose"), &pose_cfg)
+            .map_err(op("pose network"))?;
+        Ok(Model {
+            kind: model_cfg.kind,
+            vs,
+            depth,
+            pose,
+            model_cfg: model_cfg.clone(),
+            loss_cfg: loss_cfg.clone(),
+            max_ground_depth_m,
+        })
+    }
+
+    /// Loads torchvision-layout ImageNet weights into both encoders (ground channel of the depth
+    /// encoder's conv1 set to 0, the pose encoder's conv1 = [W, W]/2).
+    pub fn load_imagenet(&self, path: &std::path::Path) -> Result<(), ModelError> {
+        groco_nn::weights::load_imagenet_encoder(self.depth.encoder(), path).map_err(op("ImageNet weights"))?;
+        groco_nn::weights::load_imagenet_encoder(self.pose.encoder(), path).map_err(op("ImageNet weights"))?;
+        Ok(())
+    }
+
+    pub fn device(&self) -> Device {
+        self.vs.device()
+    }
+
+    fn ground_input<'a>(&self, ground_m: &'a Tensor) -> Option<&'a Tensor> {
+        match self.kind {
+            ModelKind::Groco => Some(ground_m),
+            ModelKind::Monodepth2 => None,
+        }
+    }
+
+    /// Depth-network forward on the target frame.
+    pub fn depth_forward(&self, rgb: &Tensor, ground_m: &Tensor, train: bool) -> DepthOutputs {
+        self.depth.forward_t(rgb, self.ground_input(ground_m), train)
+    }
+
+    /// Full-resolution depth at scale `s`: fused with the ground for GroCo (spec §2.5,
+    /// `D_s = (1−α')·up(D̂_s) + α'·G`), upsampled for the baseline. Returns (depth, α').
+    fn depth_at_scale(&self, out: &DepthOutputs, s: usize, ground_m: &Tensor) -> Result<(Tensor, Option<Tensor>), ModelError> {
+        let (h, w) = (ground_m.size()[2], ground_m.size()[3]);
+        let up = upsample_to(&out.depth_m[s], h, w).map_err(op("upsample"))?;
+        match (&out.attention, self.kind) {
+            (Some(alpha), ModelKind::Groco) => {
+                let mask = ground_m.gt(0.0).to_kind(alpha.kind());
+                let alpha_m = alpha * mask;
+                let fused = (1.0 - &alpha_m) * &up + &alpha_m * ground_m;
+                Ok((fused, Some(alpha_m)))
+            }
+            _ => Ok((up, None)),
+        }
+    }
+
+    /// Metric depth for evaluation and inference: the fused scale-0 depth clipped to
+    /// [min_m, max_m] (spec §2.5), and the masked attention α'.
+    pub fn predict(&self, rgb: &Tensor, ground_m: &Tensor, min_m: f64, max_m: f64) -> Result<(Tensor, Option<Tensor>), ModelError> {
+        tch::no_grad(|| {
+            let out = self.depth_forward(rgb, ground_m, false);
+            let (d, a) = self.depth_at_scale(&out, 0, ground_m)?;
+            Ok((d.clamp(min_m, max_m), a))
+        })
+    }
+
+    /// Poses `cam_T_cam(0→f)` for every source offset, predicted from the augmented frames in
+    /// temporal order. Returns the matrices and the mean |t|.
+    fn poses(&self, batch: &ModelBatch, train: bool) -> Result<(Vec<(usize, Tensor)>, Tensor), ModelError> {
+        let t0 = batch.index_of(0).ok_or_else(|| ModelError::Input("frame offset 0 (target) missing".into()))?;
+        let mut out = Vec::new();
+        let mut t_norms = Vec::new();
+        for (i, &f) in batch.frame_offsets.iter().enumerate() {
+            if f == 0 {
+                continue;
+            }
+            let (a, b) = if f < 0 { (i, t0) } else { (t0, i) };
+            let (axisangle, translation) = self.pose.forward_t(&batch.images_aug[a], &batch.images_aug[b], train);
+            t_norms.push(translation.norm_scalaropt_dim(2.0, [1i64].as_slice(), false).mean(Kind::Float));
+            let m = transformation_from_parameters(&axisangle, &translation, f < 0).map_err(op("pose matrix"))?;
+            out.push((i, m));
+        }
+        if out.is_empty() {
+            return Err(ModelError::Input("no source frame (frame_offsets has only 0)".into()));
+        }
+        let t_mean = Tensor::stack(&t_norms, 0).mean(Kind::Float);
+        Ok((out, t_mean))
+    }
+
+    /// One training forward: the total loss (a scalar with gradients) and its terms (spec §10).
+    pub fn step_loss(&self, batch: &ModelBatch, step: u64, train: bool) -> Result<(Tensor, LossTerms, StepOutputs), ModelError> {
+        let lc = &self.loss_cfg;
+        let t0 = batch.index_of(0).ok_or_else(|| ModelError::Input("frame offset 0 (target) missing".into()))?;
+        let target = &batch.images[t0];
+        let out = self.depth_forward(&batch.images_aug[t0], &batch.ground_m, train);
+        if out.depth_m.len() < lc.scales {
+            return Err(ModelError::Input(format!("network gives {} scales, loss wants {}", out.depth_m.len(), lc.scales)));
+        }
+        let (poses, t_mean) = self.poses(batch, train)?;
+
+        // Identity reprojection errors (automasking), shared by every scale.
+        let identity: Vec<Tensor> = if lc.automask {
+            poses
+                .iter()
+                .map(|(i, _)| photometric_error(&batch.images[*i], target, lc.ssim_weight))
+                .collect::<Result<_, _>>()
+                .map_err(op("identity error"))?
+        } else {
+            Vec::new()
+        };
+        let noise = if lc.automask { Some(identity_noise_like(&identity).map_err(op("noise"))?) } else { None };
+
+        let mut photo_sum = Tensor::zeros([], (Kind::Float, self.device()));
+        let mut smooth_sum = Tensor::zeros([], (Kind::Float, self.device()));
+        let mut const_sum = Tensor::zeros([], (Kind::Float, self.device()));
+        let mut automasked = 0.0;
+        let mut fused0 = None;
+        let mut alpha0 = None;
+        for s in 0..lc.scales {
+            let (d_s, alpha_m) = self.depth_at_scale(&out, s, &batch.ground_m)?;
+            let d_warp = d_s.clamp(lc.warp_min_depth_m, lc.warp_max_depth_m);
+            let mut reproj = Vec::with_capacity(poses.len());
+            for (i, m) in &poses {
+                let warped = warp_image(&batch.images[*i], &d_warp, &batch.inv_k, &batch.k, m).map_err(op("warp"))?;
+                reproj.push(photometric_error(&warped, target, lc.ssim_weight).map_err(op("photometric"))?);
+            }
+            let id = if lc.automask { Some(identity.as_slice()) } else { None };
+            let mr = min_reprojection(&reproj, id, noise.as_ref()).map_err(op("min_reprojection"))?;
+            photo_sum = photo_sum + mr.loss_per_pixel.mean(Kind::Float);
+            if s == 0 {
+                automasked = mr.identity_selected.to_kind(Kind::Float).mean(Kind::Float).double_value(&[]);
+            }
+            let scale_w = 1.0 / (1u32 << s) as f64;
+            let sm = match (lc.smooth_on, self.kind) {
+                (SmoothOn::Fused, _) => edge_aware_smoothness(&disp_from_depth(&d_s), target),
+                (SmoothOn::Native, _) => {
+                    let disp = if out.disparity.len() > s { out.disparity[s].shallow_clone() } else { disp_from_depth(&out.depth_m[s]) };
+                    let (hs, ws) = (disp.size()[2], disp.size()[3]);
+                    let img = target.upsample_bilinear2d([hs, ws], false, None, None);
+                    edge_aware_smoothness(&disp, &img)
+                }
+            }
+            .map_err(op("smoothness"))?;
+            smooth_sum = smooth_sum + sm * scale_w;
+            if let Some(a) = &alpha_m {
+                if lc.const_per_scale || s == 0 {
+                    let c = loss_const(a, &out.depth_m[s], &batch.ground_m).map_err(op("loss_const"))?;
+                    const_sum = const_sum + c;
+                }
+            }
+            if s == 0 {
+                fused0 = Some(d_s.detach());
+                alpha0 = alpha_m.as_ref().map(|a| a.shallow_clone());
+            }
+        }
+        let n = lc.scales as f64;
+        let photo = photo_sum / n;
+        let smooth = smooth_sum / n;
+        let constv = if lc.const_per_scale { const_sum / n } else { const_sum };
+        let mut total = &photo + &smooth * lc.smoothness;
+        let mut terms = LossTerms::default();
+        if self.kind == ModelKind::Groco {
+            let alpha_m = alpha0
+                .as_ref()
+                .ok_or_else(|| ModelError::Input("GroCo model produced no attention".into()))?;
+            let reg = loss_reg(alpha_m, &batch.tau).map_err(op("loss_reg"))?;
+            total = total + &constv * lc.lambda_const + &reg * lc.lambda_reg;
+            terms.loss_const = constv.double_value(&[]);
+            terms.loss_reg = reg.double_value(&[]);
+            terms.mean_attention = alpha_m.mean(Kind::Float).double_value(&[]);
+        }
+        let gw_weight = lc.ground_warp_at(step);
+        if gw_weight > 0.0 {
+            let gw = self.ground_warp_loss(batch, &poses, &identity, noise.as_ref())?;
+            terms.ground_warp = gw.double_value(&[]);
+            total = total + gw * gw_weight;
+        }
+        terms.ground_warp_weight = gw_weight;
+        terms.total = total.double_value(&[]);
+        terms.photometric = photo.double_value(&[]);
+        terms.smoothness = smooth.double_value(&[]);
+        terms.theta = self.depth.theta().map(|t| t.double_value(&[])).unwrap_or(f64::NAN);
+        terms.pose_translation_m = t_mean.double_value(&[]);
+        terms.automasked = automasked;
+        let outputs = StepOutputs { depth_fused_m: fused0.expect("scale 0"), attention: alpha0.map(|a| a.detach()) };
+        Ok((total, terms, outputs))
+    }
+
+    /// groco's ground-homography pose loss: the per-pixel minimum photometric error of the
+    /// sources warped with the ground prior G as depth (a plane-induced homography, metric because
+    /// G is), averaged over valid ground pixels. Only the pose receives gradients. Cars and other
+    /// objects standing on the road violate the plane; the per-pixel minimum and automasking limit
+    /// their pull, as they do for moving objects in the main loss.
+    fn ground_warp_loss(
+        &self,
+        batch: &ModelBatch,
+        poses: &[(usize, Tensor)],
+        identity: &[Tensor],
+        noise: Option<&Tensor>,
+    ) -> Result<Tensor, ModelError> {
+        let lc = &self.loss_cfg;
+        let t0 = batch.index_of(0).expect("checked");
+        let target = &batch.images[t0];
+        let valid = batch.ground_m.gt(0.0).to_kind(Kind::Float);
+        let depth = &batch.ground_m * &valid + (1.0 - &valid) * 10.0;
+        let mut reproj = Vec::new();
+        for (i, m) in poses {
+            let warped = warp_image(&batch.images[*i], &depth, &batch.inv_k, &batch.k, m).map_err(op("ground warp"))?;
+            reproj.push(photometric_error(&warped, target, lc.ssim_weight).map_err(op("ground warp"))?);
+        }
+        let id = if lc.automask { Some(identity) } else { None };
+        let mr = min_reprojection(&reproj, id, noise).map_err(op("ground warp min"))?;
+        let n = valid.sum(Kind::Float).clamp_min(1.0);
+        Ok((mr.loss_per_pixel * &valid).sum(Kind::Float) / n)
+    }
+
+    /// Sets θ so that the median of the initial scale-0 depth D̂₀ over valid ground pixels equals the
+    /// median of the ground prior there (`theta_init = "median_ground"`). Returns the new θ.
+    pub fn init_theta_from_ground(&self, batch: &ModelBatch) -> Option<f64> {
+        let theta = self.depth.theta()?;
+        let t0 = batch.index_of(0)?;
+        let ratio = tch::no_grad(|| {
+            let out = self.depth_forward(&batch.images_aug[t0], &batch.ground_m, false);
+            let (h, w) = (batch.ground_m.size()[2], batch.ground_m.size()[3]);
+            let d = upsample_to(&out.depth_m[0], h, w).ok()?;
+            let mask = batch.ground_m.gt(0.0);
+            let g = batch.ground_m.masked_select(&mask);
+            let p = d.masked_select(&mask);
+            if g.numel() == 0 {
+                return None;
+            }
+            Some(g.median().double_value(&[]) / p.median().double_value(&[]))
+        })?;
+        if !(ratio.is_finite() && ratio > 0.0) {
+            return None;
+        }
+        let new = theta.double_value(&[]) + ratio.ln();
+        let mut t = theta;
+        tch::no_grad(|| {
+            let _ = t.fill_(new);
+        });
+        Some(new)
+    }
+}
+
+/// The depth-network configuration of a model config.
+pub fn depth_net_config(m: &ModelConfig) -> DepthNetConfig {
+    let theta_init = match &m.theta_init {
+        crate::config::ThetaInit::Value(v) => *v,
+        crate::config::ThetaInit::Named(_) => 3.5,
+    };
+    match m.kind {
+        ModelKind::Groco => DepthNetConfig {
+            encoder: m.encoder.resnet(),
+            width_mult: m.width_mult,
+            ground_input: true,
+            output: DepthOutputKind::SoftplusExp { theta_init },
+            attention: true,
+        },
+        ModelKind::Monodepth2 => DepthNetConfig {
+            encoder: m.encoder.resnet(),
+            width_mult: m.width_mult,
+            ground_input: false,
+            output: DepthOutputKind::SigmoidDisparity { min_depth_m: m.min_depth_m, max_depth_m: m.max_depth_m },
+            attention: false,
+        },
+    }
+}
+
+/// Learning-rate group ids used by the trainer: (group, which) pairs.
+pub const GROUPS: [(usize, &str); 3] = [(0, "depth"), (THETA_GROUP, "theta"), (POSE_GROUP, "pose")];

@@ -1,0 +1,265 @@
+//! Validation on frames with ground truth, during training and in the demo report.
+//!
+//! Besides the usual metrics it measures what a metric-depth claim needs (feasibility.md): the
+//! scale ratio median(gt)/median(pred) over the whole image and separately *off the ground* (where
+//! the fusion cannot simply copy the prior), the median-scaled AbsRel (structure independent of
+//! scale), and the same metrics for the trivial predictor "ground prior where valid, a constant
+//! elsewhere", which any trained model must beat.
+
+use std::sync::Arc;
+
+use groco_core::dataset::{epoch_order, KittiDataset, Loader};
+use groco_core::metrics::{compute_depth_metrics, median_in_place, DepthMetrics};
+use groco_core::DepthMap;
+use serde::Serialize;
+use tch::Tensor;
+
+use crate::model::{Model, ModelBatch, ModelError};
+
+/// Errors of a validation pass.
+#[derive(Debug, thiserror::Error)]
+pub enum ValidateError {
+    #[error(transparent)]
+    Data(#[from] groco_core::dataset::DatasetError),
+    #[error(transparent)]
+    Model(#[from] ModelError),
+    #[error("validation: {0}")]
+    Other(String),
+}
+
+/// How the prediction is compared with the GT.
+#[derive(Clone, Debug, Serialize)]
+pub struct ValOptions {
+    pub min_depth_m: f64,
+    pub max_depth_m: f64,
+    /// A GT pixel is "on the ground" when the ground prior is valid there and within this relative
+    /// difference of the GT.
+    pub ground_tolerance: f64,
+    pub trivial_constant_m: f64,
+    pub batch_size: usize,
+    /// Use at most this many lines (0 = all).
+    pub max_images: usize,
+}
+
+impl Default for ValOptions {
+    fn default() -> Self {
+        ValOptions {
+            min_depth_m: 1e-3,
+            max_depth_m: 80.0,
+            ground_tolerance: 0.05,
+            trivial_constant_m: 20.0,
+            batch_size: 4,
+            max_images: 0,
+        }
+    }
+}
+
+/// Means over images of the metrics and medians over images of the scale ratios.
+#[derive(Clone, Debug, Default, Serialize)]
+pub struct ValReport {
+    pub images: usize,
+    /// No scaling (metric).
+    pub metric: Option<DepthMetrics>,
+    /// Each image median-scaled.
+    pub median_scaled: Option<DepthMetrics>,
+    /// Median over images of median(gt)/median(pred): whole image, off the ground, on the ground.
+    pub ratio_all: f64,
+    pub ratio_off_ground: f64,
+    pub ratio_ground: f64,
+    /// Std of the whole-image ratio over images.
+    pub ratio_std: f64,
+    /// Metric AbsRel on the off-ground pixels only.
+    pub abs_rel_off_ground: f64,
+    /// The trivial predictor's metric AbsRel (whole image) and off the ground.
+    pub trivial_abs_rel: f64,
+    pub trivial_abs_rel_off_ground: f64,
+    /// Mean attention α' over the image and its coverage of the valid ground prior.
+    pub mean_attention: f64,
+    /// Fraction of GT pixels that are off the ground.
+    pub off_ground_fraction: f64,
+}
+
+fn median(v: &mut [f64]) -> f64 {
+    median_in_place(v).unwrap_or(f64::NAN)
+}
+
+/// Per-image values before aggregation.
+struct ImageVals {
+    metric: DepthMetrics,
+    scaled: DepthMetrics,
+    ratio_all: f64,
+    ratio_off: f64,
+    ratio_ground: f64,
+    abs_rel_off: f64,
+    trivial: f64,
+    trivial_off: f64,
+    off_fraction: f64,
+}
+
+fn abs_rel(gt: &[f64], pred: &[f64]) -> f64 {
+    if gt.is_empty() {
+        return f64::NAN;
+    }
+    gt.iter().zip(pred).map(|(g, p)| (g - p).abs() / g).sum::<f64>() / gt.len() as f64
+}
+
+/// Compares one prediction (already at GT size) with its GT; `ground` is the prior at GT size.
+fn image_vals(gt: &DepthMap, pred: &DepthMap, ground: &DepthMap, o: &ValOptions) -> Option<ImageVals> {
+    let mut g_all = Vec::new();
+    let mut p_all = Vec::new();
+    let mut triv = Vec::new();
+    let mut off = Vec::new();
+    for i in 0..gt.data_m.len() {
+        let g = gt.data_m[i] as f64;
+        if !(g > o.min_depth_m && g < o.max_depth_m) {
+            continue;
+        }
+        let p = (pred.data_m[i] as f64).clamp(o.min_depth_m, o.max_depth_m);
+        let gr = ground.data_m[i] as f64;
+        let on_ground = gr > 0.0 && ((gr - g).abs() / g) <= o.ground_tolerance;
+        g_all.push(g);
+        p_all.push(p);
+        let t = if gr > 0.0 { gr } else { o.trivial_constant_m };
+        triv.push(t.clamp(o.min_depth_m, o.max_depth_m));
+        off.push(!on_ground);
+    }
+    if g_all.len() < 10 {
+        return None;
+    }
+    let metric = compute_depth_metrics(&g_all, &p_all).ok()?;
+    let ratio_all = median(&mut g_all.clone()) / median(&mut p_all.clone());
+    let scaled_pred: Vec<f64> = p_all.iter().map(|p| (p * ratio_all).clamp(o.min_depth_m, o.max_depth_m)).collect();
+    let scaled = compute_depth_metrics(&g_all, &scaled_pred).ok()?;
+    let pick = |want_off: bool, v: &[f64]| -> Vec<f64> {
+        v.iter().zip(&off).filter(|(_, &o)| o == want_off).map(|(x, _)| *x).collect()
+    };
+    let (g_off, p_off, t_off) = (pick(true, &g_all), pick(true, &p_all), pick(true, &triv));
+    let (g_on, p_on) = (pick(false, &g_all), pick(false, &p_all));
+    let ratio = |g: &[f64], p: &[f64]| {
+        if g.len() < 10 {
+            f64::NAN
+        } else {
+            median(&mut g.to_vec()) / median(&mut p.to_vec())
+        }
+    };
+    Some(ImageVals {
+        metric,
+        scaled,
+        ratio_all,
+        ratio_off: ratio(&g_off, &p_off),
+        ratio_ground: ratio(&g_on, &p_on),
+        abs_rel_off: abs_rel(&g_off, &p_off),
+        trivial: abs_rel(&g_all, &triv),
+        trivial_off: abs_rel(&g_off, &t_off),
+        off_fraction: g_off.len() as f64 / g_all.len() as f64,
+    })
+}
+
+fn mean_finite(v: impl Iterator<Item = f64>) -> f64 {
+    let (mut s, mut n) = (0.0, 0usize);
+    for x in v.filter(|x| x.is_finite()) {
+        s += x;
+        n += 1;
+    }
+    if n == 0 {
+        f64::NAN
+    } else {
+        s / n as f64
+    }
+}
+
+fn median_finite(v: impl Iterator<Item = f64>) -> f64 {
+    let mut x: Vec<f64> = v.filter(|x| x.is_finite()).collect();
+    median(&mut x)
+}
+
+/// Runs the model over `dataset` (which must load GT) and aggregates a [`ValReport`].
+/// `on_image` sees every (line index, prediction at network size, attention) for saving pictures.
+pub fn validate(
+    model: &Model,
+    dataset: &Arc<KittiDataset>,
+    opts: &ValOptions,
+    mut on_image: impl FnMut(usize, &Tensor, Option<&Tensor>),
+) -> Result<ValReport, ValidateError> {
+    let n = if opts.max_images > 0 { dataset.len().min(opts.max_images) } else { dataset.len() };
+    let order: Vec<usize> = epoch_order(dataset.len(), 0, 0, false).into_iter().take(n).collect();
+    let offsets = dataset.options().frame_offsets.clone();
+    let loader = Loader::new(Arc::clone(dataset), order, opts.batch_size.max(1), false, 1, 2, |_| 0)?;
+    let mut vals = Vec::new();
+    let mut att_sum = 0.0;
+    let mut att_n = 0usize;
+    for batch in loader {
+        let batch = batch?;
+        let mb = ModelBatch::from_batch(&batch, &offsets, model.device())?;
+        let t0 = offsets.iter().position(|&o| o == 0).unwrap_or(0);
+        let (pred, att) = model.predict(&mb.images[t0], &mb.ground_m, 0.1, 100.0)?;
+        let pred = pred.to_device(tch::Device::Cpu);
+        for b in 0..batch.batch_size {
+            let p_b = pred.get(b as i64);
+            let a_b = att.as_ref().map(|a| a.get(b as i64).to_device(tch::Device::Cpu));
+            if let Some(a) = &a_b {
+                att_sum += a.mean(tch::Kind::Float).double_value(&[]);
+                att_n += 1;
+            }
+            on_image(batch.indices[b], &p_b, a_b.as_ref());
+            let Some(gt) = &batch.gt[b] else {
+                return Err(ValidateError::Other(format!("no GT for validation line {}", batch.lines[b].line)));
+            };
+            let pred_map = groco_nn::tensor_to_depth_map(&p_b).map_err(|e| ValidateError::Other(e.to_string()))?;
+            let (h, w) = (batch.height, batch.width);
+            let ground = DepthMap::from_vec(w, h, batch.ground_m[b * h * w..(b + 1) * h * w].to_vec());
+            let pred_gt = pred_map.resized_bilinear(gt.width, gt.height);
+            let ground_gt = resize_ground_nearest(&ground, gt.width, gt.height);
+            if let Some(v) = image_vals(gt, &pred_gt, &ground_gt, opts) {
+                vals.push(v);
+            }
+        }
+    }
+    if vals.is_empty() {
+        return Ok(ValReport::default());
+    }
+    let metric = DepthMetrics::mean(&vals.iter().map(|v| v.metric.clone()).collect::<Vec<_>>()).ok();
+    let median_scaled = DepthMetrics::mean(&vals.iter().map(|v| v.scaled.clone()).collect::<Vec<_>>()).ok();
+    let ratios: Vec<f64> = vals.iter().map(|v| v.ratio_all).collect();
+    let rm = mean_finite(ratios.iter().copied());
+    let ratio_std = (mean_finite(ratios.iter().map(|r| (r - rm) * (r - rm)))).sqrt();
+    Ok(ValReport {
+        images: vals.len(),
+        metric,
+        median_scaled,
+        ratio_all: median_finite(vals.iter().map(|v| v.ratio_all)),
+        ratio_off_ground: median_finite(vals.iter().map(|v| v.ratio_off)),
+        ratio_ground: median_finite(vals.iter().map(|v| v.ratio_ground)),
+        ratio_std,
+        abs_rel_off_ground: mean_finite(vals.iter().map(|v| v.abs_rel_off)),
+        trivial_abs_rel: mean_finite(vals.iter().map(|v| v.trivial)),
+        trivial_abs_rel_off_ground: mean_finite(vals.iter().map(|v| v.trivial_off)),
+        mean_attention: if att_n > 0 { att_sum / att_n as f64 } else { f64::NAN },
+        off_ground_fraction: mean_finite(vals.iter().map(|v| v.off_fraction)),
+    })
+}
+
+/// Nearest-neighbour resize of the ground prior (keeps the 0 = invalid boundary sharp).
+pub fn resize_ground_nearest(g: &DepthMap, width: usize, height: usize) -> DepthMap {
+    let mut out = DepthMap::zeros(width, height);
+    for v in 0..height {
+        let sv = (((v as f64 + 0.5) * g.height as f64 / height as f64) as usize).min(g.height - 1);
+        for u in 0..width {
+            let su = (((u as f64 + 0.5) * g.width as f64 / width as f64) as usize).min(g.width - 1);
+            out.data_m[v * width + u] = g.data_m[sv * g.width + su];
+        }
+    }
+    out
+}
+
+impl ValReport {
+    /// One line for the progress log.
+    pub fn summary_line(&self) -> String {
+        let m = self.metric.as_ref().map(|m| m.abs_rel).unwrap_or(f64::NAN);
+        let s = self.median_scaled.as_ref().map(|m| m.abs_rel).unwrap_or(f64::NAN);
+        format!(
+            "val n={} abs_rel={m:.3} (trivial {:.3}) med-scaled abs_rel={s:.3} ratio={:.3} off-ground ratio={:.3} ground ratio={:.3}",
+            self.images, self.trivial_abs_rel, self.ratio_all, self.ratio_off_ground, self.ratio_ground
+        )
+    }
+}
