@@ -30,3 +30,17 @@ printf '| velodyne -> depth 1242x375, monodepth2 mode, incl. reading calib + sca
 py=$($PY tools/ref/md2_gt.py --calib "$CALIB" --velo "$VELO" --iters 50 --compute-only | last)
 rs=$($G bench gt --calib "$CALIB" --velo "$VELO" --iters 50 --projection-only | last)
 printf '| velodyne -> depth, projection only (files read once) | %s | %s | %s |\n' "$py" "$rs" "$(ratio "$py" "$rs")"
+# Full training steps (depth + pose forward, 4-scale warps, losses, backward, Adam) on synthetic
+# tensors vs the same step in PyTorch (tools/ref/train_step_ref.py), one after the other, 2 threads
+# (set GROCO_BENCH_THREADS to change). The ratio is PyTorch time / groco time (> 1: groco faster).
+T=${GROCO_BENCH_THREADS:-2}
+echo
+echo "training step, resnet18 GroCo, $T threads; torch $($PY -c 'import torch; print(torch.__version__)')"
+printf '| training step | PyTorch ms | groco ms | speed-up |\n|---|---|---|---|\n'
+for cfg in "4 96 320 10" "1 192 640 5"; do
+  read -r b h w n <<<"$cfg"
+  sargs=(--encoder resnet18 --batch "$b" --height "$h" --width "$w" --iters "$n" --warmup 2 --threads "$T")
+  py=$($PY tools/ref/train_step_ref.py "${sargs[@]}" | last)
+  rs=$($G bench train-step "${sargs[@]}" | last)
+  printf '| batch %s, %sx%s | %s | %s | %s |\n' "$b" "$h" "$w" "$py" "$rs" "$(ratio "$py" "$rs")"
+done

@@ -1,10 +1,10 @@
 //! `groco bench`: timings of groco's kernels on real inputs, for side-by-side comparison with the
-//! numpy references in `tools/ref/` (`scripts/bench.sh` runs both and prints the ratios).
+//! numpy / PyTorch references in `tools/ref/` (`scripts/bench.sh` runs both and prints the ratios).
 
 use std::path::PathBuf;
 use std::time::Instant;
 
-use anyhow::Result;
+use anyhow::{Context, Result};
 use clap::{Args, Subcommand};
 use groco_core::calib::KittiCalib;
 use groco_core::ground::*;
@@ -20,6 +20,47 @@ pub enum BenchCommand {
     Gt(BenchGtArgs),
     /// One synthetic frame with its dense depth (ray casting), KITTI preset size by default.
     Synth(BenchSynthArgs),
+    /// One full training step (depth + pose forward, 4-scale warps, losses, backward, Adam) on
+    /// synthetic tensors; compare with `tools/ref/train_step_ref.py`.
+    TrainStep(BenchTrainStepArgs),
+}
+
+#[derive(Args)]
+pub struct BenchTrainStepArgs {
+    /// Depth encoder: resnet18, resnet34 or resnet50 (the pose encoder stays resnet18).
+    #[arg(long, default_value = "resnet18")]
+    pub encoder: String,
+    #[arg(long, default_value_t = 4)]
+    pub batch: usize,
+    #[arg(long, default_value_t = 192)]
+    pub height: usize,
+    #[arg(long, default_value_t = 640)]
+    pub width: usize,
+    /// Timed steps (after the warm-up).
+    #[arg(long, default_value_t = 10)]
+    pub iters: usize,
+    /// Untimed steps first (allocator and oneDNN caches warm up).
+    #[arg(long, default_value_t = 3)]
+    pub warmup: usize,
+    /// libtorch intra-op threads (tch::set_num_threads; default: libtorch's).
+    #[arg(long)]
+    pub threads: Option<usize>,
+    /// Depth-encoder channel width multiplier.
+    #[arg(long, default_value_t = 1.0)]
+    pub width_mult: f64,
+    /// Write {median_ms, mean_ms, min_ms, iters, batch, height, width, encoder, threads, device} here.
+    #[arg(long)]
+    pub json: Option<PathBuf>,
+    /// groco (ground channel + attention) or monodepth2 (the baseline).
+    #[arg(long, default_value = "groco")]
+    pub model: String,
+    /// cpu, cuda or cuda:N.
+    #[arg(long, default_value = "cpu")]
+    pub device: String,
+    /// Also time forward+losses / backward / Adam separately and print their medians
+    /// (synchronises the device between the phases).
+    #[arg(long)]
+    pub breakdown: bool,
 }
 
 #[derive(Args)]
@@ -138,6 +179,7 @@ pub fn run(cmd: BenchCommand) -> Result<()> {
             );
             println!("median_ms={ms:.3}");
         }
+        BenchCommand::TrainStep(a) => bench_train_step(&a)?,
         BenchCommand::Gt(a) => {
             let calib = KittiCalib::load(&a.calib)?;
             let size = crate::common::native_size(&calib, &a.calib, 2, a.native_size.clone())?;
@@ -162,5 +204,161 @@ pub fn run(cmd: BenchCommand) -> Result<()> {
             println!("median_ms={ms:.4}");
         }
     }
+    Ok(())
+}
+
+/// KITTI-like intrinsics at `width`×`height`: Monodepth2's normalised KITTI matrix
+/// (fx = 0.58·W, fy = 1.92·H, principal point at the centre).
+fn kitti_like_intrinsics(width: usize, height: usize) -> Result<groco_core::Intrinsics> {
+    let (w, h) = (width as f64, height as f64);
+    Ok(groco_core::Intrinsics::new(0.58 * w, 1.92 * h, 0.5 * w, 0.5 * h, width, height)?)
+}
+
+/// A synthetic training batch: random frames in [0, 1] for offsets 0, −1, +1, the flat-ground
+/// prior of a level camera 1.65 m above the road (0 above the horizon and beyond 100 m),
+/// KITTI-like intrinsics and τ = 0.25.
+fn synthetic_batch(b: usize, h: usize, w: usize, device: tch::Device) -> Result<groco_train::model::ModelBatch> {
+    use groco_core::camera::GroundPlane;
+    use tch::{Kind, Tensor};
+    let k = kitti_like_intrinsics(w, h)?;
+    let plane = GroundPlane::new(nalgebra::Vector3::new(0.0, 1.0, 0.0), GROCO_GROUND_OFFSET_BELOW_LIDAR_M)?;
+    let form = plane_ground_form(&plane, &k, &Matrix3::identity());
+    let g = ground_prior(&form, &k, &GroundOptions { max_depth_m: Some(GROCO_MAX_DEPTH_M), flip: false });
+    let (bi, hi, wi) = (b as i64, h as i64, w as i64);
+    let ground_m = Tensor::from_slice(&g.data_m).view([1, 1, hi, wi]).repeat([bi, 1, 1, 1]).to_device(device);
+    let opts = (Kind::Float, device);
+    let frame_offsets = vec![0, -1, 1];
+    let images: Vec<Tensor> = frame_offsets.iter().map(|_| Tensor::rand([bi, 3, hi, wi], opts)).collect();
+    // Colour jitter is data loading, outside the step: the "augmented" frames are a brightness change.
+    let images_aug = images.iter().map(|t| (t * 1.05).clamp(0.0, 1.0)).collect();
+    let ks = vec![k; b];
+    Ok(groco_train::model::ModelBatch {
+        frame_offsets,
+        images,
+        images_aug,
+        ground_m,
+        k: groco_nn::geometry::intrinsics_tensor(&ks, opts)?,
+        inv_k: groco_nn::geometry::inv_intrinsics_tensor(&ks, opts)?,
+        tau: Tensor::full([bi], 0.25, opts),
+    })
+}
+
+/// Waits for the queued kernels of `device` (a no-op on the CPU), so that wall times are complete.
+fn sync_device(device: tch::Device) {
+    if let tch::Device::Cuda(i) = device {
+        tch::Cuda::synchronize(i as i64);
+    }
+}
+
+/// Median, mean and minimum of `t` (non-empty).
+fn stats_ms(t: &[f64]) -> (f64, f64, f64) {
+    let mut s = t.to_vec();
+    s.sort_by(f64::total_cmp);
+    let median = if s.len() % 2 == 1 { s[s.len() / 2] } else { 0.5 * (s[s.len() / 2 - 1] + s[s.len() / 2]) };
+    (median, s.iter().sum::<f64>() / s.len() as f64, s[0])
+}
+
+/// `groco bench train-step`: warmed-up wall time of the trainer's step
+/// (`Model::step_loss` + `backward` + `Adam::step`), exactly as `groco_train::trainer` runs it.
+fn bench_train_step(a: &BenchTrainStepArgs) -> Result<()> {
+    use groco_train::config::{EncoderName, LossConfig, ModelConfig, ModelKind};
+    let encoder = match a.encoder.as_str() {
+        "resnet18" => EncoderName::Resnet18,
+        "resnet34" => EncoderName::Resnet34,
+        "resnet50" => EncoderName::Resnet50,
+        other => anyhow::bail!("unknown --encoder '{other}' (expected resnet18, resnet34 or resnet50)"),
+    };
+    let kind = match a.model.as_str() {
+        "groco" => ModelKind::Groco,
+        "monodepth2" => ModelKind::Monodepth2,
+        other => anyhow::bail!("unknown --model '{other}' (expected groco or monodepth2)"),
+    };
+    if a.height == 0 || a.width == 0 || a.height % 32 != 0 || a.width % 32 != 0 {
+        anyhow::bail!("--height {} / --width {}: both must be positive multiples of 32", a.height, a.width);
+    }
+    if a.batch == 0 || a.iters == 0 {
+        anyhow::bail!("--batch and --iters must be at least 1 (got batch {}, iters {})", a.batch, a.iters);
+    }
+    if !(a.width_mult.is_finite() && a.width_mult > 0.0) {
+        anyhow::bail!("--width-mult must be positive and finite, got {}", a.width_mult);
+    }
+    let device = crate::train::parse_device(&a.device)?;
+    if let Some(n) = a.threads {
+        tch::set_num_threads(n as i32);
+    }
+    tch::manual_seed(0);
+    let model_cfg = ModelConfig { kind, encoder, width_mult: a.width_mult, ..ModelConfig::default() };
+    let model = groco_train::Model::new(&model_cfg, &LossConfig::default(), GROCO_MAX_DEPTH_M, device)?;
+    let mut adam = groco_train::adam::Adam::new(&[(&model.vs, "", 0)], 0.9, 0.999, 1e-8);
+    let batch = synthetic_batch(a.batch, a.height, a.width, device)?;
+
+    // One step as the trainer runs it; returns (forward+losses, backward, adam) milliseconds.
+    let mut step = |i: u64| -> Result<[f64; 3]> {
+        let t0 = Instant::now();
+        adam.zero_grad();
+        let (loss, terms, _) = model.step_loss(&batch, i, true)?;
+        if let Some((term, v)) = terms.first_non_finite() {
+            anyhow::bail!("loss term {term} is {v} at benchmark step {i}");
+        }
+        if a.breakdown {
+            sync_device(device);
+        }
+        let t1 = Instant::now();
+        loss.backward();
+        if a.breakdown {
+            sync_device(device);
+        }
+        let t2 = Instant::now();
+        adam.step();
+        sync_device(device);
+        let t3 = Instant::now();
+        let ms = |x: Instant, y: Instant| (y - x).as_secs_f64() * 1e3;
+        Ok([ms(t0, t1), ms(t1, t2), ms(t2, t3)])
+    };
+    for i in 0..a.warmup {
+        step(i as u64)?;
+    }
+    let mut total = Vec::with_capacity(a.iters);
+    let mut phases: [Vec<f64>; 3] = Default::default();
+    for i in 0..a.iters {
+        let p = step((a.warmup + i) as u64)?;
+        let t: f64 = p.iter().sum();
+        if a.breakdown {
+            println!("iter {i}: {t:.2} ms (forward+losses {:.2}, backward {:.2}, adam {:.2})", p[0], p[1], p[2]);
+        } else {
+            println!("iter {i}: {t:.2} ms");
+        }
+        total.push(t);
+        for (v, x) in phases.iter_mut().zip(p) {
+            v.push(x);
+        }
+    }
+    let (median, mean, min) = stats_ms(&total);
+    let threads = tch::get_num_threads();
+    println!(
+        "train step {} {} width_mult {} batch {} {}x{} on {:?}, threads={threads}, {} parameter tensors",
+        a.model,
+        a.encoder,
+        a.width_mult,
+        a.batch,
+        a.height,
+        a.width,
+        device,
+        adam.num_params()
+    );
+    if a.breakdown {
+        let m: Vec<f64> = phases.iter().map(|v| stats_ms(v).0).collect();
+        println!("median phases: forward+losses {:.2} ms, backward {:.2} ms, adam {:.2} ms", m[0], m[1], m[2]);
+    }
+    if let Some(path) = &a.json {
+        let j = serde_json::json!({
+            "median_ms": median, "mean_ms": mean, "min_ms": min, "iters": a.iters, "batch": a.batch,
+            "height": a.height, "width": a.width, "encoder": a.encoder, "threads": threads,
+            "device": a.device,
+        });
+        std::fs::write(path, serde_json::to_string_pretty(&j)? + "\n")
+            .with_context(|| format!("cannot write --json {}", path.display()))?;
+    }
+    println!("median_ms={median:.3}");
     Ok(())
 }

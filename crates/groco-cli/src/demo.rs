@@ -18,14 +18,34 @@ use groco_core::metrics::{compute_depth_metrics, DepthMetrics};
 use groco_core::DepthMap;
 use nalgebra::Matrix3;
 
+use crate::demo_train::train_and_report;
+
 #[derive(Args, Debug)]
 pub struct DemoArgs {
     /// Output directory.
     #[arg(long, default_value = "out/demo")]
     pub out: PathBuf,
-    /// The shared reference data (default: $GROCO_SHARED_DATA or ../shared/data).
+    /// The shared reference data (default: $GROCO_SHARED_DATA or ../shared/data); part 1 is
+    /// skipped when it is absent.
     #[arg(long)]
     pub data: Option<PathBuf>,
+    /// Wall-clock budget of the whole demo in minutes (world + both trainings + evaluation).
+    #[arg(long, default_value_t = 25.0)]
+    pub minutes: f64,
+    /// Synthetic drives (the last 20% are the held-out test drives) and frames per drive.
+    #[arg(long, default_value_t = 10)]
+    pub drives: usize,
+    #[arg(long, default_value_t = 50)]
+    pub frames: usize,
+    /// World seed.
+    #[arg(long, default_value_t = 1)]
+    pub seed: u64,
+    /// libtorch threads (0 = default).
+    #[arg(long, default_value_t = 0)]
+    pub threads: usize,
+    /// Replace an existing demo output directory.
+    #[arg(long)]
+    pub force: bool,
 }
 
 fn data_dir(a: &DemoArgs) -> PathBuf {
@@ -66,11 +86,10 @@ fn print_metrics(title: &str, m: &DepthMetrics, n: usize) {
     );
 }
 
-pub fn run(a: DemoArgs) -> Result<()> {
-    let data = data_dir(&a);
+/// Part 1: the ground prior and LiDAR GT of the shared real KITTI sample.
+fn kitti_sample(data: &Path, out: &Path) -> Result<()> {
     let calib_dir = data.join("kitti_raw/2011_09_26");
     let sample = data.join("kitti_object_000114");
-    let out: &Path = &a.out;
     std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
     let calib = KittiCalib::load(&calib_dir).with_context(|| "the demo needs the shared KITTI sample (--data)")?;
     let native = calib.image_size(2, None)?;
@@ -164,59 +183,21 @@ pub fn run(a: DemoArgs) -> Result<()> {
         sheet_path.display(),
         out.display()
     );
-    synthetic_world(out)
+    Ok(())
 }
 
-/// 5. A small built-in synthetic world, and the check that its ground is the analytic prior.
-fn synthetic_world(out: &Path) -> Result<()> {
-    use groco_synth::world::{Drive, DriveParams, SurfaceClass};
-    use groco_synth::writer::{write_world, SynthConfig};
-    let mut rig = groco_synth::rig::Preset::Kitti.rig();
-    rig.intrinsics = rig.intrinsics.scaled_to(640, 192);
-    let cfg = SynthConfig {
-        rig,
-        drives: 3,
-        frames: 6,
-        seed: 0,
-        height_range: Some((1.4, 2.4)),
-        pitch_range: Some((-4.0, 3.0)),
-        roll_range: Some((-2.0, 2.0)),
-        lidar: true,
-        stereo: false,
-        drive_params: DriveParams::default(),
-    };
-    let dir = out.join("synth");
-    let t = std::time::Instant::now();
-    let ext = write_world(&cfg, &dir, true, &|_| {})?;
-    println!(
-        "\n== Synthetic world (groco synth): 3 drives x 6 frames, 640x192, LiDAR, in {:.1} s -> {}",
-        t.elapsed().as_secs_f64(),
-        dir.display()
-    );
-    for (i, (name, d)) in ext.drives.iter().enumerate() {
-        let (rig, seed) = cfg.drive_rig(i);
-        let drive = Drive::generate(&DriveParams { seed, frames: cfg.frames, ..Default::default() });
-        let frame = drive.render(1, &(drive.world_from_vehicle(1) * rig.vehicle_from_camera(2)), &rig.intrinsics);
-        let cam = groco_core::camera_file::CameraFile::read(&dir.join(name).join("camera.toml"))?;
-        let k = cam.intrinsics;
-        let g = ground_prior(
-            &plane_ground_form(&cam.ground_plane(), &k, &Matrix3::identity()),
-            &k,
-            &GroundOptions::default(),
-        );
-        let (mut n, mut worst) = (0usize, 0f64);
-        for (idx, &c) in frame.class.iter().enumerate() {
-            if SurfaceClass::from_u8(c).is_some_and(|c| c.is_ground()) {
-                let (r, p) = (frame.depth.data_m[idx] as f64, g.data_m[idx] as f64);
-                worst = worst.max(((r - p) / p).abs());
-                n += 1;
-            }
-        }
-        println!(
-            "  {name} ({}): camera {:.2} m, pitch {:+.2}°, roll {:+.2}°, {} moving cars; {n} ground pixels, max |rendered − prior|/prior = {worst:.1e}",
-            d.split, d.camera_height_m, d.pitch_deg, d.roll_deg, d.moving_cars
-        );
+
+pub fn run(a: DemoArgs) -> Result<()> {
+    let data = data_dir(&a);
+    let out: &Path = &a.out;
+    if out.join("report.md").exists() && !a.force {
+        anyhow::bail!("{} already holds a demo (report.md); pass --force or another --out", out.display());
     }
-    println!("  contact sheet: {}", dir.join("contact_sheet.png").display());
-    Ok(())
+    std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
+    if data.join("kitti_raw").is_dir() {
+        kitti_sample(&data, &out.join("kitti_sample"))?;
+    } else {
+        println!("(shared KITTI sample not found at {}: part 1 skipped)", data.display());
+    }
+    train_and_report(&a)
 }

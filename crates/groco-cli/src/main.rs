@@ -3,6 +3,7 @@
 mod bench;
 mod common;
 mod demo;
+mod demo_train;
 mod eval_depth;
 mod ground;
 mod gt;
@@ -44,7 +45,24 @@ enum Command {
     Info,
 }
 
+/// libgomp (libtorch's OpenMP) busy-waits between parallel regions by default; with the data
+/// loader's threads on the same cores that spinning costs up to 3x per training step (measured:
+/// 3280 vs 908 ms). It reads OMP_WAIT_POLICY only when it loads, so set it and re-exec once.
+fn ensure_passive_omp_wait() {
+    use std::os::unix::process::CommandExt;
+    if std::env::var_os("OMP_WAIT_POLICY").is_some() {
+        return;
+    }
+    let Ok(exe) = std::env::current_exe() else { return };
+    let err = std::process::Command::new(exe)
+        .args(std::env::args_os().skip(1))
+        .env("OMP_WAIT_POLICY", "PASSIVE")
+        .exec();
+    eprintln!("warning: could not re-exec with OMP_WAIT_POLICY=PASSIVE ({err}); continuing");
+}
+
 fn main() {
+    ensure_passive_omp_wait();
     let cli = Cli::parse();
     let result = match cli.command {
         Command::Ground(a) => ground::run(a),

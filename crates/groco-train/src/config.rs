@@ -136,6 +136,10 @@ pub struct LossConfig {
     /// Linearly fade the ground-warp weight to `ground_warp_final` over this many steps (0 = constant).
     pub ground_warp_fade_steps: u64,
     pub ground_warp_final: f64,
+    /// groco addition: for steps below this, the main photometric loss does not train the pose
+    /// network (its poses are detached there), so the pose learns its metric motion from the
+    /// ground warp alone while the depth learns structure against that motion (0 = never: paper).
+    pub detach_pose_steps: u64,
 }
 
 impl Default for LossConfig {
@@ -154,6 +158,7 @@ impl Default for LossConfig {
             ground_warp: 0.0,
             ground_warp_fade_steps: 0,
             ground_warp_final: 0.0,
+            detach_pose_steps: 0,
         }
     }
 }

@@ -10,6 +10,7 @@ pub mod checkpoint;
 pub mod config;
 pub mod logs;
 pub mod model;
+pub mod report;
 pub mod trainer;
 pub mod validate;
 

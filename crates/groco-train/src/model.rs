@@ -267,6 +267,11 @@ impl Model {
             Vec::new()
         };
         let noise = if lc.automask { Some(identity_noise_like(&identity).map_err(op("noise"))?) } else { None };
+        let main_poses: Vec<(usize, Tensor)> = if step < lc.detach_pose_steps {
+            poses.iter().map(|(i, m)| (*i, m.detach())).collect()
+        } else {
+            poses.iter().map(|(i, m)| (*i, m.shallow_clone())).collect()
+        };
 
         let mut photo_sum = Tensor::zeros([], (Kind::Float, self.device()));
         let mut smooth_sum = Tensor::zeros([], (Kind::Float, self.device()));
@@ -277,8 +282,8 @@ impl Model {
         for s in 0..lc.scales {
             let (d_s, alpha_m) = self.depth_at_scale(&out, s, &batch.ground_m)?;
             let d_warp = d_s.clamp(lc.warp_min_depth_m, lc.warp_max_depth_m);
-            let mut reproj = Vec::with_capacity(poses.len());
-            for (i, m) in &poses {
+            let mut reproj = Vec::with_capacity(main_poses.len());
+            for (i, m) in &main_poses {
                 let warped = warp_image(&batch.images[*i], &d_warp, &batch.inv_k, &batch.k, m).map_err(op("warp"))?;
                 reproj.push(photometric_error(&warped, target, lc.ssim_weight).map_err(op("photometric"))?);
             }

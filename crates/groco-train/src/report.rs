@@ -1,0 +1,250 @@
+//! Pictures and tables of a trained run: learning curves from `log.jsonl`, a grid of
+//! image / GT / depth / attention / error tiles, and the markdown metric table of the demo.
+
+use std::path::Path;
+use std::sync::Arc;
+
+use groco_core::dataset::KittiDataset;
+use groco_core::io::colormap::depth_to_magma_rgb;
+use groco_core::io::plot::{heatmap_rgb8, ImageGrid, LineChart, Series};
+use groco_core::io::rgb_png::Rgb8;
+use groco_core::DepthMap;
+use tch::{Kind, Tensor};
+
+use crate::logs::{grey_of, rgb_of};
+use crate::model::Model;
+use crate::validate::{resize_ground_nearest, ValReport};
+
+const BLUE: [u8; 3] = [31, 119, 180];
+const ORANGE: [u8; 3] = [255, 127, 14];
+const GREEN: [u8; 3] = [44, 160, 44];
+const RED: [u8; 3] = [214, 39, 40];
+const GREY: [u8; 3] = [120, 120, 120];
+
+/// Errors writing report pictures.
+#[derive(Debug, thiserror::Error)]
+pub enum ReportError {
+    #[error("{path}: {source}")]
+    Io { path: std::path::PathBuf, source: std::io::Error },
+    #[error("{0}")]
+    Other(String),
+}
+
+/// The series read back from a run's `log.jsonl`.
+#[derive(Default, Debug)]
+pub struct RunCurves {
+    pub loss: Vec<(f64, f64)>,
+    pub photometric: Vec<(f64, f64)>,
+    pub pose_t: Vec<(f64, f64)>,
+    pub theta: Vec<(f64, f64)>,
+    pub attention: Vec<(f64, f64)>,
+    pub val_ratio: Vec<(f64, f64)>,
+    pub val_ratio_off: Vec<(f64, f64)>,
+    pub val_abs_rel: Vec<(f64, f64)>,
+    pub val_abs_rel_scaled: Vec<(f64, f64)>,
+    pub val_trivial: Vec<(f64, f64)>,
+}
+
+/// Reads `RUN/log.jsonl`.
+pub fn read_curves(run: &Path) -> Result<RunCurves, ReportError> {
+    let path = run.join("log.jsonl");
+    let text = std::fs::read_to_string(&path).map_err(|source| ReportError::Io { path: path.clone(), source })?;
+    let mut c = RunCurves::default();
+    for line in text.lines() {
+        let Ok(v) = serde_json::from_str::<serde_json::Value>(line) else { continue };
+        let step = v["step"].as_f64().unwrap_or(f64::NAN);
+        let f = |x: &serde_json::Value| x.as_f64().unwrap_or(f64::NAN);
+        match v["type"].as_str() {
+            Some("train") => {
+                let t = &v["terms"];
+                c.loss.push((step, f(&t["total"])));
+                c.photometric.push((step, f(&t["photometric"])));
+                c.pose_t.push((step, f(&t["pose_translation_m"])));
+                c.theta.push((step, f(&t["theta"])));
+                c.attention.push((step, f(&t["mean_attention"])));
+            }
+            Some("val") => {
+                let r = &v["report"];
+                c.val_ratio.push((step, f(&r["ratio_all"])));
+                c.val_ratio_off.push((step, f(&r["ratio_off_ground"])));
+                c.val_abs_rel.push((step, f(&r["metric"]["abs_rel"])));
+                c.val_abs_rel_scaled.push((step, f(&r["median_scaled"]["abs_rel"])));
+                c.val_trivial.push((step, f(&r["trivial_abs_rel"])));
+            }
+            _ => {}
+        }
+    }
+    Ok(c)
+}
+
+fn chart(title: &str, y_label: &str, series: Vec<(&str, &[(f64, f64)], [u8; 3])>) -> LineChart {
+    let mut ch = LineChart::new(title, 480, 300);
+    ch.x_label = "step".into();
+    ch.y_label = y_label.into();
+    for (name, pts, color) in series {
+        if !pts.is_empty() {
+            ch.series.push(Series { name: name.into(), points: pts.to_vec(), color });
+        }
+    }
+    ch
+}
+
+fn hstack(images: &[Rgb8]) -> Rgb8 {
+    let h = images.iter().map(|i| i.height).max().unwrap_or(0);
+    let w: usize = images.iter().map(|i| i.width).sum();
+    let mut data = vec![255u8; w * h * 3];
+    let mut x0 = 0;
+    for img in images {
+        for y in 0..img.height {
+            let src = &img.data[y * img.width * 3..(y + 1) * img.width * 3];
+            data[(y * w + x0) * 3..(y * w + x0 + img.width) * 3].copy_from_slice(src);
+        }
+        x0 += img.width;
+    }
+    Rgb8 { width: w, height: h, data }
+}
+
+fn vstack(images: &[Rgb8]) -> Rgb8 {
+    let w = images.iter().map(|i| i.width).max().unwrap_or(0);
+    let h: usize = images.iter().map(|i| i.height).sum();
+    let mut data = vec![255u8; w * h * 3];
+    let mut y0 = 0;
+    for img in images {
+        for y in 0..img.height {
+            let src = &img.data[y * img.width * 3..(y + 1) * img.width * 3];
+            data[((y0 + y) * w) * 3..((y0 + y) * w + img.width) * 3].copy_from_slice(src);
+        }
+        y0 += img.height;
+    }
+    Rgb8 { width: w, height: h, data }
+}
+
+/// The learning curves of a run as one PNG (2×2 charts): scale ratios (whole image and off the
+/// ground, target 1), AbsRel (metric, median-scaled, trivial), pose |t| (with `true_t_m` when
+/// known) and θ, and the training loss.
+pub fn write_curves_png(run: &Path, out_png: &Path, true_t_m: Option<f64>) -> Result<RunCurves, ReportError> {
+    let c = read_curves(run)?;
+    let mut ratio = chart(
+        "scale ratio median(gt)/median(pred)",
+        "ratio",
+        vec![("whole image", &c.val_ratio, BLUE), ("off the ground", &c.val_ratio_off, ORANGE)],
+    );
+    ratio.hlines.push((1.0, GREY, "metric (1.0)".into()));
+    let absrel = chart(
+        "validation AbsRel",
+        "AbsRel",
+        vec![
+            ("metric", &c.val_abs_rel, BLUE),
+            ("median-scaled", &c.val_abs_rel_scaled, GREEN),
+            ("trivial (prior + const)", &c.val_trivial, RED),
+        ],
+    );
+    let mut pose = chart("pose |t| per frame and theta", "m / theta", vec![("|t| (m)", &c.pose_t, BLUE), ("theta", &c.theta, GREEN)]);
+    if let Some(t) = true_t_m {
+        pose.hlines.push((t, GREY, format!("true mean |t| {t:.2} m")));
+    }
+    let mut loss = chart("training loss", "loss", vec![("total", &c.loss, BLUE), ("photometric", &c.photometric, ORANGE)]);
+    loss.log_y = true;
+    let top = hstack(&[ratio.render(), absrel.render()]);
+    let bottom = hstack(&[pose.render(), loss.render()]);
+    let img = vstack(&[top, bottom]);
+    groco_core::io::colormap::write_rgb8_png(out_png, img.width, img.height, &img.data)
+        .map_err(|e| ReportError::Other(e.to_string()))?;
+    Ok(c)
+}
+
+fn depth_tile(map: &DepthMap) -> Rgb8 {
+    Rgb8 { width: map.width, height: map.height, data: depth_to_magma_rgb(map, 95.0) }
+}
+
+fn tensor_map(t: &Tensor) -> Result<DepthMap, ReportError> {
+    groco_nn::tensor_to_depth_map(&t.to_device(tch::Device::Cpu)).map_err(|e| ReportError::Other(e.to_string()))
+}
+
+/// One grid row per listed dataset index: image, GT, then per model its depth, attention (GroCo)
+/// and relative-error map (|pred−gt|/gt, 0..0.5, black = no GT). `models`: (label, model, median-scale?).
+pub fn write_prediction_grid(
+    out_png: &Path,
+    ds: &Arc<KittiDataset>,
+    indices: &[usize],
+    models: &[(&str, &Model, bool)],
+) -> Result<(), ReportError> {
+    let (h, w) = (ds.options().height, ds.options().width);
+    let cols = 2 + models.iter().map(|(_, m, _)| if m.depth.theta().is_some() { 3 } else { 2 }).sum::<usize>();
+    let mut grid = ImageGrid::new(cols, w, h, 12);
+    let t0 = ds.options().frame_offsets.iter().position(|&o| o == 0).unwrap_or(0);
+    for &idx in indices {
+        let s = ds.get(idx, 0).map_err(|e| ReportError::Other(e.to_string()))?;
+        let img = &s.images[t0];
+        let rgb = Tensor::from_slice(&img.data).view([1, 3, h as i64, w as i64]);
+        let ground = Tensor::from_slice(&s.ground_m).view([1, 1, h as i64, w as i64]);
+        grid.add(&rgb_of(&rgb.get(0)), &format!("{} {}", s.line.drive.split('/').next_back().unwrap_or(""), s.line.frame));
+        let gt_net = s.gt_depth_m.as_ref().map(|g| resize_ground_nearest(g, w, h));
+        match &gt_net {
+            Some(g) => grid.add(&depth_tile(g), "ground truth"),
+            None => grid.add(&Rgb8 { width: w, height: h, data: vec![0; w * h * 3] }, "no GT"),
+        }
+        for (label, model, median_scale) in models {
+            let (pred, att) = model
+                .predict(&rgb.to_device(model.device()), &ground.to_device(model.device()), 0.1, 100.0)
+                .map_err(|e| ReportError::Other(e.to_string()))?;
+            let mut p = tensor_map(&pred.get(0))?;
+            if let (true, Some(g)) = (*median_scale, &gt_net) {
+                let mut gv: Vec<f64> = Vec::new();
+                let mut pv: Vec<f64> = Vec::new();
+                for (a, b) in g.data_m.iter().zip(&p.data_m) {
+                    if *a > 0.0 && *a < 80.0 {
+                        gv.push(*a as f64);
+                        pv.push(*b as f64);
+                    }
+                }
+                let r = groco_core::metrics::median_in_place(&mut gv).unwrap_or(1.0)
+                    / groco_core::metrics::median_in_place(&mut pv).unwrap_or(1.0);
+                p.data_m.iter_mut().for_each(|v| *v *= r as f32);
+            }
+            grid.add(&depth_tile(&p), &format!("{label} depth{}", if *median_scale { " (med.)" } else { "" }));
+            if let Some(a) = &att {
+                grid.add(&grey_of(&a.get(0).to_kind(Kind::Float), 1.0), &format!("{label} attention"));
+            }
+            let err: Vec<f32> = match &gt_net {
+                Some(g) => g
+                    .data_m
+                    .iter()
+                    .zip(&p.data_m)
+                    .map(|(&gv, &pv)| if gv > 0.0 { ((pv - gv).abs() / gv).min(0.5) } else { f32::NAN })
+                    .collect(),
+                None => vec![f32::NAN; w * h],
+            };
+            grid.add(&heatmap_rgb8(&err, w, h, Some((0.0, 0.5))), &format!("{label} |err|/gt 0-0.5"));
+        }
+    }
+    let img = grid.render();
+    groco_core::io::colormap::write_rgb8_png(out_png, img.width, img.height, &img.data)
+        .map_err(|e| ReportError::Other(e.to_string()))
+}
+
+/// A markdown table of evaluation rows: (label, report, which metrics: median-scaled or metric).
+pub fn metrics_table(rows: &[(String, &ValReport, bool)]) -> String {
+    let mut s = String::from(
+        "| model | scaling | AbsRel | SqRel | RMSE | RMSElog | δ<1.25 | δ<1.25² | δ<1.25³ | ratio (image) | ratio (off ground) | AbsRel off ground |\n|---|---|---|---|---|---|---|---|---|---|---|---|\n",
+    );
+    for (label, r, scaled) in rows {
+        let m = if *scaled { r.median_scaled.as_ref() } else { r.metric.as_ref() };
+        let Some(m) = m else { continue };
+        s += &format!(
+            "| {label} | {} | {:.3} | {:.3} | {:.3} | {:.3} | {:.3} | {:.3} | {:.3} | {} | {} | {} |\n",
+            if *scaled { "median" } else { "none (metric)" },
+            m.abs_rel,
+            m.sq_rel,
+            m.rmse,
+            m.rmse_log,
+            m.a1,
+            m.a2,
+            m.a3,
+            if *scaled { "—".into() } else { format!("{:.3}", r.ratio_all) },
+            if *scaled { "—".into() } else { format!("{:.3}", r.ratio_off_ground) },
+            if *scaled { "—".into() } else { format!("{:.3}", r.abs_rel_off_ground) },
+        );
+    }
+    s
+}

@@ -1,0 +1,216 @@
+//! Training end to end on a tiny synthetic world: the loss falls, `--resume` is bit-exact, a
+//! non-finite loss is diagnosed by term, Adam equals PyTorch's closed form, configs parse.
+
+use std::path::{Path, PathBuf};
+
+use groco_synth::writer::{write_world, SynthConfig};
+use groco_train::adam::Adam;
+use groco_train::checkpoint::load_model;
+use groco_train::config::Config;
+use groco_train::model::{Model, ModelBatch};
+use groco_train::{train, TrainOptions};
+use tch::{nn, Device, Kind, Tensor};
+
+fn repo() -> PathBuf {
+    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../..")
+}
+
+/// A 2-drive x 8-frame world rendered at 320x96 (fast), in `dir`.
+fn tiny_world(dir: &Path) {
+    let mut rig = groco_synth::rig::Preset::Kitti.rig();
+    rig.intrinsics = rig.intrinsics.scaled_to(320, 96);
+    let cfg = SynthConfig {
+        rig,
+        drives: 2,
+        frames: 8,
+        seed: 5,
+        height_range: None,
+        pitch_range: None,
+        roll_range: None,
+        lidar: false,
+        stereo: false,
+        drive_params: Default::default(),
+    };
+    write_world(&cfg, dir, true, &|_| {}).expect("world");
+}
+
+fn overfit_config(max_steps: u64) -> Config {
+    let path = repo().join("configs/overfit.toml");
+    let mut cfg = Config::read(&path).expect("configs/overfit.toml");
+    cfg.train.max_steps = Some(max_steps);
+    cfg.train.threads = 2;
+    cfg
+}
+
+fn options(cfg: Config, world: &Path, out: &Path, resume: bool) -> TrainOptions {
+    TrainOptions {
+        config: cfg,
+        data_root: world.to_owned(),
+        split_dir: world.join("splits"),
+        out_dir: out.to_owned(),
+        resume,
+        device: Device::Cpu,
+        progress: false,
+        time_budget_s: None,
+    }
+}
+
+fn logged_totals(run: &Path) -> Vec<(u64, f64)> {
+    std::fs::read_to_string(run.join("log.jsonl"))
+        .unwrap()
+        .lines()
+        .filter_map(|l| serde_json::from_str::<serde_json::Value>(l).ok())
+        .filter(|v| v["type"] == "train")
+        .map(|v| (v["step"].as_u64().unwrap(), v["terms"]["total"].as_f64().unwrap()))
+        .collect()
+}
+
+#[test]
+fn overfit_run_lowers_the_loss_and_writes_a_loadable_checkpoint() {
+    let tmp = tempfile::tempdir().unwrap();
+    let world = tmp.path().join("world");
+    tiny_world(&world);
+    let run = tmp.path().join("run");
+    let s = train(&options(overfit_config(40), &world, &run, false)).expect("training");
+    assert_eq!(s.steps, 40);
+    let totals = logged_totals(&run);
+    let first = totals.first().unwrap().1;
+    let last: f64 = totals.iter().rev().take(3).map(|t| t.1).sum::<f64>() / 3.0;
+    assert!(last < 0.8 * first, "loss did not fall by 20%: first {first:.4}, last three {last:.4} ({totals:?})");
+    for f in ["weights.safetensors", "latest.json", "config.toml", "summary.json", "log.jsonl"] {
+        assert!(run.join(f).is_file(), "{f} missing");
+    }
+    let meta = groco_nn::weights::read_metadata(&run.join("weights.safetensors")).unwrap();
+    assert_eq!(meta.get("architecture").map(String::as_str), Some("groco"));
+    assert_eq!(meta.get("height").map(String::as_str), Some("64"));
+    assert_eq!(meta.get("units").map(String::as_str), Some("metres"));
+    let (model, cfg) = load_model(&run, Device::Cpu).expect("load the run");
+    assert_eq!(cfg.data.dataset.width, 192);
+    // The reloaded θ equals the logged final θ.
+    let theta = model.depth.theta().unwrap().double_value(&[0, 0, 0, 0]);
+    let logged: f64 = meta["theta"].parse().unwrap();
+    assert!((theta - logged).abs() < 1e-6);
+    // TensorBoard scalars were written.
+    let tb = std::fs::read_dir(run.join("tensorboard")).unwrap().next().unwrap().unwrap().path();
+    let events = groco_core::io::tensorboard::read_events(&tb).unwrap();
+    assert!(!groco_core::io::tensorboard::scalar_series(&events, "loss/total").is_empty());
+    // An existing run directory is refused without --resume.
+    let err = train(&options(overfit_config(2), &world, &run, false)).unwrap_err().to_string();
+    assert!(err.contains("not empty"), "{err}");
+}
+
+#[test]
+fn resume_continues_bit_for_bit() {
+    let tmp = tempfile::tempdir().unwrap();
+    let world = tmp.path().join("world");
+    tiny_world(&world);
+    let straight = tmp.path().join("straight");
+    let mut cfg = overfit_config(5);
+    cfg.train.checkpoint_every = 0;
+    cfg.train.val_every = 0;
+    cfg.data.val_split = "none.txt".into();
+    train(&options(cfg.clone(), &world, &straight, false)).unwrap();
+    let split = tmp.path().join("split");
+    let mut first = cfg.clone();
+    first.train.max_steps = Some(3);
+    train(&options(first, &world, &split, false)).unwrap();
+    let s = train(&options(cfg, &world, &split, true)).unwrap();
+    assert_eq!(s.steps, 5);
+    let a = Tensor::read_safetensors(straight.join("weights.safetensors")).unwrap();
+    let b = Tensor::read_safetensors(split.join("weights.safetensors")).unwrap();
+    assert_eq!(a.len(), b.len());
+    let bm: std::collections::HashMap<_, _> = b.into_iter().collect();
+    let mut differing = vec![];
+    for (k, t) in a {
+        let u = &bm[&k];
+        if t.kind() == Kind::Float && !t.equal(u) {
+            differing.push(k);
+        }
+    }
+    assert!(differing.is_empty(), "resumed run differs in {differing:?}");
+}
+
+#[test]
+fn a_non_finite_loss_is_reported_by_term() {
+    let cfg = overfit_config(1);
+    tch::manual_seed(0);
+    let model = Model::new(&cfg.model, &cfg.loss, 100.0, Device::Cpu).unwrap();
+    let (b, h, w) = (1, 64, 192);
+    let k = groco_core::Intrinsics::new(100.0, 100.0, 96.0, 32.0).unwrap();
+    let mut ground = vec![0f32; h * w];
+    for v in 40..h {
+        for u in 0..w {
+            ground[v * w + u] = 1.65 * 100.0 / (v as f32 - 32.0);
+        }
+    }
+    ground[50 * w + 10] = f32::NAN;
+    let img = || Tensor::rand([b, 3, h as i64, w as i64], (Kind::Float, Device::Cpu));
+    let images = vec![img(), img(), img()];
+    let batch = ModelBatch {
+        frame_offsets: vec![0, -1, 1],
+        images_aug: images.iter().map(|t| t.shallow_clone()).collect(),
+        images,
+        ground_m: Tensor::from_slice(&ground).view([1, 1, h as i64, w as i64]),
+        k: groco_nn::geometry::intrinsics_tensor(&[k], (Kind::Float, Device::Cpu)).unwrap(),
+        inv_k: groco_nn::geometry::inv_intrinsics_tensor(&[k], (Kind::Float, Device::Cpu)).unwrap(),
+        tau: Tensor::from_slice(&[0.25f32]),
+    };
+    let (_, terms, _) = model.step_loss(&batch, 0, true).unwrap();
+    let (name, value) = terms.first_non_finite().expect("NaN ground must give a non-finite loss");
+    assert_eq!(name, "photometric");
+    assert!(value.is_nan());
+    // Without the NaN every term is finite.
+    let ok = Tensor::from_slice(&ground.iter().map(|g| if g.is_nan() { 0.0 } else { *g }).collect::<Vec<_>>())
+        .view([1, 1, h as i64, w as i64]);
+    let batch = ModelBatch { ground_m: ok, ..batch };
+    let (_, terms, _) = model.step_loss(&batch, 0, true).unwrap();
+    assert!(terms.first_non_finite().is_none(), "{terms:?}");
+}
+
+#[test]
+fn adam_matches_the_pytorch_update_closed_form() {
+    let vs = nn::VarStore::new(Device::Cpu);
+    let p = vs.root().var("w", &[2], nn::Init::Const(1.0));
+    let mut adam = Adam::new(&[(&vs, "", 0)], 0.9, 0.999, 1e-8);
+    adam.set_lr(0, 0.1);
+    // loss = 3·w0 + (-0.5)·w1 → constant gradients g = (3, -0.5).
+    let g = [3.0f64, -0.5];
+    let loss_of = |p: &Tensor| (p * Tensor::from_slice(&[3.0f32, -0.5])).sum(Kind::Float);
+    let mut expected = [1.0f64, 1.0];
+    let (mut m, mut v) = ([0.0f64; 2], [0.0f64; 2]);
+    for t in 1..=3 {
+        adam.zero_grad();
+        loss_of(&p).backward();
+        adam.step();
+        for i in 0..2 {
+            m[i] = 0.9 * m[i] + 0.1 * g[i];
+            v[i] = 0.999 * v[i] + 0.001 * g[i] * g[i];
+            let bc1 = 1.0 - 0.9f64.powi(t);
+            let bc2 = 1.0 - 0.999f64.powi(t);
+            expected[i] -= 0.1 / bc1 * m[i] / ((v[i]).sqrt() / bc2.sqrt() + 1e-8);
+        }
+        for i in 0..2 {
+            let got = p.double_value(&[i as i64]);
+            assert!((got - expected[i]).abs() < 1e-6, "step {t} w{i}: {got} vs {}", expected[i]);
+        }
+    }
+    // Constant gradients: every Adam step moves each weight by ≈ lr in the gradient's direction.
+    assert!((p.double_value(&[0]) - 0.7).abs() < 1e-4 && (p.double_value(&[1]) - 1.3).abs() < 1e-4);
+    assert_eq!(adam.steps_taken(), 3);
+}
+
+#[test]
+fn every_shipped_config_parses_and_bad_keys_are_named() {
+    for entry in std::fs::read_dir(repo().join("configs")).unwrap() {
+        let p = entry.unwrap().path();
+        if p.extension().is_some_and(|e| e == "toml") {
+            Config::read(&p).unwrap_or_else(|e| panic!("{}: {e}", p.display()));
+        }
+    }
+    let err = Config::parse("[model]\nencodr = \"resnet18\"\n", Path::new("x.toml")).unwrap_err().to_string();
+    assert!(err.contains("encodr") && err.contains("x.toml"), "{err}");
+    let err = Config::parse("[data.dataset]\nheight = 100\n", Path::new("y.toml")).unwrap_err().to_string();
+    assert!(err.contains("multiples of 32"), "{err}");
+    let err = Config::parse("[model]\ntheta_init = \"median\"\n", Path::new("z.toml")).unwrap_err().to_string();
+    assert!(err.contains("median_ground"), "{err}");
+}
