@@ -4,6 +4,7 @@ mod bench;
 mod common;
 mod demo;
 mod demo_train;
+mod eval;
 mod eval_depth;
 mod ground;
 mod gt;
@@ -34,6 +35,8 @@ enum Command {
     Synth(synth::SynthArgs),
     /// Train GroCo (or the monodepth2 baseline) self-supervised from monocular video.
     Train(train::TrainArgs),
+    /// Evaluate a trained model on a split with ground truth (metric and median-scaled).
+    Eval(eval::EvalArgs),
     /// Evaluate predicted depth maps (.npy) against GT (.npy or KITTI PNG).
     EvalDepth(eval_depth::EvalDepthArgs),
     /// Time groco's kernels (prints `median_ms=...` last).
@@ -70,6 +73,7 @@ fn main() {
         Command::EvalDepth(a) => eval_depth::run(a),
         Command::Synth(a) => synth::run(a),
         Command::Train(a) => train::run(a),
+        Command::Eval(a) => eval::run(a),
         Command::Bench(c) => bench::run(c),
         Command::Demo(a) => demo::run(a),
         Command::Info => info(),

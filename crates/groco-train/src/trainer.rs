@@ -125,6 +125,15 @@ pub fn val_options(train: &DatasetOptions, gt: GtSource) -> DatasetOptions {
     o
 }
 
+/// A message above the progress bar, or on stderr when the bar is hidden.
+fn say(pb: &ProgressBar, msg: String) {
+    if pb.is_hidden() {
+        eprintln!("{msg}");
+    } else {
+        pb.println(msg);
+    }
+}
+
 fn seed_for_step(seed: u64, step: u64) -> i64 {
     (seed.wrapping_mul(0x9E37_79B9_7F4A_7C15) ^ step.wrapping_mul(0xBF58_476D_1CE4_E5B9)) as i64 & 0x7fff_ffff_ffff
 }
@@ -196,8 +205,11 @@ pub fn train(opts: &TrainOptions) -> Result<TrainSummary, TrainError> {
     let mut logger = RunLogger::open(run, opts.resume).map_err(io(run))?;
     if opts.resume {
         state = load_checkpoint(run, &model, &mut adam)?;
-        if state.finished {
-            eprintln!("run {} already finished at step {}", run.display(), state.step);
+        if state.step < total_steps {
+            // A finished run resumed with more steps (a larger max_steps / epochs) goes on.
+            state.finished = false;
+        } else {
+            eprintln!("run {} already reached step {} of {total_steps}", run.display(), state.step);
         }
     } else if matches!(&cfg.model.theta_init, ThetaInit::Named(_)) {
         let order = epoch_order(train_ds.len(), cfg.train.seed, 0, true);
@@ -315,7 +327,7 @@ pub fn train(opts: &TrainOptions) -> Result<TrainSummary, TrainError> {
             last_terms = Some(terms);
             if cfg.train.val_every > 0 && state.step % cfg.train.val_every == 0 {
                 if let Some(r) = run_val(&model, &mut logger, state.step, epoch)? {
-                    pb.println(r.summary_line());
+                    say(&pb, format!("step {}: {}", state.step, r.summary_line()));
                     last_val = Some(r);
                 }
             }
@@ -323,7 +335,7 @@ pub fn train(opts: &TrainOptions) -> Result<TrainSummary, TrainError> {
             if INTERRUPTED.load(Ordering::SeqCst) || over_budget {
                 interrupted = INTERRUPTED.load(Ordering::SeqCst);
                 if over_budget {
-                    pb.println(format!("time budget reached at step {}", state.step));
+                    say(&pb, format!("time budget reached at step {}", state.step));
                 }
                 save_checkpoint(run, cfg, &model, &adam, &state, 2)?;
                 break 'epochs;
@@ -341,7 +353,7 @@ pub fn train(opts: &TrainOptions) -> Result<TrainSummary, TrainError> {
         }
         if cfg.train.val_every == 0 || state.step >= total_steps {
             if let Some(r) = run_val(&model, &mut logger, state.step, epoch)? {
-                pb.println(r.summary_line());
+                say(&pb, format!("step {}: {}", state.step, r.summary_line()));
                 last_val = Some(r);
             }
         }
