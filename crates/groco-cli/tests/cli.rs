@@ -355,3 +355,41 @@ fn synth_world_runs_through_ground_gt_and_eval_depth() {
     let v: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
     assert!(v["mean"]["a1"].as_f64().unwrap() > 0.97, "{v}");
 }
+
+#[test]
+fn train_resume_and_eval_through_the_cli() {
+    let dir = tempfile::tempdir().unwrap();
+    let world = dir.path().join("world");
+    let args = ["synth", "--out", s(&world), "--drives", "2", "--frames", "6", "--width", "320", "--height", "96"];
+    ok(&args);
+    let config = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../configs/overfit.toml");
+    let run = dir.path().join("run");
+    let train = |steps: &str, resume: bool| {
+        let mut a =
+            vec!["train", "--config", s(&config), "--data", s(&world), "--out", s(&run), "--max-steps", steps, "--no-progress"];
+        if resume {
+            a.push("--resume");
+        }
+        groco(&a)
+    };
+    let o = train("3", false);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    assert!(String::from_utf8_lossy(&o.stdout).contains("done after 3 steps"));
+    // Without --resume an existing run is refused; with it, training continues to step 5.
+    let o = train("5", false);
+    assert!(!o.status.success() && String::from_utf8_lossy(&o.stderr).contains("not empty"));
+    let o = train("5", true);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    assert!(String::from_utf8_lossy(&o.stdout).contains("done after 5 steps"));
+    // Evaluation of the run on the held-out drive: both metric rows and the ratios.
+    let json = dir.path().join("eval.json");
+    let printed = ok(&["eval", "--weights", s(&run), "--data", s(&world), "--json", s(&json)]);
+    assert!(printed.contains("| groco | none (metric) |") && printed.contains("| groco | median |"), "{printed}");
+    let v: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
+    assert!(v["images"].as_u64().unwrap() >= 1 && v["ratio_ground"].as_f64().unwrap() > 0.5, "{v}");
+    // Weights of another kind of file, and a missing run, give clear errors.
+    let e = fails(&["eval", "--weights", s(&config), "--data", s(&world)]);
+    assert!(e.contains("overfit.toml"), "{e}");
+    let e = fails(&["eval", "--weights", s(&dir.path().join("nope")), "--data", s(&world)]);
+    assert!(e.contains("nope"), "{e}");
+}
