@@ -5,7 +5,7 @@
 //! DEP_TCH_LIBTORCH_LIB (only because torch-sys is a *direct* dependency of this crate).
 use std::path::Path;
 
-fn main() {
+pub fn main() {
     println!("cargo:rerun-if-changed=build.rs");
     let lib = std::env::var("DEP_TCH_LIBTORCH_LIB").or_else(|_| std::env::var("DEP_TORCH_SYS_LIBTORCH_LIB"));
     let Ok(lib) = lib else {

@@ -186,7 +186,6 @@ fn kitti_sample(data: &Path, out: &Path) -> Result<()> {
     Ok(())
 }
 
-
 pub fn run(a: DemoArgs) -> Result<()> {
     let data = data_dir(&a);
     let out: &Path = &a.out;

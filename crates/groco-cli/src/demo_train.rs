@@ -137,7 +137,12 @@ pub fn train_and_report(a: &DemoArgs) -> Result<()> {
     write_curves_png(&runs[1].0, &out.join("monodepth2_curves.png"), true_t)?;
     let n = ds.len();
     let picks: Vec<usize> = (0..4).map(|i| (i * n / 4 + n / 8).min(n - 1)).collect();
-    write_prediction_grid(&out.join("predictions.png"), &ds, &picks, &[("GroCo", &groco, false), ("md2", &base, true)])?;
+    write_prediction_grid(
+        &out.join("predictions.png"),
+        &ds,
+        &picks,
+        &[("GroCo", &groco, false), ("md2", &base, true)],
+    )?;
 
     let report = write_report(out, a, &rg, &rb, true_t, t0.elapsed().as_secs_f64())?;
     println!("{report}");
@@ -145,7 +150,14 @@ pub fn train_and_report(a: &DemoArgs) -> Result<()> {
     Ok(())
 }
 
-fn write_report(out: &Path, a: &DemoArgs, rg: &ValReport, rb: &ValReport, true_t: Option<f64>, secs: f64) -> Result<String> {
+fn write_report(
+    out: &Path,
+    a: &DemoArgs,
+    rg: &ValReport,
+    rb: &ValReport,
+    true_t: Option<f64>,
+    secs: f64,
+) -> Result<String> {
     let summary = |run: &str| -> String {
         std::fs::read_to_string(out.join(run).join("summary.json"))
             .ok()
@@ -188,7 +200,10 @@ fn write_report(out: &Path, a: &DemoArgs, rg: &ValReport, rb: &ValReport, true_t
         summary("monodepth2"),
         secs / 60.0
     );
-    s += &format!("Evaluated on {} held-out frames, dense GT, 1e-3..80 m, prediction resized to the GT size.\n\n", rg.images);
+    s += &format!(
+        "Evaluated on {} held-out frames, dense GT, 1e-3..80 m, prediction resized to the GT size.\n\n",
+        rg.images
+    );
     let rows = vec![
         ("GroCo".to_string(), rg, false),
         ("GroCo".to_string(), rg, true),

@@ -57,10 +57,8 @@ fn ensure_passive_omp_wait() {
         return;
     }
     let Ok(exe) = std::env::current_exe() else { return };
-    let err = std::process::Command::new(exe)
-        .args(std::env::args_os().skip(1))
-        .env("OMP_WAIT_POLICY", "PASSIVE")
-        .exec();
+    let err =
+        std::process::Command::new(exe).args(std::env::args_os().skip(1)).env("OMP_WAIT_POLICY", "PASSIVE").exec();
     eprintln!("warning: could not re-exec with OMP_WAIT_POLICY=PASSIVE ({err}); continuing");
 }
 

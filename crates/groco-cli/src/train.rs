@@ -45,7 +45,8 @@ pub fn parse_device(s: &str) -> anyhow::Result<tch::Device> {
     match s {
         "cpu" => Ok(tch::Device::Cpu),
         _ if s == "cuda" || s.starts_with("cuda:") => {
-            let index: usize = if s == "cuda" { 0 } else { s[5..].parse().with_context(|| format!("bad device '{s}'"))? };
+            let index: usize =
+                if s == "cuda" { 0 } else { s[5..].parse().with_context(|| format!("bad device '{s}'"))? };
             if !tch::Cuda::is_available() {
                 bail!(
                     "--device {s}: CUDA is not available to this libtorch (CPU-only install, no GPU, or the \

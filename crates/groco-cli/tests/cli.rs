@@ -365,8 +365,18 @@ fn train_resume_and_eval_through_the_cli() {
     let config = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../configs/overfit.toml");
     let run = dir.path().join("run");
     let train = |steps: &str, resume: bool| {
-        let mut a =
-            vec!["train", "--config", s(&config), "--data", s(&world), "--out", s(&run), "--max-steps", steps, "--no-progress"];
+        let mut a = vec![
+            "train",
+            "--config",
+            s(&config),
+            "--data",
+            s(&world),
+            "--out",
+            s(&run),
+            "--max-steps",
+            steps,
+            "--no-progress",
+        ];
         if resume {
             a.push("--resume");
         }

@@ -57,7 +57,15 @@ impl Adam {
                 }
             }
         }
-        Adam { slots, lrs: BTreeMap::from([(0, 1e-4)]), beta1, beta2, eps, step: 0, step_t: Tensor::zeros([1], (tch::Kind::Int64, tch::Device::Cpu)) }
+        Adam {
+            slots,
+            lrs: BTreeMap::from([(0, 1e-4)]),
+            beta1,
+            beta2,
+            eps,
+            step: 0,
+            step_t: Tensor::zeros([1], (tch::Kind::Int64, tch::Device::Cpu)),
+        }
     }
 
     pub fn set_lr(&mut self, group: usize, lr: f64) {

@@ -305,7 +305,8 @@ impl Config {
     }
 
     pub fn read(path: &Path) -> Result<Self, ConfigError> {
-        let text = std::fs::read_to_string(path).map_err(|source| ConfigError::Read { path: path.to_owned(), source })?;
+        let text =
+            std::fs::read_to_string(path).map_err(|source| ConfigError::Read { path: path.to_owned(), source })?;
         Self::parse(&text, path)
     }
 
@@ -332,7 +333,10 @@ impl Config {
             }
         }
         if !(m.min_depth_m > 0.0 && m.max_depth_m > m.min_depth_m) {
-            return bad(format!("model.min_depth_m/max_depth_m = {}/{} must satisfy 0 < min < max", m.min_depth_m, m.max_depth_m));
+            return bad(format!(
+                "model.min_depth_m/max_depth_m = {}/{} must satisfy 0 < min < max",
+                m.min_depth_m, m.max_depth_m
+            ));
         }
         let l = &self.loss;
         if !(1..=4).contains(&l.scales) {
@@ -369,7 +373,10 @@ impl Config {
         }
         let d = &self.data.dataset;
         if d.height % 32 != 0 || d.width % 32 != 0 || d.height == 0 || d.width == 0 {
-            return bad(format!("data.dataset height x width = {}x{} must be non-zero multiples of 32", d.height, d.width));
+            return bad(format!(
+                "data.dataset height x width = {}x{} must be non-zero multiples of 32",
+                d.height, d.width
+            ));
         }
         Ok(())
     }

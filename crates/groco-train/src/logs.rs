@@ -58,7 +58,8 @@ impl RunLogger {
     }
 
     fn scalars(&mut self, step: u64, values: &[(&str, f64)]) {
-        let vals: Vec<(&str, f32)> = values.iter().filter(|(_, v)| v.is_finite()).map(|(k, v)| (*k, *v as f32)).collect();
+        let vals: Vec<(&str, f32)> =
+            values.iter().filter(|(_, v)| v.is_finite()).map(|(k, v)| (*k, *v as f32)).collect();
         if let Some(tb) = &mut self.tb {
             if let Err(e) = tb.add_scalars(step as i64, &vals) {
                 let msg = e.to_string();

@@ -6,10 +6,10 @@
 //! `pose.` (keys = Monodepth2's `pose_encoder.pth` / `pose.pth` keys behind that prefix).
 
 use groco_nn::depth_net::{DepthNet, DepthNetConfig, DepthOutputKind, DepthOutputs, THETA_GROUP};
-use groco_nn::geometry::{inv_intrinsics_tensor, intrinsics_tensor, transformation_from_parameters};
+use groco_nn::geometry::{intrinsics_tensor, inv_intrinsics_tensor, transformation_from_parameters};
 use groco_nn::losses::{
-    disp_from_depth, edge_aware_smoothness, identity_noise_like, loss_const, loss_reg, min_reprojection, photometric_error,
-    upsample_to,
+    disp_from_depth, edge_aware_smoothness, identity_noise_like, loss_const, loss_reg, min_reprojection,
+    photometric_error, upsample_to,
 };
 use groco_nn::pose_net::{PoseNet, PoseNetConfig};
 use groco_nn::warp::warp_image;
@@ -52,11 +52,18 @@ pub struct ModelBatch {
 
 impl ModelBatch {
     /// Builds the tensors of a data-pipeline batch.
-    pub fn from_batch(batch: &groco_core::dataset::Batch, frame_offsets: &[i32], device: Device) -> Result<Self, ModelError> {
+    pub fn from_batch(
+        batch: &groco_core::dataset::Batch,
+        frame_offsets: &[i32],
+        device: Device,
+    ) -> Result<Self, ModelError> {
         let (b, h, w) = (batch.batch_size as i64, batch.height as i64, batch.width as i64);
         let nf = frame_offsets.len();
         if batch.frames != nf {
-            return Err(ModelError::Input(format!("batch has {} frames, frame_offsets {:?}", batch.frames, frame_offsets)));
+            return Err(ModelError::Input(format!(
+                "batch has {} frames, frame_offsets {:?}",
+                batch.frames, frame_offsets
+            )));
         }
         let frame_len = (b * 3 * h * w) as usize;
         if batch.images.len() != nf * frame_len || batch.images_aug.len() != nf * frame_len {
@@ -69,7 +76,9 @@ impl ModelBatch {
         }
         let frames = |data: &[f32]| -> Vec<Tensor> {
             (0..nf)
-                .map(|i| Tensor::from_slice(&data[i * frame_len..(i + 1) * frame_len]).view([b, 3, h, w]).to_device(device))
+                .map(|i| {
+                    Tensor::from_slice(&data[i * frame_len..(i + 1) * frame_len]).view([b, 3, h, w]).to_device(device)
+                })
                 .collect()
         };
         let ground_m = Tensor::from_slice(&batch.ground_m).view([b, 1, h, w]).to_device(device);
@@ -146,7 +155,12 @@ pub struct Model {
 impl Model {
     /// Builds freshly initialised networks on `device` (call `tch::manual_seed` before for
     /// reproducible initial weights).
-    pub fn new(model_cfg: &ModelConfig, loss_cfg: &LossConfig, max_ground_depth_m: f64, device: Device) -> Result<Self, ModelError> {
+    pub fn new(
+        model_cfg: &ModelConfig,
+        loss_cfg: &LossConfig,
+        max_ground_depth_m: f64,
+        device: Device,
+    ) -> Result<Self, ModelError> {
         let vs = nn::VarStore::new(device);
         let root = vs.root();
         let depth_cfg = depth_net_config(model_cfg);
@@ -198,7 +212,12 @@ impl Model {
 
     /// Full-resolution depth at scale `s`: fused with the ground for GroCo (spec §2.5,
     /// `D_s = (1−α')·up(D̂_s) + α'·G`), upsampled for the baseline. Returns (depth, α').
-    fn depth_at_scale(&self, out: &DepthOutputs, s: usize, ground_m: &Tensor) -> Result<(Tensor, Option<Tensor>), ModelError> {
+    fn depth_at_scale(
+        &self,
+        out: &DepthOutputs,
+        s: usize,
+        ground_m: &Tensor,
+    ) -> Result<(Tensor, Option<Tensor>), ModelError> {
         let (h, w) = (ground_m.size()[2], ground_m.size()[3]);
         let up = upsample_to(&out.depth_m[s], h, w).map_err(op("upsample"))?;
         match (&out.attention, self.kind) {
@@ -214,7 +233,13 @@ impl Model {
 
     /// Metric depth for evaluation and inference: the fused scale-0 depth clipped to
     /// [min_m, max_m] (spec §2.5), and the masked attention α'.
-    pub fn predict(&self, rgb: &Tensor, ground_m: &Tensor, min_m: f64, max_m: f64) -> Result<(Tensor, Option<Tensor>), ModelError> {
+    pub fn predict(
+        &self,
+        rgb: &Tensor,
+        ground_m: &Tensor,
+        min_m: f64,
+        max_m: f64,
+    ) -> Result<(Tensor, Option<Tensor>), ModelError> {
         tch::no_grad(|| {
             let out = self.depth_forward(rgb, ground_m, false);
             let (d, a) = self.depth_at_scale(&out, 0, ground_m)?;
@@ -246,13 +271,22 @@ impl Model {
     }
 
     /// One training forward: the total loss (a scalar with gradients) and its terms (spec §10).
-    pub fn step_loss(&self, batch: &ModelBatch, step: u64, train: bool) -> Result<(Tensor, LossTerms, StepOutputs), ModelError> {
+    pub fn step_loss(
+        &self,
+        batch: &ModelBatch,
+        step: u64,
+        train: bool,
+    ) -> Result<(Tensor, LossTerms, StepOutputs), ModelError> {
         let lc = &self.loss_cfg;
         let t0 = batch.index_of(0).ok_or_else(|| ModelError::Input("frame offset 0 (target) missing".into()))?;
         let target = &batch.images[t0];
         let out = self.depth_forward(&batch.images_aug[t0], &batch.ground_m, train);
         if out.depth_m.len() < lc.scales {
-            return Err(ModelError::Input(format!("network gives {} scales, loss wants {}", out.depth_m.len(), lc.scales)));
+            return Err(ModelError::Input(format!(
+                "network gives {} scales, loss wants {}",
+                out.depth_m.len(),
+                lc.scales
+            )));
         }
         let (poses, t_mean) = self.poses(batch, train)?;
 
@@ -297,7 +331,11 @@ impl Model {
             let sm = match (lc.smooth_on, self.kind) {
                 (SmoothOn::Fused, _) => edge_aware_smoothness(&disp_from_depth(&d_s), target),
                 (SmoothOn::Native, _) => {
-                    let disp = if out.disparity.len() > s { out.disparity[s].shallow_clone() } else { disp_from_depth(&out.depth_m[s]) };
+                    let disp = if out.disparity.len() > s {
+                        out.disparity[s].shallow_clone()
+                    } else {
+                        disp_from_depth(&out.depth_m[s])
+                    };
                     let (hs, ws) = (disp.size()[2], disp.size()[3]);
                     let img = target.upsample_bilinear2d([hs, ws], false, None, None);
                     edge_aware_smoothness(&disp, &img)
@@ -323,9 +361,8 @@ impl Model {
         let mut total = &photo + &smooth * lc.smoothness;
         let mut terms = LossTerms::default();
         if self.kind == ModelKind::Groco {
-            let alpha_m = alpha0
-                .as_ref()
-                .ok_or_else(|| ModelError::Input("GroCo model produced no attention".into()))?;
+            let alpha_m =
+                alpha0.as_ref().ok_or_else(|| ModelError::Input("GroCo model produced no attention".into()))?;
             let reg = loss_reg(alpha_m, &batch.tau).map_err(op("loss_reg"))?;
             total = total + &constv * lc.lambda_const + &reg * lc.lambda_reg;
             terms.loss_const = constv.double_value(&[]);

@@ -139,11 +139,16 @@ pub fn write_curves_png(run: &Path, out_png: &Path, true_t_m: Option<f64>) -> Re
             ("trivial (prior + const)", &c.val_trivial, RED),
         ],
     );
-    let mut pose = chart("pose |t| per frame and theta", "m / theta", vec![("|t| (m)", &c.pose_t, BLUE), ("theta", &c.theta, GREEN)]);
+    let mut pose = chart(
+        "pose |t| per frame and theta",
+        "m / theta",
+        vec![("|t| (m)", &c.pose_t, BLUE), ("theta", &c.theta, GREEN)],
+    );
     if let Some(t) = true_t_m {
         pose.hlines.push((t, GREY, format!("true mean |t| {t:.2} m")));
     }
-    let mut loss = chart("training loss", "loss", vec![("total", &c.loss, BLUE), ("photometric", &c.photometric, ORANGE)]);
+    let mut loss =
+        chart("training loss", "loss", vec![("total", &c.loss, BLUE), ("photometric", &c.photometric, ORANGE)]);
     loss.log_y = true;
     let top = hstack(&[ratio.render(), absrel.render()]);
     let bottom = hstack(&[pose.render(), loss.render()]);
@@ -178,7 +183,10 @@ pub fn write_prediction_grid(
         let img = &s.images[t0];
         let rgb = Tensor::from_slice(&img.data).view([1, 3, h as i64, w as i64]);
         let ground = Tensor::from_slice(&s.ground_m).view([1, 1, h as i64, w as i64]);
-        grid.add(&rgb_of(&rgb.get(0)), &format!("{} {}", s.line.drive.split('/').next_back().unwrap_or(""), s.line.frame));
+        grid.add(
+            &rgb_of(&rgb.get(0)),
+            &format!("{} {}", s.line.drive.split('/').next_back().unwrap_or(""), s.line.frame),
+        );
         let gt_net = s.gt_depth_m.as_ref().map(|g| resize_ground_nearest(g, w, h));
         match &gt_net {
             Some(g) => grid.add(&depth_tile(g), "ground truth"),

@@ -249,12 +249,13 @@ pub fn train(opts: &TrainOptions) -> Result<TrainSummary, TrainError> {
         max_images: cfg.train.val_max_images,
         ..ValOptions::default()
     };
-    let run_val = |model: &Model, logger: &mut RunLogger, step: u64, epoch: u64| -> Result<Option<ValReport>, TrainError> {
-        let Some(ds) = &val_ds else { return Ok(None) };
-        let r = validate(model, ds, &val_opts, |_, _, _| {})?;
-        logger.val(step, epoch, &r);
-        Ok(Some(r))
-    };
+    let run_val =
+        |model: &Model, logger: &mut RunLogger, step: u64, epoch: u64| -> Result<Option<ValReport>, TrainError> {
+            let Some(ds) = &val_ds else { return Ok(None) };
+            let r = validate(model, ds, &val_opts, |_, _, _| {})?;
+            logger.val(step, epoch, &r);
+            Ok(Some(r))
+        };
 
     let mut last_terms = None;
     let mut last_val = None;
