@@ -43,7 +43,7 @@ pub struct DemoArgs {
     /// libtorch threads (0 = default).
     #[arg(long, default_value_t = 0)]
     pub threads: usize,
-    /// Replace an existing demo output directory.
+    /// Write into a non-empty --out that holds something other than an earlier demo.
     #[arg(long)]
     pub force: bool,
 }
@@ -189,8 +189,12 @@ fn kitti_sample(data: &Path, out: &Path) -> Result<()> {
 pub fn run(a: DemoArgs) -> Result<()> {
     let data = data_dir(&a);
     let out: &Path = &a.out;
-    if out.join("report.md").exists() && !a.force {
-        anyhow::bail!("{} already holds a demo (report.md); pass --force or another --out", out.display());
+    // A previous demo's output is replaced; anything else in a non-empty directory is protected.
+    let previous_demo =
+        ["report.md", "world", "groco", "monodepth2", "kitti_sample"].iter().any(|f| out.join(f).exists());
+    let non_empty = std::fs::read_dir(out).map(|mut d| d.next().is_some()).unwrap_or(false);
+    if non_empty && !previous_demo && !a.force {
+        anyhow::bail!("{} is not empty and holds no earlier demo; pass --force or another --out", out.display());
     }
     std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
     if data.join("kitti_raw").is_dir() {

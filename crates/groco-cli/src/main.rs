@@ -42,7 +42,7 @@ enum Command {
     /// Time groco's kernels (prints `median_ms=...` last).
     #[command(subcommand)]
     Bench(bench::BenchCommand),
-    /// Run the demo: the ground prior and LiDAR GT of the shared KITTI sample, and a small synthetic world.
+    /// Run the demo: train GroCo and the monodepth2 baseline on a synthetic world and compare (~25 min).
     Demo(demo::DemoArgs),
     /// Print versions, libtorch and CUDA availability.
     Info,

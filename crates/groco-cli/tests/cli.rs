@@ -403,3 +403,31 @@ fn train_resume_and_eval_through_the_cli() {
     let e = fails(&["eval", "--weights", s(&dir.path().join("nope")), "--data", s(&world)]);
     assert!(e.contains("nope"), "{e}");
 }
+
+#[test]
+fn demo_runs_end_to_end_within_a_small_budget() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("demo");
+    let printed = ok(&["demo", "--out", s(&out), "--minutes", "1", "--drives", "3", "--frames", "5", "--threads", "2"]);
+    assert!(printed.contains("## Checks"), "{printed}");
+    let report = std::fs::read_to_string(out.join("report.md")).unwrap();
+    for row in ["| GroCo | none (metric) |", "| GroCo | median |", "| monodepth2 | none (metric) |", "| trivial:"] {
+        assert!(report.contains(row), "missing {row} in\n{report}");
+    }
+    assert_eq!(report.matches("PASS:").count() + report.matches("FAIL:").count(), 4, "{report}");
+    for f in [
+        "groco_curves.png",
+        "monodepth2_curves.png",
+        "predictions.png",
+        "groco/weights.safetensors",
+        "monodepth2/weights.safetensors",
+    ] {
+        assert!(out.join(f).is_file(), "{f} missing");
+    }
+    // A second run replaces the earlier demo; a foreign non-empty directory is refused.
+    let other = dir.path().join("other");
+    std::fs::create_dir_all(&other).unwrap();
+    std::fs::write(other.join("notes.txt"), "mine").unwrap();
+    let e = fails(&["demo", "--out", s(&other), "--minutes", "1"]);
+    assert!(e.contains("not empty"), "{e}");
+}
