@@ -8,6 +8,7 @@ mod eval;
 mod eval_depth;
 mod ground;
 mod gt;
+mod infer;
 mod synth;
 mod train;
 
@@ -37,6 +38,8 @@ enum Command {
     Train(train::TrainArgs),
     /// Evaluate a trained model on a split with ground truth (metric and median-scaled).
     Eval(eval::EvalArgs),
+    /// Metric depth for your images from your camera (camera.toml) or a KITTI calibration.
+    Infer(infer::InferArgs),
     /// Evaluate predicted depth maps (.npy) against GT (.npy or KITTI PNG).
     EvalDepth(eval_depth::EvalDepthArgs),
     /// Time groco's kernels (prints `median_ms=...` last).
@@ -72,6 +75,7 @@ fn main() {
         Command::Synth(a) => synth::run(a),
         Command::Train(a) => train::run(a),
         Command::Eval(a) => eval::run(a),
+        Command::Infer(a) => infer::run(a),
         Command::Bench(c) => bench::run(c),
         Command::Demo(a) => demo::run(a),
         Command::Info => info(),

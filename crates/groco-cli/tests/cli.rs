@@ -397,6 +397,45 @@ fn train_resume_and_eval_through_the_cli() {
     assert!(printed.contains("| groco | none (metric) |") && printed.contains("| groco | median |"), "{printed}");
     let v: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
     assert!(v["images"].as_u64().unwrap() >= 1 && v["ratio_ground"].as_f64().unwrap() > 0.5, "{v}");
+    // Inference on a frame of the world with its drive's camera.toml writes every output.
+    let drive = world.join("2026_01_01/2026_01_01_drive_0001_sync");
+    let image = drive.join("image_02/data/0000000002.png");
+    let inf = dir.path().join("infer");
+    let printed = ok(&[
+        "infer",
+        "--weights",
+        s(&run),
+        "--input",
+        s(&image),
+        "--camera",
+        s(&drive.join("camera.toml")),
+        "--out",
+        s(&inf),
+    ]);
+    assert!(printed.contains("320x96"), "{printed}");
+    let depth = read_depth_npy(&inf.join("0000000002.depth.npy")).unwrap();
+    assert_eq!((depth.width, depth.height), (320, 96));
+    assert!(depth.data_m.iter().all(|d| (0.1..=100.0).contains(d)));
+    let png = groco_core::io::depth_png::read_depth_png(&inf.join("0000000002.depth.png")).unwrap();
+    for (a, b) in png.data_m.iter().zip(&depth.data_m) {
+        assert!((a - b).abs() <= 0.5 / 256.0 + 1e-6, "{a} vs {b}");
+    }
+    let (pts, _) = groco_core::io::ply::read_ply(&inf.join("0000000002.ply")).unwrap();
+    assert_eq!(pts.len(), 320 * 96);
+    let meta: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(inf.join("0000000002.json")).unwrap()).unwrap();
+    assert!((meta["camera_height_m"].as_f64().unwrap() - 1.65).abs() < 1e-6, "{meta}");
+    for f in ["viz.png", "attn.png", "ground.png"] {
+        assert!(inf.join(format!("0000000002.{f}")).is_file(), "{f}");
+    }
+    // The ground output is the prior of `groco ground --camera` at the network size (64x192 here).
+    let g = dir.path().join("g.npy");
+    ok(&["ground", "--camera", s(&drive.join("camera.toml")), "--width", "192", "--height", "64", "--out", s(&g)]);
+    let prior = read_depth_npy(&g).unwrap();
+    let (_, _, g8) = read_grey8_png(&inf.join("0000000002.ground.png")).unwrap();
+    assert_eq!(g8, groco_core::ground::ground_to_u8(&prior, 100.0));
+    let e = fails(&["infer", "--weights", s(&run), "--input", s(&image), "--out", s(&inf)]);
+    assert!(e.contains("--camera"), "{e}");
     // Weights of another kind of file, and a missing run, give clear errors.
     let e = fails(&["eval", "--weights", s(&config), "--data", s(&world)]);
     assert!(e.contains("overfit.toml"), "{e}");
