@@ -12,7 +12,7 @@ use groco_core::gt::{velodyne_depth_map, DepthSource, GtMode};
 use groco_core::io::colormap::{depth_to_magma_rgb, write_rgb8_png};
 use groco_core::io::depth_png::{read_grey8_png, write_depth_png, write_grey8_png};
 use groco_core::io::npy::write_depth_npy;
-use groco_core::io::rgb_png::read_rgb8_png;
+use groco_core::io::image::read_image_rgb8;
 use groco_core::kitti::read_velodyne;
 use groco_core::metrics::{compute_depth_metrics, DepthMetrics};
 use groco_core::DepthMap;
@@ -158,7 +158,7 @@ fn kitti_sample(data: &Path, out: &Path) -> Result<()> {
     println!("  what the depth network must learn (issue #4).");
 
     // 4. Pictures.
-    let img = read_rgb8_png(&sample.join("000114_image.png"))?;
+    let img = read_image_rgb8(&sample.join("000114_image.png"))?;
     if (img.width, img.height) != native {
         anyhow::bail!(
             "000114_image.png is {}x{}, the calibration says {}x{}",
