@@ -121,9 +121,16 @@ pub fn run(a: InferArgs) -> anyhow::Result<()> {
     }
     let images = images_of(&a.input)?;
     std::fs::create_dir_all(&a.out).with_context(|| format!("creating {}", a.out.display()))?;
+    // One camera (intrinsics at that size, ground prior) per image size, not per image.
+    let mut cameras: std::collections::HashMap<(usize, usize), Camera> = std::collections::HashMap::new();
     for path in &images {
         let img = read_image_rgb8(path)?;
-        let cam = camera_for(&a, img.width, img.height, net, max_m)?;
+        let cam = match cameras.entry((img.width, img.height)) {
+            std::collections::hash_map::Entry::Occupied(e) => e.into_mut(),
+            std::collections::hash_map::Entry::Vacant(e) => {
+                e.insert(camera_for(&a, img.width, img.height, net, max_m)?)
+            }
+        };
         let small = resize_rgb8_antialiased(&img, net.0, net.1);
         let rgb = Tensor::from_slice(&small.data)
             .view([net.1 as i64, net.0 as i64, 3])

@@ -53,10 +53,20 @@ enum Command {
 
 /// libgomp (libtorch's OpenMP) busy-waits between parallel regions by default; with the data
 /// loader's threads on the same cores that spinning costs up to 3x per training step (measured:
-/// 3280 vs 908 ms). It reads OMP_WAIT_POLICY only when it loads, so set it and re-exec once.
+/// 3280 vs 908 ms). It reads OMP_WAIT_POLICY only when it loads, so the commands that run networks
+/// set it and re-exec once (the others do not pay the second start-up, ~0.25 s).
 fn ensure_passive_omp_wait() {
     use std::os::unix::process::CommandExt;
     if std::env::var_os("OMP_WAIT_POLICY").is_some() {
+        return;
+    }
+    let args: Vec<String> = std::env::args().skip(1).take(2).collect();
+    let runs_networks = match args.first().map(String::as_str) {
+        Some("train" | "demo" | "eval" | "infer") => true,
+        Some("bench") => args.get(1).is_some_and(|c| c == "train-step"),
+        _ => false,
+    };
+    if !runs_networks {
         return;
     }
     let Ok(exe) = std::env::current_exe() else { return };

@@ -108,7 +108,11 @@ pub fn save_checkpoint(
     let state_path = dir.join("state.json");
     let state_json = serde_json::to_string_pretty(state).expect("state serialises");
     groco_core::io::write_atomic(&state_path, state_json.as_bytes()).map_err(io(&state_path))?;
-    weights::save_var_store(&run.join("weights.safetensors"), &model.vs, &meta)?;
+    // The run's latest weights: a copy of the file just written (temp + rename, like every output).
+    let dst = run.join("weights.safetensors");
+    let tmp = run.join("weights.safetensors.tmp");
+    std::fs::copy(dir.join("weights.safetensors"), &tmp).map_err(io(&tmp))?;
+    std::fs::rename(&tmp, &dst).map_err(io(&dst))?;
     let latest = run.join("latest.json");
     let text = serde_json::to_string(&Latest { checkpoint: name.clone(), step: state.step }).expect("serialises");
     groco_core::io::write_atomic(&latest, text.as_bytes()).map_err(io(&latest))?;
