@@ -167,7 +167,7 @@ pub fn resolve_weights(path: &Path) -> Result<PathBuf, CheckpointError> {
     if path.is_file() {
         return Ok(path.to_owned());
     }
-    Err(CheckpointError::Io { path: path.to_owned(), source: std::io::Error::from(std::io::ErrorKind::NotFound) })
+    Err(CheckpointError::Invalid { path: path.to_owned(), message: "no such run directory or weights file".into() })
 }
 
 /// Rebuilds a trained model from a weights file (or run directory) and its metadata.
