@@ -436,6 +436,52 @@ fn train_resume_and_eval_through_the_cli() {
     assert_eq!(g8, groco_core::ground::ground_to_u8(&prior, 100.0));
     let e = fails(&["infer", "--weights", s(&run), "--input", s(&image), "--out", s(&inf)]);
     assert!(e.contains("--camera"), "{e}");
+    let cam = drive.join("camera.toml");
+    let e = fails(&[
+        "infer",
+        "--weights",
+        s(&run),
+        "--input",
+        s(&image),
+        "--camera",
+        s(&cam),
+        "--out",
+        s(&inf),
+        "--save",
+        "npy,foo",
+    ]);
+    assert!(e.contains("unknown output 'foo'"), "{e}");
+    let junk = dir.path().join("junk.png");
+    std::fs::write(&junk, b"junk").unwrap();
+    let e = fails(&["infer", "--weights", s(&run), "--input", s(&junk), "--camera", s(&cam), "--out", s(&inf)]);
+    assert!(e.contains("junk.png") && e.contains("not a PNG or JPEG"), "{e}");
+    let bad_cam = dir.path().join("bad_camera.toml");
+    std::fs::write(&bad_cam, "[intrinsics]\nfx = -1.0\n").unwrap();
+    let e = fails(&["infer", "--weights", s(&run), "--input", s(&image), "--camera", s(&bad_cam), "--out", s(&inf)]);
+    assert!(e.contains("bad_camera.toml"), "{e}");
+    // Training: a bad device and a missing config are named.
+    let e = fails(&[
+        "train",
+        "--config",
+        s(&config),
+        "--data",
+        s(&world),
+        "--out",
+        s(&dir.path().join("r2")),
+        "--device",
+        "gpu",
+    ]);
+    assert!(e.contains("unknown device 'gpu'"), "{e}");
+    let e = fails(&[
+        "train",
+        "--config",
+        s(&dir.path().join("none.toml")),
+        "--data",
+        s(&world),
+        "--out",
+        s(&dir.path().join("r3")),
+    ]);
+    assert!(e.contains("none.toml") && e.matches("No such file").count() == 1, "{e}");
     // Weights of another kind of file, and a missing run, give clear errors.
     let e = fails(&["eval", "--weights", s(&config), "--data", s(&world)]);
     assert!(e.contains("overfit.toml"), "{e}");
