@@ -23,6 +23,44 @@ pub enum BenchCommand {
     /// One full training step (depth + pose forward, 4-scale warps, losses, backward, Adam) on
     /// synthetic tensors; compare with `tools/ref/train_step_ref.py`.
     TrainStep(BenchTrainStepArgs),
+    /// Inference forwards of the depth network (`Model::predict`: eval mode, no grad, fusion with the
+    /// ground prior, clip to [0.1, 100] m) on synthetic tensors; compare with `tools/ref/infer_ref.py`.
+    Infer(BenchInferArgs),
+}
+
+#[derive(Args)]
+pub struct BenchInferArgs {
+    /// Depth encoder: resnet18, resnet34 or resnet50.
+    #[arg(long, default_value = "resnet18")]
+    pub encoder: String,
+    #[arg(long, default_value_t = 1)]
+    pub batch: usize,
+    #[arg(long, default_value_t = 192)]
+    pub height: usize,
+    #[arg(long, default_value_t = 640)]
+    pub width: usize,
+    /// Timed forwards (after the warm-up).
+    #[arg(long, default_value_t = 20)]
+    pub iters: usize,
+    /// Untimed forwards first (allocator and oneDNN caches warm up).
+    #[arg(long, default_value_t = 3)]
+    pub warmup: usize,
+    /// libtorch intra-op threads (tch::set_num_threads; default: libtorch's).
+    #[arg(long)]
+    pub threads: Option<usize>,
+    /// Depth-encoder channel width multiplier.
+    #[arg(long, default_value_t = 1.0)]
+    pub width_mult: f64,
+    /// groco (ground channel + attention) or monodepth2 (the baseline).
+    #[arg(long, default_value = "groco")]
+    pub model: String,
+    /// Write {median_ms, mean_ms, min_ms, images_per_s, iters, warmup, batch, height, width, encoder,
+    /// model, width_mult, threads, device, parameters} here.
+    #[arg(long)]
+    pub json: Option<PathBuf>,
+    /// cpu, cuda or cuda:N.
+    #[arg(long, default_value = "cpu")]
+    pub device: String,
 }
 
 #[derive(Args)]
@@ -180,6 +218,7 @@ pub fn run(cmd: BenchCommand) -> Result<()> {
             println!("median_ms={ms:.3}");
         }
         BenchCommand::TrainStep(a) => bench_train_step(&a)?,
+        BenchCommand::Infer(a) => bench_infer(&a)?,
         BenchCommand::Gt(a) => {
             let calib = KittiCalib::load(&a.calib)?;
             let size = crate::common::native_size(&calib, &a.calib, 2, a.native_size.clone())?;
@@ -214,18 +253,26 @@ fn kitti_like_intrinsics(width: usize, height: usize) -> Result<groco_core::Intr
     Ok(groco_core::Intrinsics::new(0.58 * w, 1.92 * h, 0.5 * w, 0.5 * h, width, height)?)
 }
 
-/// A synthetic training batch: random frames in [0, 1] for offsets 0, −1, +1, the flat-ground
-/// prior of a level camera 1.65 m above the road (0 above the horizon and beyond 100 m),
-/// KITTI-like intrinsics and τ = 0.25.
-fn synthetic_batch(b: usize, h: usize, w: usize, device: tch::Device) -> Result<groco_train::model::ModelBatch> {
+/// The ground prior `B×1×H×W` (metres) of a level camera 1.65 m above a flat road with KITTI-like
+/// intrinsics: 0 above the horizon and beyond 100 m (GroCo's maximum), the same for every sample.
+fn flat_ground_m(b: usize, h: usize, w: usize, device: tch::Device) -> Result<tch::Tensor> {
     use groco_core::camera::GroundPlane;
-    use tch::{Kind, Tensor};
     let k = kitti_like_intrinsics(w, h)?;
     let plane = GroundPlane::new(nalgebra::Vector3::new(0.0, 1.0, 0.0), GROCO_GROUND_OFFSET_BELOW_LIDAR_M)?;
     let form = plane_ground_form(&plane, &k, &Matrix3::identity());
     let g = ground_prior(&form, &k, &GroundOptions { max_depth_m: Some(GROCO_MAX_DEPTH_M), flip: false });
     let (bi, hi, wi) = (b as i64, h as i64, w as i64);
-    let ground_m = Tensor::from_slice(&g.data_m).view([1, 1, hi, wi]).repeat([bi, 1, 1, 1]).to_device(device);
+    Ok(tch::Tensor::from_slice(&g.data_m).view([1, 1, hi, wi]).repeat([bi, 1, 1, 1]).to_device(device))
+}
+
+/// A synthetic training batch: random frames in [0, 1] for offsets 0, −1, +1, the flat-ground
+/// prior of a level camera 1.65 m above the road (0 above the horizon and beyond 100 m),
+/// KITTI-like intrinsics and τ = 0.25.
+fn synthetic_batch(b: usize, h: usize, w: usize, device: tch::Device) -> Result<groco_train::model::ModelBatch> {
+    use tch::{Kind, Tensor};
+    let k = kitti_like_intrinsics(w, h)?;
+    let ground_m = flat_ground_m(b, h, w, device)?;
+    let (bi, hi, wi) = (b as i64, h as i64, w as i64);
     let opts = (Kind::Float, device);
     let frame_offsets = vec![0, -1, 1];
     let images: Vec<Tensor> = frame_offsets.iter().map(|_| Tensor::rand([bi, 3, hi, wi], opts)).collect();
@@ -261,27 +308,8 @@ fn stats_ms(t: &[f64]) -> (f64, f64, f64) {
 /// `groco bench train-step`: warmed-up wall time of the trainer's step
 /// (`Model::step_loss` + `backward` + `Adam::step`), exactly as `groco_train::trainer` runs it.
 fn bench_train_step(a: &BenchTrainStepArgs) -> Result<()> {
-    use groco_train::config::{EncoderName, LossConfig, ModelConfig, ModelKind};
-    let encoder = match a.encoder.as_str() {
-        "resnet18" => EncoderName::Resnet18,
-        "resnet34" => EncoderName::Resnet34,
-        "resnet50" => EncoderName::Resnet50,
-        other => anyhow::bail!("unknown --encoder '{other}' (expected resnet18, resnet34 or resnet50)"),
-    };
-    let kind = match a.model.as_str() {
-        "groco" => ModelKind::Groco,
-        "monodepth2" => ModelKind::Monodepth2,
-        other => anyhow::bail!("unknown --model '{other}' (expected groco or monodepth2)"),
-    };
-    if a.height == 0 || a.width == 0 || a.height % 32 != 0 || a.width % 32 != 0 {
-        anyhow::bail!("--height {} / --width {}: both must be positive multiples of 32", a.height, a.width);
-    }
-    if a.batch == 0 || a.iters == 0 {
-        anyhow::bail!("--batch and --iters must be at least 1 (got batch {}, iters {})", a.batch, a.iters);
-    }
-    if !(a.width_mult.is_finite() && a.width_mult > 0.0) {
-        anyhow::bail!("--width-mult must be positive and finite, got {}", a.width_mult);
-    }
+    use groco_train::config::{LossConfig, ModelConfig};
+    let (encoder, kind) = parse_net_args(&a.encoder, &a.model, a.height, a.width, a.batch, a.iters, a.width_mult)?;
     let device = crate::train::parse_device(&a.device)?;
     if let Some(n) = a.threads {
         tch::set_num_threads(n as i32);
@@ -355,6 +383,115 @@ fn bench_train_step(a: &BenchTrainStepArgs) -> Result<()> {
             "median_ms": median, "mean_ms": mean, "min_ms": min, "iters": a.iters, "batch": a.batch,
             "height": a.height, "width": a.width, "encoder": a.encoder, "threads": threads,
             "device": a.device,
+        });
+        std::fs::write(path, serde_json::to_string_pretty(&j)? + "\n")
+            .with_context(|| format!("cannot write --json {}", path.display()))?;
+    }
+    println!("median_ms={median:.3}");
+    Ok(())
+}
+
+/// The encoder and model kind of the network benchmarks' `--encoder` / `--model`, after checking the
+/// sizes they share (H and W positive multiples of 32, batch and iterations ≥ 1, a positive width multiplier).
+fn parse_net_args(
+    encoder: &str,
+    model: &str,
+    height: usize,
+    width: usize,
+    batch: usize,
+    iters: usize,
+    width_mult: f64,
+) -> Result<(groco_train::config::EncoderName, groco_train::config::ModelKind)> {
+    use groco_train::config::{EncoderName, ModelKind};
+    let encoder = match encoder {
+        "resnet18" => EncoderName::Resnet18,
+        "resnet34" => EncoderName::Resnet34,
+        "resnet50" => EncoderName::Resnet50,
+        other => anyhow::bail!("unknown --encoder '{other}' (expected resnet18, resnet34 or resnet50)"),
+    };
+    let kind = match model {
+        "groco" => ModelKind::Groco,
+        "monodepth2" => ModelKind::Monodepth2,
+        other => anyhow::bail!("unknown --model '{other}' (expected groco or monodepth2)"),
+    };
+    if height == 0 || width == 0 || !height.is_multiple_of(32) || !width.is_multiple_of(32) {
+        anyhow::bail!("--height {height} / --width {width}: both must be positive multiples of 32");
+    }
+    if batch == 0 || iters == 0 {
+        anyhow::bail!("--batch and --iters must be at least 1 (got batch {batch}, iters {iters})");
+    }
+    if !(width_mult.is_finite() && width_mult > 0.0) {
+        anyhow::bail!("--width-mult must be positive and finite, got {width_mult}");
+    }
+    Ok((encoder, kind))
+}
+
+/// Trainable parameters of the depth network of `model` (its VarStore minus the pose network under
+/// `pose_encoder.` / `pose.`; BN running statistics excluded), as PyTorch's `parameters()` counts them.
+fn depth_net_parameter_count(model: &groco_train::Model) -> i64 {
+    model
+        .vs
+        .variables()
+        .iter()
+        .filter(|(name, t)| !name.starts_with("pose_encoder.") && !name.starts_with("pose.") && t.requires_grad())
+        .map(|(_, t)| t.numel() as i64)
+        .sum()
+}
+
+/// `groco bench infer`: warmed-up wall time of one inference forward of the depth network exactly as
+/// `groco eval` / `groco infer` run it (`Model::predict`: eval mode, no grad, fused with the ground
+/// prior, clipped to [0.1, 100] m) on a synthetic batch (random RGB, the level-camera flat-ground prior).
+fn bench_infer(a: &BenchInferArgs) -> Result<()> {
+    use groco_nn::depth_net::{DEFAULT_MAX_DEPTH_M, DEFAULT_MIN_DEPTH_M};
+    use groco_train::config::{LossConfig, ModelConfig};
+    use tch::{Kind, Tensor};
+    let (encoder, kind) = parse_net_args(&a.encoder, &a.model, a.height, a.width, a.batch, a.iters, a.width_mult)?;
+    let device = crate::train::parse_device(&a.device)?;
+    if let Some(n) = a.threads {
+        tch::set_num_threads(n as i32);
+    }
+    tch::manual_seed(0);
+    let model_cfg = ModelConfig { kind, encoder, width_mult: a.width_mult, ..ModelConfig::default() };
+    let model = groco_train::Model::new(&model_cfg, &LossConfig::default(), GROCO_MAX_DEPTH_M, device)?;
+    let parameters = depth_net_parameter_count(&model);
+    let (b, h, w) = (a.batch as i64, a.height as i64, a.width as i64);
+    let rgb = Tensor::rand([b, 3, h, w], (Kind::Float, device));
+    let ground_m = flat_ground_m(a.batch, a.height, a.width, device)?;
+
+    // One forward as eval/infer run it, completed on the device; returns its milliseconds.
+    let forward = || -> Result<f64> {
+        let t0 = Instant::now();
+        let (depth_m, _) = model.predict(&rgb, &ground_m, DEFAULT_MIN_DEPTH_M, DEFAULT_MAX_DEPTH_M)?;
+        sync_device(device);
+        let ms = t0.elapsed().as_secs_f64() * 1e3;
+        if depth_m.size() != [b, 1, h, w] {
+            anyhow::bail!("predicted depth has shape {:?}, expected [{b}, 1, {h}, {w}]", depth_m.size());
+        }
+        Ok(ms)
+    };
+    for _ in 0..a.warmup {
+        forward()?;
+    }
+    let mut total = Vec::with_capacity(a.iters);
+    for i in 0..a.iters {
+        let t = forward()?;
+        println!("iter {i}: {t:.2} ms");
+        total.push(t);
+    }
+    let (median, mean, min) = stats_ms(&total);
+    let threads = tch::get_num_threads();
+    let images_per_s = a.batch as f64 * 1e3 / median;
+    println!(
+        "infer {} {} width_mult {} batch {} {}x{} on {:?}, threads={threads}, {parameters} depth-network parameters, \
+         {images_per_s:.2} images/s",
+        a.model, a.encoder, a.width_mult, a.batch, a.height, a.width, device,
+    );
+    if let Some(path) = &a.json {
+        let j = serde_json::json!({
+            "median_ms": median, "mean_ms": mean, "min_ms": min, "images_per_s": images_per_s,
+            "iters": a.iters, "warmup": a.warmup, "batch": a.batch, "height": a.height, "width": a.width,
+            "encoder": a.encoder, "model": a.model, "width_mult": a.width_mult, "threads": threads,
+            "device": a.device, "parameters": parameters,
         });
         std::fs::write(path, serde_json::to_string_pretty(&j)? + "\n")
             .with_context(|| format!("cannot write --json {}", path.display()))?;

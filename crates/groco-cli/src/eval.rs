@@ -1,27 +1,49 @@
-//! `groco eval`: a trained model on a KITTI-layout split with GT (dense benchmark PNGs, as
-//! `groco synth` writes them, or projected LiDAR): metric and median-scaled metrics, scale ratios
-//! on and off the ground, and the trivial "ground prior + constant" reference.
+//! `groco eval`: a trained model on a KITTI-layout split (spec §5.1): the protocol's metric table
+//! (Monodepth2's column order, per-image values in the JSON), the scale ratios on and off the
+//! ground and the trivial "ground prior + constant" reference; rotated evaluation (§5.4) and the
+//! paper's rotation sweep (Table 2); DDAD in the DGP layout (§5.5, Table 5).
 
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 use std::sync::Arc;
 
 use anyhow::{bail, Context};
 use clap::{Args, ValueEnum};
-use groco_core::dataset::{GtSource, KittiDataset};
+use groco_core::camera::Rotation;
+use groco_core::dataset::{GroundSource, GtSource, KittiDataset};
+use groco_core::io::npy::write_depth_npy;
 use groco_core::kitti::read_split;
+use groco_core::metrics::{markdown_table, EvalOptions, EvalSummary, Evaluator, GtMask, MetricsError};
 use groco_train::checkpoint::load_model;
+use groco_train::config::Config;
+use groco_train::model::Model;
 use groco_train::report::{metrics_table, write_prediction_grid};
 use groco_train::trainer::{detect_gt, val_options};
-use groco_train::validate::{validate, ValOptions};
+use groco_train::validate::{predict_split, ValAccumulator, ValOptions, ValReport};
+use indicatif::{ProgressBar, ProgressStyle};
+use serde::Serialize;
 
-#[derive(Clone, Copy, Debug, ValueEnum)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq, ValueEnum, Serialize)]
+#[serde(rename_all = "snake_case")]
 pub enum GtChoice {
-    /// Dense PNGs if the first line has one, else LiDAR.
+    /// Dense PNGs if the first line has one (as `dense`), else LiDAR (as `velodyne`).
     Auto,
-    /// `<drive>/proj_depth/groundtruth/image_0X/%010d.png` (KITTI benchmark / groco synth).
+    /// `groco synth`'s dense maps `<drive>/proj_depth/groundtruth/image_0X/%010d.png`;
+    /// `min < gt < max`, no crop.
     Dense,
-    /// Velodyne scans projected Monodepth2-style.
+    /// KITTI's improved (depth-benchmark) maps, merged into the raw tree or under `--gt-dir`;
+    /// the `eigen_benchmark` protocol: every `gt > 0`, no crop, no cap.
+    Improved,
+    /// Velodyne scans projected as Monodepth2's export does (`vel_depth`); the `eigen`
+    /// protocol: `min < gt < max` inside the Garg crop.
     Velodyne,
+}
+
+#[derive(Clone, Copy, Debug, PartialEq, Eq, ValueEnum)]
+pub enum DatasetKind {
+    /// KITTI raw layout (real KITTI or `groco synth` output).
+    Kitti,
+    /// TRI's DGP layout (DDAD).
+    Ddad,
 }
 
 #[derive(Args)]
@@ -29,26 +51,63 @@ pub struct EvalArgs {
     /// A run directory (its weights.safetensors) or a weights file.
     #[arg(long)]
     pub weights: PathBuf,
-    /// KITTI-raw-layout root.
+    /// Data root: KITTI-raw layout, or a DGP dataset (directory or index JSON) with --dataset ddad.
     #[arg(long)]
     pub data: PathBuf,
-    /// Split file (Monodepth2 format); default <data>/splits/test_files.txt.
+    #[arg(long, value_enum, default_value = "kitti")]
+    pub dataset: DatasetKind,
+    /// Split file (Monodepth2 format); default <data>/splits/test_files.txt. DDAD: the DGP split
+    /// id ("0" train, "1" val, "2" test; default all scenes).
     #[arg(long)]
-    pub split: Option<PathBuf>,
+    pub split: Option<String>,
     #[arg(long, value_enum, default_value = "auto")]
     pub gt: GtChoice,
+    /// A separate KITTI depth-benchmark tree holding the improved GT (`--gt improved`).
+    #[arg(long)]
+    pub gt_dir: Option<PathBuf>,
+    /// Restrict the GT to the Garg crop (default: only with `--gt velodyne`).
+    #[arg(long, conflicts_with = "no_eigen_crop")]
+    pub eigen_crop: bool,
+    /// Never apply the Garg crop.
+    #[arg(long)]
+    pub no_eigen_crop: bool,
     #[arg(long, default_value_t = 1e-3)]
     pub min_depth: f64,
     #[arg(long, default_value_t = 80.0)]
     pub max_depth: f64,
+    /// Scale each prediction by median(gt)/median(pred) (for scale-ambiguous models).
+    #[arg(long)]
+    pub median_scaling: bool,
+    /// Rotate the camera (GroCo's `--rotations PITCH YAW ROLL`, degrees): images warped, the
+    /// ground prior recomputed, the GT re-projected and cropped alike (spec §5.4).
+    #[arg(long, num_args = 3, value_names = ["PITCH", "YAW", "ROLL"], allow_negative_numbers = true)]
+    pub rotations: Option<Vec<f64>>,
+    /// Evaluate none / roll 5° / pitch −5° / yaw 5° / yaw 15° and print the paper's Table 2 layout.
+    #[arg(long, conflicts_with = "rotations")]
+    pub rotation_sweep: bool,
+    /// One camera.toml whose mount holds for every drive (default: each drive's camera.toml,
+    /// else the KITTI calibration with GroCo's 1.65 m offset).
+    #[arg(long)]
+    pub camera: Option<PathBuf>,
+    /// DDAD cameras, e.g. 01,05,06,09 (default) or CAMERA_01.
+    #[arg(long)]
+    pub cameras: Option<String>,
+    /// Network input size for DDAD (default 320x192, the paper's height 192).
+    #[arg(long)]
+    pub height: Option<usize>,
+    #[arg(long)]
+    pub width: Option<usize>,
     /// Evaluate only the first N lines (0 = all).
     #[arg(long, default_value_t = 0)]
     pub max_images: usize,
     #[arg(long, default_value_t = 8)]
     pub batch: usize,
-    /// Write the report as JSON.
+    /// Write the report, with per-image values, as JSON.
     #[arg(long)]
     pub json: Option<PathBuf>,
+    /// Write one float32 .npy per split line, at the GT resolution (`%06d.npy`, list order).
+    #[arg(long)]
+    pub save_pred: Option<PathBuf>,
     /// Write a PNG grid of 4 frames (image, GT, depth, attention, error).
     #[arg(long)]
     pub grid: Option<PathBuf>,
@@ -56,47 +115,272 @@ pub struct EvalArgs {
     pub device: String,
 }
 
+/// The paper's Table 2 rotations: (label, rotation); `None` = no rotation at all.
+pub fn rotation_sweep() -> Vec<(&'static str, Option<Rotation>)> {
+    vec![
+        ("none", None),
+        ("roll 5°", Some(Rotation::new(0.0, 0.0, 5.0))),
+        ("pitch −5°", Some(Rotation::new(-5.0, 0.0, 0.0))),
+        ("yaw 5°", Some(Rotation::new(0.0, 5.0, 0.0))),
+        ("yaw 15°", Some(Rotation::new(0.0, 15.0, 0.0))),
+    ]
+}
+
+/// The resolved protocol of a KITTI-layout evaluation.
+struct Protocol {
+    gt: GtSource,
+    gt_name: &'static str,
+    eval: EvalOptions,
+}
+
+fn protocol(a: &EvalArgs, root: &Path, lines: &[groco_core::kitti::SplitLine]) -> anyhow::Result<Protocol> {
+    let choice = match a.gt {
+        GtChoice::Auto if a.gt_dir.is_some() => GtChoice::Improved,
+        GtChoice::Auto => match detect_gt(root, lines) {
+            GtSource::Dense => GtChoice::Dense,
+            GtSource::Velodyne => GtChoice::Velodyne,
+            GtSource::None => bail!(
+                "no ground truth found for the first split line ({}): neither a dense PNG under \
+                 proj_depth/groundtruth nor a velodyne scan; pass --gt and --gt-dir",
+                lines.first().map(|l| l.to_string()).unwrap_or_default()
+            ),
+        },
+        c => c,
+    };
+    if a.gt_dir.is_some() && choice != GtChoice::Improved && choice != GtChoice::Dense {
+        bail!("--gt-dir holds depth-benchmark PNGs: use it with --gt improved (or dense), not --gt {choice:?}");
+    }
+    let (gt, gt_name, gt_mask, crop) = match choice {
+        GtChoice::Velodyne => (GtSource::Velodyne, "velodyne (raw LiDAR, eigen)", GtMask::Range, true),
+        GtChoice::Improved => (GtSource::Dense, "improved (eigen_benchmark)", GtMask::Positive, false),
+        _ => (GtSource::Dense, "dense", GtMask::Range, false),
+    };
+    let eigen_crop = if a.eigen_crop {
+        true
+    } else if a.no_eigen_crop {
+        false
+    } else {
+        crop
+    };
+    let eval = EvalOptions {
+        min_depth: a.min_depth,
+        max_depth: a.max_depth,
+        gt_mask,
+        eigen_crop,
+        median_scaling: a.median_scaling,
+    };
+    eval.validate()?;
+    Ok(Protocol { gt, gt_name, eval })
+}
+
+/// One evaluated configuration (a rotation) of a split.
+#[derive(Serialize)]
+pub struct EvalRun {
+    pub label: String,
+    pub rotation: Option<Rotation>,
+    /// The protocol's metrics: mean and per image.
+    pub summary: EvalSummary,
+    /// groco's own report: metric and median-scaled metrics, ratios on / off the ground, trivial.
+    pub groco: ValReport,
+    /// Lines left out because their (rotated, cropped) GT has no valid pixel.
+    pub skipped: Vec<String>,
+}
+
 pub fn run(a: EvalArgs) -> anyhow::Result<()> {
     let device = crate::train::parse_device(&a.device)?;
-    let (model, cfg) = load_model(&a.weights, device).with_context(|| format!("loading {}", a.weights.display()))?;
-    let split = a.split.clone().unwrap_or_else(|| a.data.join("splits/test_files.txt"));
-    let lines = read_split(&split)?;
-    let gt = match a.gt {
-        GtChoice::Auto => detect_gt(&a.data, &lines),
-        GtChoice::Dense => GtSource::Dense,
-        GtChoice::Velodyne => GtSource::Velodyne,
-    };
-    if matches!(gt, GtSource::None) {
-        bail!("no ground truth found for {} (neither dense PNGs nor velodyne scans)", split.display());
+    if a.dataset == DatasetKind::Ddad {
+        return crate::eval_ddad::run(&a, device);
     }
-    let ds = Arc::new(KittiDataset::open(&a.data, lines, val_options(&cfg.data.dataset, gt))?);
-    let vo = ValOptions {
-        min_depth_m: a.min_depth,
-        max_depth_m: a.max_depth,
-        batch_size: a.batch.max(1),
-        max_images: a.max_images,
-        ..ValOptions::default()
+    let (model, cfg) = load_model(&a.weights, device).with_context(|| format!("loading {}", a.weights.display()))?;
+    let split = a.split.clone().map(PathBuf::from).unwrap_or_else(|| a.data.join("splits/test_files.txt"));
+    let lines = read_split(&split)?;
+    if lines.is_empty() {
+        bail!("{}: the split lists no frame", split.display());
+    }
+    let proto = protocol(&a, &a.data, &lines)?;
+    let configs: Vec<(String, Option<Rotation>)> = if a.rotation_sweep {
+        rotation_sweep().into_iter().map(|(l, r)| (l.to_string(), r)).collect()
+    } else if let Some(r) = &a.rotations {
+        let rot = Rotation::new(r[0], r[1], r[2]);
+        vec![(format!("pitch {} yaw {} roll {}", r[0], r[1], r[2]), Some(rot))]
+    } else {
+        vec![("none".to_string(), None)]
     };
-    let r = validate(&model, &ds, &vo, |_, _, _| {})?;
     let name = format!("{:?}", cfg.model.kind).to_lowercase();
-    println!("{}", metrics_table(&[(name.clone(), &r, false), (name, &r, true)]));
+    let n_eval = if a.max_images > 0 { lines.len().min(a.max_images) } else { lines.len() };
+    println!(
+        "groco eval: {name} model {} on {} ({n_eval} of {} lines); GT {}; {}",
+        a.weights.display(),
+        split.display(),
+        lines.len(),
+        proto.gt_name,
+        describe(&proto.eval)
+    );
+    let mut runs = Vec::new();
+    for (i, (label, rotation)) in configs.iter().enumerate() {
+        let ds = Arc::new(open_dataset(&a, &cfg, &lines, &proto, *rotation)?);
+        let save_dir =
+            a.save_pred.as_ref().map(|d| if configs.len() > 1 { d.join(format!("rot{i}")) } else { d.clone() });
+        let run = evaluate_split(&model, &ds, &a, &proto, label, *rotation, save_dir.as_deref())?;
+        if configs.len() == 1 {
+            print_run(&name, &run);
+        }
+        if i == 0 {
+            if let Some(p) = &a.grid {
+                let n = ds.len().min(if a.max_images > 0 { a.max_images } else { usize::MAX });
+                let picks: Vec<usize> = (0..4).map(|k| (k * n / 4 + n / 8).min(n - 1)).collect();
+                write_prediction_grid(p, &ds, &picks, &[("model", &model, false)])?;
+                println!("grid: {}", p.display());
+            }
+        }
+        runs.push(run);
+    }
+    if configs.len() > 1 {
+        println!("{}", sweep_table(&runs));
+    }
+    if let Some(p) = &a.json {
+        #[derive(Serialize)]
+        struct Out<'a> {
+            weights: String,
+            model: &'a str,
+            split: String,
+            gt: &'static str,
+            runs: &'a [EvalRun],
+        }
+        let out = Out {
+            weights: a.weights.display().to_string(),
+            model: &name,
+            split: split.display().to_string(),
+            gt: proto.gt_name,
+            runs: &runs,
+        };
+        let text = serde_json::to_string_pretty(&out)?;
+        groco_core::io::write_atomic(p, text.as_bytes()).with_context(|| format!("writing {}", p.display()))?;
+        println!("wrote {}", p.display());
+    }
+    Ok(())
+}
+
+fn describe(o: &EvalOptions) -> String {
+    let mask = match o.gt_mask {
+        GtMask::Range => format!("{} < gt < {} m", o.min_depth, o.max_depth),
+        GtMask::Positive => "gt > 0".to_string(),
+    };
+    format!(
+        "mask {mask}{}, prediction clamped to [{}, {}] m, {}",
+        if o.eigen_crop { " in the Garg crop" } else { "" },
+        o.min_depth,
+        o.max_depth,
+        if o.median_scaling { "median scaling" } else { "no scaling (metric)" }
+    )
+}
+
+fn open_dataset(
+    a: &EvalArgs,
+    cfg: &Config,
+    lines: &[groco_core::kitti::SplitLine],
+    proto: &Protocol,
+    rotation: Option<Rotation>,
+) -> anyhow::Result<KittiDataset> {
+    let mut o = val_options(&cfg.data.dataset, proto.gt);
+    o.frame_offsets = vec![0];
+    o.cache_images = false;
+    o.gt_dir = a.gt_dir.clone();
+    o.eval_rotation = rotation;
+    if let Some(c) = &a.camera {
+        o.ground = GroundSource::Camera { path: c.clone() };
+    }
+    Ok(KittiDataset::open(&a.data, lines.to_vec(), o)?)
+}
+
+fn evaluate_split(
+    model: &Model,
+    ds: &Arc<KittiDataset>,
+    a: &EvalArgs,
+    proto: &Protocol,
+    label: &str,
+    rotation: Option<Rotation>,
+    save_dir: Option<&Path>,
+) -> anyhow::Result<EvalRun> {
+    let n = if a.max_images > 0 { ds.len().min(a.max_images) } else { ds.len() };
+    if let Some(d) = save_dir {
+        std::fs::create_dir_all(d).with_context(|| format!("creating {}", d.display()))?;
+    }
+    let pb = ProgressBar::new(n as u64).with_style(
+        ProgressStyle::with_template("{prefix} [{bar:30}] {pos}/{len} {elapsed_precise} ETA {eta}")
+            .expect("valid template")
+            .progress_chars("=> "),
+    );
+    pb.set_prefix(format!("eval {label}"));
+    let vo = ValOptions { min_depth_m: a.min_depth, max_depth_m: a.max_depth, ..ValOptions::default() };
+    let mut evaluator = Evaluator::new(proto.eval)?;
+    let mut acc = ValAccumulator::default();
+    let mut skipped = Vec::new();
+    let mut failure: Option<anyhow::Error> = None;
+    predict_split(model, ds, a.batch, a.max_images, |p| {
+        if let Some(d) = save_dir {
+            let path = d.join(format!("{:06}.npy", p.index));
+            if let Err(e) = write_depth_npy(&path, &p.depth_gt_res) {
+                failure = Some(e.into());
+                return Err(groco_train::validate::ValidateError::Other(format!("writing {}", path.display())));
+            }
+        }
+        let name = format!("{} {} {}", p.line.drive, p.line.frame, p.line.side.token());
+        match evaluator.add(name.clone(), p.gt, &p.depth_gt_res) {
+            Ok(_) => {}
+            Err(MetricsError::InImage { source, .. }) if matches!(*source, MetricsError::NoValidPixel { .. }) => {
+                let msg = format!("warning: {}: no valid GT pixel, left out ({source})", p.line);
+                if pb.is_hidden() {
+                    eprintln!("{msg}");
+                } else {
+                    pb.println(msg);
+                }
+                skipped.push(name);
+            }
+            Err(e) => {
+                let msg = format!("{}: {e}", p.line);
+                failure = Some(anyhow::anyhow!(msg.clone()));
+                return Err(groco_train::validate::ValidateError::Other(msg));
+            }
+        }
+        acc.add(&p, &vo);
+        pb.inc(1);
+        Ok(())
+    })
+    .map_err(|e| failure.take().unwrap_or_else(|| e.into()))?;
+    pb.finish_and_clear();
+    if evaluator.is_empty() {
+        bail!("no line of the split has a valid GT pixel under the protocol ({})", describe(&proto.eval));
+    }
+    Ok(EvalRun { label: label.to_string(), rotation, summary: evaluator.finish()?, groco: acc.finish(), skipped })
+}
+
+fn print_run(name: &str, run: &EvalRun) {
+    println!("{}", run.summary);
+    let r = &run.groco;
+    println!("{}", metrics_table(&[(name.to_string(), r, false), (name.to_string(), r, true)]));
     println!(
         "trivial (ground prior where valid, 20 m elsewhere): AbsRel {:.3}, off the ground {:.3}",
         r.trivial_abs_rel, r.trivial_abs_rel_off_ground
     );
     println!(
-        "scale ratio median(gt)/median(pred): image {:.3} (std {:.3}), ground {:.3}, off the ground {:.3}; mean attention {:.3}; {} images",
-        r.ratio_all, r.ratio_std, r.ratio_ground, r.ratio_off_ground, r.mean_attention, r.images
+        "scale ratio median(gt)/median(pred): image {:.3} (std {:.3}), ground {:.3}, off the ground {:.3}; mean attention {:.3}; {} images{}",
+        r.ratio_all,
+        r.ratio_std,
+        r.ratio_ground,
+        r.ratio_off_ground,
+        r.mean_attention,
+        run.summary.per_image.len(),
+        if run.skipped.is_empty() { String::new() } else { format!(" ({} left out: no valid GT)", run.skipped.len()) }
     );
-    if let Some(p) = &a.json {
-        let text = serde_json::to_string_pretty(&r)?;
-        groco_core::io::write_atomic(p, text.as_bytes()).with_context(|| format!("writing {}", p.display()))?;
-    }
-    if let Some(p) = &a.grid {
-        let n = ds.len().min(if a.max_images > 0 { a.max_images } else { usize::MAX });
-        let picks: Vec<usize> = (0..4).map(|i| (i * n / 4 + n / 8).min(n - 1)).collect();
-        write_prediction_grid(p, &ds, &picks, &[("model", &model, false)])?;
-        println!("grid: {}", p.display());
-    }
-    Ok(())
+}
+
+/// The paper's Table 2 layout: one row per rotation, the protocol's metrics, plus the ratio.
+pub fn sweep_table(runs: &[EvalRun]) -> String {
+    let rows: Vec<(&str, &groco_core::metrics::DepthMetrics)> =
+        runs.iter().map(|r| (r.label.as_str(), &r.summary.mean)).collect();
+    let mut s = markdown_table("rotation", &rows);
+    s.push_str("\nscale ratio median(gt)/median(pred) per rotation: ");
+    s.push_str(&runs.iter().map(|r| format!("{} {:.3}", r.label, r.groco.ratio_all)).collect::<Vec<_>>().join(", "));
+    s
 }

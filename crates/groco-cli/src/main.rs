@@ -5,6 +5,7 @@ mod common;
 mod demo;
 mod demo_train;
 mod eval;
+mod eval_ddad;
 mod eval_depth;
 mod ground;
 mod gt;
@@ -36,7 +37,7 @@ enum Command {
     Synth(synth::SynthArgs),
     /// Train GroCo (or the monodepth2 baseline) self-supervised from monocular video.
     Train(train::TrainArgs),
-    /// Evaluate a trained model on a split with ground truth (metric and median-scaled).
+    /// Evaluate a trained model: KITTI protocols (eigen, eigen_benchmark, dense), rotations, DDAD.
     Eval(eval::EvalArgs),
     /// Metric depth for your images from your camera (camera.toml) or a KITTI calibration.
     Infer(infer::InferArgs),
@@ -63,7 +64,7 @@ fn ensure_passive_omp_wait() {
     let args: Vec<String> = std::env::args().skip(1).take(2).collect();
     let runs_networks = match args.first().map(String::as_str) {
         Some("train" | "demo" | "eval" | "infer") => true,
-        Some("bench") => args.get(1).is_some_and(|c| c == "train-step"),
+        Some("bench") => args.get(1).is_some_and(|c| c == "train-step" || c == "infer"),
         _ => false,
     };
     if !runs_networks {

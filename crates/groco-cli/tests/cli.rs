@@ -356,6 +356,13 @@ fn synth_world_runs_through_ground_gt_and_eval_depth() {
     assert!(v["mean"]["a1"].as_f64().unwrap() > 0.97, "{v}");
 }
 
+/// The mean metrics of a plain `groco eval` of `run` on `world` (written to `json`).
+fn w_plain_mean(json: &Path, run: &Path, world: &Path) -> serde_json::Value {
+    ok(&["eval", "--weights", s(run), "--data", s(world), "--json", s(json)]);
+    let v: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(json).unwrap()).unwrap();
+    v["runs"][0]["summary"]["mean"].clone()
+}
+
 #[test]
 fn train_resume_and_eval_through_the_cli() {
     let dir = tempfile::tempdir().unwrap();
@@ -396,7 +403,74 @@ fn train_resume_and_eval_through_the_cli() {
     let printed = ok(&["eval", "--weights", s(&run), "--data", s(&world), "--json", s(&json)]);
     assert!(printed.contains("| groco | none (metric) |") && printed.contains("| groco | median |"), "{printed}");
     let v: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
-    assert!(v["images"].as_u64().unwrap() >= 1 && v["ratio_ground"].as_f64().unwrap() > 0.5, "{v}");
+    let run0 = &v["runs"][0];
+    assert!(run0["groco"]["images"].as_u64().unwrap() >= 1 && run0["groco"]["ratio_ground"].as_f64().unwrap() > 0.5);
+    assert!(printed.contains("abs_rel |   sq_rel |"), "the Monodepth2 table: {printed}");
+    let test_lines: Vec<String> = std::fs::read_to_string(world.join("splits/test_files.txt"))
+        .unwrap()
+        .lines()
+        .filter(|l| !l.trim().is_empty())
+        .map(String::from)
+        .collect();
+    let per_image = run0["summary"]["per_image"].as_array().unwrap();
+    assert_eq!(per_image.len(), test_lines.len(), "{v}");
+    assert_eq!(run0["summary"]["options"]["gt_mask"], "range");
+    // --save-pred writes one map per line at the GT size, in list order: `groco eval-depth` of those
+    // files against the same lines' GT PNGs reproduces eval's own per-image and mean metrics.
+    let preds = dir.path().join("preds");
+    let gts = dir.path().join("gts");
+    std::fs::create_dir_all(&gts).unwrap();
+    ok(&["eval", "--weights", s(&run), "--data", s(&world), "--save-pred", s(&preds), "--json", s(&json)]);
+    let v: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
+    for (i, l) in test_lines.iter().enumerate() {
+        let f: Vec<&str> = l.split_whitespace().collect();
+        let frame: u32 = f[1].parse().unwrap();
+        let src = world.join(f[0]).join(format!("proj_depth/groundtruth/image_02/{frame:010}.png"));
+        std::fs::copy(&src, gts.join(format!("{i:06}.png"))).unwrap();
+        let p = read_depth_npy(&preds.join(format!("{i:06}.npy"))).unwrap();
+        assert_eq!((p.width, p.height), (320, 96), "GT resolution");
+    }
+    let j2 = dir.path().join("eval_depth.json");
+    ok(&["eval-depth", "--pred", s(&preds), "--gt", s(&gts), "--json", s(&j2)]);
+    let w: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&j2).unwrap()).unwrap();
+    for k in ["abs_rel", "sq_rel", "rmse", "rmse_log", "a1", "a2", "a3"] {
+        let (a, b) = (v["runs"][0]["summary"]["mean"][k].as_f64().unwrap(), w["mean"][k].as_f64().unwrap());
+        assert!((a - b).abs() <= 1e-9 * a.abs().max(1.0), "{k}: eval {a} vs eval-depth {b}");
+    }
+    // Median scaling: the per-image ratios are reported, and the scaled AbsRel matches eval-depth's.
+    ok(&["eval", "--weights", s(&run), "--data", s(&world), "--median-scaling", "--json", s(&json)]);
+    ok(&["eval-depth", "--pred", s(&preds), "--gt", s(&gts), "--median-scaling", "--json", s(&j2)]);
+    let v: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
+    let w: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&j2).unwrap()).unwrap();
+    let (a, b) = (v["runs"][0]["summary"]["mean"]["abs_rel"].as_f64().unwrap(), w["mean"]["abs_rel"].as_f64().unwrap());
+    assert!((a - b).abs() < 1e-9, "{a} vs {b}");
+    assert!(v["runs"][0]["summary"]["ratio_median"].as_f64().unwrap() > 0.0);
+    // The rotation sweep: five rows in the paper's order; "none" is the plain evaluation, the
+    // rotated GT is cropped (fewer valid pixels).
+    let printed = ok(&["eval", "--weights", s(&run), "--data", s(&world), "--rotation-sweep", "--json", s(&json)]);
+    for label in ["| none |", "| roll 5° |", "| pitch −5° |", "| yaw 5° |", "| yaw 15° |"] {
+        assert!(printed.contains(label), "{label}: {printed}");
+    }
+    let sweep: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
+    let runs = sweep["runs"].as_array().unwrap();
+    assert_eq!(runs.len(), 5);
+    assert_eq!(runs[0]["summary"]["mean"], w_plain_mean(&dir.path().join("eval.json"), &run, &world));
+    let px = |r: &serde_json::Value| r["summary"]["per_image"][0]["valid_pixels"].as_u64().unwrap();
+    for r in &runs[1..] {
+        assert!(px(r) < px(&runs[0]), "{}", r["label"]);
+    }
+    assert_eq!(runs[4]["rotation"]["yaw_deg"].as_f64().unwrap(), 15.0);
+    let printed =
+        ok(&["eval", "--weights", s(&run), "--data", s(&world), "--rotations", "-5", "0", "0", "--json", s(&json)]);
+    let one: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
+    assert_eq!(one["runs"][0]["summary"]["mean"], runs[2]["summary"]["mean"], "{printed}");
+    // Protocol errors: no LiDAR in this world, --gt-dir without improved GT, a bad depth range.
+    let e = fails(&["eval", "--weights", s(&run), "--data", s(&world), "--gt", "velodyne"]);
+    assert!(e.contains("velodyne_points/data") && e.contains(".bin"), "{e}");
+    let e = fails(&["eval", "--weights", s(&run), "--data", s(&world), "--gt", "velodyne", "--gt-dir", s(&gts)]);
+    assert!(e.contains("--gt-dir"), "{e}");
+    let e = fails(&["eval", "--weights", s(&run), "--data", s(&world), "--max-depth", "0.0001"]);
+    assert!(e.contains("max_depth"), "{e}");
     // Inference on a frame of the world with its drive's camera.toml writes every output.
     let drive = world.join("2026_01_01/2026_01_01_drive_0001_sync");
     let image = drive.join("image_02/data/0000000002.png");

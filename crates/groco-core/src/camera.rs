@@ -76,6 +76,22 @@ impl Intrinsics {
         Self { fx: self.fx * sx, fy: self.fy * sy, cx: self.cx * sx, cy: self.cy * sy, width, height }
     }
 
+    /// Intrinsics for the same camera after a pixel-area-aligned resize to `width`×`height` (PIL,
+    /// OpenCV `INTER_LINEAR`: `u' = (u + 0.5)·W'/W − 0.5`): the exact counterpart of such a resize,
+    /// where [`Self::scaled_to`] (GroCo's convention) is off by `0.5·(1 − W'/W)` pixels.
+    pub fn resized_pixel_area(&self, width: usize, height: usize) -> Self {
+        let sx = width as f64 / self.width as f64;
+        let sy = height as f64 / self.height as f64;
+        Self {
+            fx: self.fx * sx,
+            fy: self.fy * sy,
+            cx: (self.cx + 0.5) * sx - 0.5,
+            cy: (self.cy + 0.5) * sy - 0.5,
+            width,
+            height,
+        }
+    }
+
     /// Intrinsics of the crop whose top-left pixel is `(x0, y0)` of this image.
     pub fn cropped(&self, x0: usize, y0: usize, width: usize, height: usize) -> Self {
         Self { cx: self.cx - x0 as f64, cy: self.cy - y0 as f64, width, height, ..*self }
@@ -214,6 +230,21 @@ mod tests {
 
     fn kitti() -> Intrinsics {
         Intrinsics::new(721.5377, 721.5377, 609.5593, 172.854, 1242, 375).unwrap()
+    }
+
+    #[test]
+    fn pixel_area_resize_maps_each_point_to_the_resized_pixel() {
+        let k = kitti();
+        let r = k.resized_pixel_area(192, 64);
+        let (sx, sy) = (192.0 / 1242.0, 64.0 / 375.0);
+        for p in [Vector3::new(1.0, 0.5, 8.0), Vector3::new(-3.0, 1.6, 4.0), Vector3::new(10.0, -2.0, 50.0)] {
+            let (u, v) = k.project(&p);
+            let (u2, v2) = r.project(&p);
+            assert!((u2 - ((u + 0.5) * sx - 0.5)).abs() < 1e-9 && (v2 - ((v + 0.5) * sy - 0.5)).abs() < 1e-9);
+        }
+        // The same size is the identity; GroCo's scaling differs by 0.5·(1 − s) pixels.
+        assert_eq!(k.resized_pixel_area(1242, 375), k);
+        assert!((k.scaled_to(192, 64).cy - r.cy - 0.5 * (1.0 - sy)).abs() < 1e-9);
     }
 
     #[test]

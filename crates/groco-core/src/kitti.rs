@@ -188,6 +188,18 @@ pub fn depth_gt_path(root: &Path, line: &SplitLine) -> PathBuf {
         .join(format!("{:010}.png", line.frame))
 }
 
+/// The improved GT of `line` in a separate KITTI depth-benchmark tree `dir`: the first existing of
+/// `<dir>/<drive>/…`, `<dir>/train/<drive>/…`, `<dir>/val/<drive>/…`, `<dir>/<date>/<drive>/…`
+/// (`<drive>` = the drive folder name, `…` as in [`depth_gt_path`]); the first candidate when none
+/// exists, so that the "missing" message names a path.
+pub fn benchmark_gt_path(dir: &Path, line: &SplitLine) -> PathBuf {
+    let name = Path::new(&line.drive).file_name().map(PathBuf::from).unwrap_or_else(|| PathBuf::from(&line.drive));
+    let tail = Path::new("proj_depth/groundtruth").join(line.side.image_dir()).join(format!("{:010}.png", line.frame));
+    let candidates =
+        [dir.join(&name), dir.join("train").join(&name), dir.join("val").join(&name), dir.join(&line.drive)];
+    candidates.iter().map(|d| d.join(&tail)).find(|p| p.is_file()).unwrap_or_else(|| candidates[0].join(&tail))
+}
+
 /// The existing image file (`.png`, else `.jpg`) for each `frame + offset` of `line`, in order;
 /// errors name the split line and the missing (or negative) frame.
 pub fn neighbours(root: &Path, line: &SplitLine, offsets: &[i64]) -> Result<Vec<PathBuf>, KittiError> {

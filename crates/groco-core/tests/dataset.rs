@@ -341,6 +341,71 @@ fn rotation_uses_k_out_and_the_analytic_rotated_prior() {
 }
 
 #[test]
+fn eval_rotation_is_fixed_and_gt_dir_finds_a_separate_benchmark_tree() {
+    let dir = small_tree();
+    let rot = groco_core::camera::Rotation::new(-5.0, 0.0, 3.0);
+    let o = DatasetOptions { train: false, eval_rotation: Some(rot), gt: GtSource::Dense, ..opts(24, 64) };
+    let split = lines(&format!("{DRIVE_B} 1 l\n{DRIVE_B} 2 l\n"));
+    let ds = open(dir.path(), split.clone(), o.clone());
+    let warp = RotationWarp::new(&k_native(), rot, 64, 24).unwrap();
+    let plane = camera_b_plane();
+    let form = plane_ground_form(&plane.in_rotated_camera(&rot.matrix()), &warp.k_out, &Matrix3::identity());
+    let expect = ground_prior(&form, &warp.k_out, &GroundOptions { max_depth_m: Some(100.0), flip: false });
+    for seed in [0u64, 7, 99] {
+        for i in 0..2 {
+            let s = ds.get(i, seed).unwrap();
+            // The same rotation for every sample and seed, no flip, no jitter.
+            assert_eq!(s.rotation, rot);
+            assert!(!s.flipped);
+            assert_eq!(s.intrinsics, warp.k_out);
+            assert_eq!(s.images, s.images_aug);
+            let worst =
+                s.ground_m.iter().zip(&expect.data_m).map(|(a, b)| (a - b).abs() / b.max(1.0)).fold(0f32, f32::max);
+            assert!(worst < 1e-5, "{worst}");
+            let raw = groco_core::io::depth_png::read_depth_png(
+                &dir.path().join(DRIVE_B).join(format!("proj_depth/groundtruth/image_02/{:010}.png", i + 1)),
+            )
+            .unwrap();
+            assert_eq!(s.gt_depth_m.unwrap(), warp.warp_depth(&raw).unwrap());
+        }
+    }
+    // Training mode with an augmentation draws instead of using the fixed rotation.
+    let aug = RotationAugmentation { pitch_deg: 5.0, ..Default::default() };
+    let t = open(dir.path(), split.clone(), DatasetOptions { train: true, rotation: Some(aug), ..o.clone() });
+    assert!((0..8).any(|seed| t.get(0, seed).unwrap().rotation != rot));
+    // Out-of-range fixed rotations are refused, naming the field.
+    let bad = DatasetOptions { eval_rotation: Some(groco_core::camera::Rotation::new(0.0, f64::NAN, 0.0)), ..o };
+    let e = KittiDataset::open(dir.path(), split.clone(), bad).unwrap_err().to_string();
+    assert!(e.contains("eval_rotation.yaw_deg"), "{e}");
+
+    // The GT moved into a depth-benchmark tree (`<gt_dir>/train/<drive name>/proj_depth/...`).
+    let bench = tempfile::tempdir().unwrap();
+    let name = DRIVE_B.split('/').nth(1).unwrap();
+    let src = dir.path().join(DRIVE_B).join("proj_depth");
+    let dst = bench.path().join("train").join(name).join("proj_depth/groundtruth/image_02");
+    std::fs::create_dir_all(&dst).unwrap();
+    for f in 0..5u32 {
+        let from = src.join(format!("groundtruth/image_02/{f:010}.png"));
+        let mut m = groco_core::io::depth_png::read_depth_png(&from).unwrap();
+        m.data_m.iter_mut().for_each(|d| *d *= 2.0);
+        write_depth_png(&dst.join(format!("{f:010}.png")), &m).unwrap();
+    }
+    let plain = DatasetOptions { train: false, gt: GtSource::Dense, ..opts(24, 64) };
+    let merged = open(dir.path(), split.clone(), plain.clone());
+    let sep =
+        open(dir.path(), split.clone(), DatasetOptions { gt_dir: Some(bench.path().to_path_buf()), ..plain.clone() });
+    let (a, b) = (merged.get(1, 0).unwrap().gt_depth_m.unwrap(), sep.get(1, 0).unwrap().gt_depth_m.unwrap());
+    assert!(a.count_valid() > 0);
+    for (x, y) in a.data_m.iter().zip(&b.data_m) {
+        assert!((y - 2.0 * x).abs() <= 1.0 / 256.0, "{x} {y}");
+    }
+    // A drive missing from the benchmark tree is named at open time.
+    let gone = DatasetOptions { gt_dir: Some(bench.path().join("train")), ..plain };
+    let e = KittiDataset::open(dir.path(), lines(&format!("{DRIVE_A} 1 l\n")), gone).unwrap_err().to_string();
+    assert!(e.contains("2026_01_01_drive_0001_sync/proj_depth/groundtruth/image_02/0000000001.png"), "{e}");
+}
+
+#[test]
 fn colour_jitter_closed_forms() {
     let img = |px: &[[f32; 3]]| {
         let n = px.len();

@@ -9,6 +9,7 @@
 use std::sync::Arc;
 
 use groco_core::dataset::{epoch_order, KittiDataset, Loader};
+use groco_core::kitti::SplitLine;
 use groco_core::metrics::{compute_depth_metrics, median_in_place, DepthMetrics};
 use groco_core::DepthMap;
 use serde::Serialize;
@@ -173,6 +174,118 @@ fn median_finite(v: impl Iterator<Item = f64>) -> f64 {
     median(&mut x)
 }
 
+/// One evaluated frame as [`predict_split`] hands it over.
+pub struct Prediction<'a> {
+    /// Position of the line in the dataset.
+    pub index: usize,
+    pub line: &'a SplitLine,
+    /// The fused, clipped prediction at network size, `[1, H, W]` (CPU).
+    pub depth_net: &'a Tensor,
+    /// The masked attention α' at network size, `[1, H, W]` (GroCo models).
+    pub attention_net: Option<&'a Tensor>,
+    /// The prediction resized (bilinear, pixel-centre) to the GT size.
+    pub depth_gt_res: DepthMap,
+    /// The ground prior at network size.
+    pub ground_net: DepthMap,
+    /// The ground prior resized (nearest) to the GT size.
+    pub ground_gt_res: DepthMap,
+    /// The ground truth (native size, or rotated and cropped with an evaluation rotation).
+    pub gt: &'a DepthMap,
+}
+
+/// Runs the model over the first `max_images` lines of `dataset` (0 = all; the dataset must load
+/// GT), in batches of `batch_size`, and calls `on_prediction` for every frame in order.
+pub fn predict_split(
+    model: &Model,
+    dataset: &Arc<KittiDataset>,
+    batch_size: usize,
+    max_images: usize,
+    mut on_prediction: impl FnMut(Prediction<'_>) -> Result<(), ValidateError>,
+) -> Result<(), ValidateError> {
+    let n = if max_images > 0 { dataset.len().min(max_images) } else { dataset.len() };
+    let order: Vec<usize> = epoch_order(dataset.len(), 0, 0, false).into_iter().take(n).collect();
+    let offsets = dataset.options().frame_offsets.clone();
+    let loader = Loader::new(Arc::clone(dataset), order, batch_size.max(1), false, 1, 2, |_| 0)?;
+    for batch in loader {
+        let batch = batch?;
+        let mb = ModelBatch::from_batch(&batch, &offsets, model.device())?;
+        let t0 = offsets.iter().position(|&o| o == 0).unwrap_or(0);
+        let (pred, att) = model.predict(&mb.images[t0], &mb.ground_m, 0.1, 100.0)?;
+        let pred = pred.to_device(tch::Device::Cpu);
+        let att = att.map(|a| a.to_device(tch::Device::Cpu));
+        for b in 0..batch.batch_size {
+            let p_b = pred.get(b as i64);
+            let a_b = att.as_ref().map(|a| a.get(b as i64));
+            let Some(gt) = &batch.gt[b] else {
+                return Err(ValidateError::Other(format!("no GT for split line {}", batch.lines[b])));
+            };
+            let pred_map = groco_nn::tensor_to_depth_map(&p_b).map_err(|e| ValidateError::Other(e.to_string()))?;
+            let (h, w) = (batch.height, batch.width);
+            let ground_net = DepthMap::from_vec(w, h, batch.ground_m[b * h * w..(b + 1) * h * w].to_vec());
+            let ground_gt_res = resize_ground_nearest(&ground_net, gt.width, gt.height);
+            on_prediction(Prediction {
+                index: batch.indices[b],
+                line: &batch.lines[b],
+                depth_net: &p_b,
+                attention_net: a_b.as_ref(),
+                depth_gt_res: pred_map.resized_bilinear(gt.width, gt.height),
+                ground_net,
+                ground_gt_res,
+                gt,
+            })?;
+        }
+    }
+    Ok(())
+}
+
+/// Accumulates the [`ValReport`] of a split frame by frame.
+#[derive(Default)]
+pub struct ValAccumulator {
+    vals: Vec<ImageVals>,
+    att_sum: f64,
+    att_n: usize,
+}
+
+impl ValAccumulator {
+    /// Adds one frame (frames with fewer than 10 valid GT pixels are skipped).
+    pub fn add(&mut self, p: &Prediction<'_>, opts: &ValOptions) {
+        if let Some(a) = p.attention_net {
+            self.att_sum += a.mean(tch::Kind::Float).double_value(&[]);
+            self.att_n += 1;
+        }
+        if let Some(v) = image_vals(p.gt, &p.depth_gt_res, &p.ground_gt_res, opts) {
+            self.vals.push(v);
+        }
+    }
+
+    /// Means over images of the metrics and medians over images of the ratios.
+    pub fn finish(self) -> ValReport {
+        let vals = self.vals;
+        if vals.is_empty() {
+            return ValReport::default();
+        }
+        let metric = DepthMetrics::mean(&vals.iter().map(|v| v.metric.clone()).collect::<Vec<_>>()).ok();
+        let median_scaled = DepthMetrics::mean(&vals.iter().map(|v| v.scaled.clone()).collect::<Vec<_>>()).ok();
+        let ratios: Vec<f64> = vals.iter().map(|v| v.ratio_all).collect();
+        let rm = mean_finite(ratios.iter().copied());
+        let ratio_std = (mean_finite(ratios.iter().map(|r| (r - rm) * (r - rm)))).sqrt();
+        ValReport {
+            images: vals.len(),
+            metric,
+            median_scaled,
+            ratio_all: median_finite(vals.iter().map(|v| v.ratio_all)),
+            ratio_off_ground: median_finite(vals.iter().map(|v| v.ratio_off)),
+            ratio_ground: median_finite(vals.iter().map(|v| v.ratio_ground)),
+            ratio_std,
+            abs_rel_off_ground: mean_finite(vals.iter().map(|v| v.abs_rel_off)),
+            trivial_abs_rel: mean_finite(vals.iter().map(|v| v.trivial)),
+            trivial_abs_rel_off_ground: mean_finite(vals.iter().map(|v| v.trivial_off)),
+            mean_attention: if self.att_n > 0 { self.att_sum / self.att_n as f64 } else { f64::NAN },
+            off_ground_fraction: mean_finite(vals.iter().map(|v| v.off_fraction)),
+        }
+    }
+}
+
 /// Runs the model over `dataset` (which must load GT) and aggregates a [`ValReport`].
 /// `on_image` sees every (line index, prediction at network size, attention) for saving pictures.
 pub fn validate(
@@ -181,62 +294,13 @@ pub fn validate(
     opts: &ValOptions,
     mut on_image: impl FnMut(usize, &Tensor, Option<&Tensor>),
 ) -> Result<ValReport, ValidateError> {
-    let n = if opts.max_images > 0 { dataset.len().min(opts.max_images) } else { dataset.len() };
-    let order: Vec<usize> = epoch_order(dataset.len(), 0, 0, false).into_iter().take(n).collect();
-    let offsets = dataset.options().frame_offsets.clone();
-    let loader = Loader::new(Arc::clone(dataset), order, opts.batch_size.max(1), false, 1, 2, |_| 0)?;
-    let mut vals = Vec::new();
-    let mut att_sum = 0.0;
-    let mut att_n = 0usize;
-    for batch in loader {
-        let batch = batch?;
-        let mb = ModelBatch::from_batch(&batch, &offsets, model.device())?;
-        let t0 = offsets.iter().position(|&o| o == 0).unwrap_or(0);
-        let (pred, att) = model.predict(&mb.images[t0], &mb.ground_m, 0.1, 100.0)?;
-        let pred = pred.to_device(tch::Device::Cpu);
-        for b in 0..batch.batch_size {
-            let p_b = pred.get(b as i64);
-            let a_b = att.as_ref().map(|a| a.get(b as i64).to_device(tch::Device::Cpu));
-            if let Some(a) = &a_b {
-                att_sum += a.mean(tch::Kind::Float).double_value(&[]);
-                att_n += 1;
-            }
-            on_image(batch.indices[b], &p_b, a_b.as_ref());
-            let Some(gt) = &batch.gt[b] else {
-                return Err(ValidateError::Other(format!("no GT for validation line {}", batch.lines[b].line)));
-            };
-            let pred_map = groco_nn::tensor_to_depth_map(&p_b).map_err(|e| ValidateError::Other(e.to_string()))?;
-            let (h, w) = (batch.height, batch.width);
-            let ground = DepthMap::from_vec(w, h, batch.ground_m[b * h * w..(b + 1) * h * w].to_vec());
-            let pred_gt = pred_map.resized_bilinear(gt.width, gt.height);
-            let ground_gt = resize_ground_nearest(&ground, gt.width, gt.height);
-            if let Some(v) = image_vals(gt, &pred_gt, &ground_gt, opts) {
-                vals.push(v);
-            }
-        }
-    }
-    if vals.is_empty() {
-        return Ok(ValReport::default());
-    }
-    let metric = DepthMetrics::mean(&vals.iter().map(|v| v.metric.clone()).collect::<Vec<_>>()).ok();
-    let median_scaled = DepthMetrics::mean(&vals.iter().map(|v| v.scaled.clone()).collect::<Vec<_>>()).ok();
-    let ratios: Vec<f64> = vals.iter().map(|v| v.ratio_all).collect();
-    let rm = mean_finite(ratios.iter().copied());
-    let ratio_std = (mean_finite(ratios.iter().map(|r| (r - rm) * (r - rm)))).sqrt();
-    Ok(ValReport {
-        images: vals.len(),
-        metric,
-        median_scaled,
-        ratio_all: median_finite(vals.iter().map(|v| v.ratio_all)),
-        ratio_off_ground: median_finite(vals.iter().map(|v| v.ratio_off)),
-        ratio_ground: median_finite(vals.iter().map(|v| v.ratio_ground)),
-        ratio_std,
-        abs_rel_off_ground: mean_finite(vals.iter().map(|v| v.abs_rel_off)),
-        trivial_abs_rel: mean_finite(vals.iter().map(|v| v.trivial)),
-        trivial_abs_rel_off_ground: mean_finite(vals.iter().map(|v| v.trivial_off)),
-        mean_attention: if att_n > 0 { att_sum / att_n as f64 } else { f64::NAN },
-        off_ground_fraction: mean_finite(vals.iter().map(|v| v.off_fraction)),
-    })
+    let mut acc = ValAccumulator::default();
+    predict_split(model, dataset, opts.batch_size, opts.max_images, |p| {
+        on_image(p.index, p.depth_net, p.attention_net);
+        acc.add(&p, opts);
+        Ok(())
+    })?;
+    Ok(acc.finish())
 }
 
 /// Nearest-neighbour resize of the ground prior (keeps the 0 = invalid boundary sharp).

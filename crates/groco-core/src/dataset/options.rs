@@ -21,6 +21,7 @@ use std::path::PathBuf;
 
 use serde::{Deserialize, Serialize};
 
+use crate::camera::Rotation;
 use crate::ground::{GROCO_GROUND_OFFSET_BELOW_LIDAR_M, GROCO_MAX_DEPTH_M, PATHWAY_WIDTH_M};
 use crate::rotation::RotationSampler;
 
@@ -43,6 +44,9 @@ pub struct DatasetOptions {
     pub jitter: Option<ColorJitter>,
     /// GroCo's rotation augmentation (spec §4.5); absent = none.
     pub rotation: Option<RotationAugmentation>,
+    /// One fixed camera rotation applied to every sample when no augmentation is drawn (rotated
+    /// evaluation, spec §5.4: images warped, G recomputed, GT re-projected and cropped alike).
+    pub eval_rotation: Option<Rotation>,
     /// Where the ground plane of each drive comes from.
     pub ground: GroundSource,
     /// Ground-prior values above this depth are set to 0 (GroCo zeroes beyond 100 m, spec §1.3).
@@ -51,6 +55,10 @@ pub struct DatasetOptions {
     pub tau: TauSetting,
     /// Which ground-truth depth to attach to each sample.
     pub gt: GtSource,
+    /// Where [`GtSource::Dense`] maps live when not merged into the raw tree: a KITTI depth
+    /// benchmark tree, searched as `<dir>/<drive>/…`, `<dir>/{train,val}/<drive>/…` and
+    /// `<dir>/<date>/<drive>/…` (`…` = `proj_depth/groundtruth/image_0X/%010d.png`).
+    pub gt_dir: Option<PathBuf>,
     /// Keep the resized, un-augmented frames in memory (only used without rotation augmentation).
     pub cache_images: bool,
     /// Byte budget of that cache in MiB; frames beyond it are decoded every time.
@@ -71,10 +79,12 @@ impl Default for DatasetOptions {
             flip_prob: 0.5,
             jitter: Some(ColorJitter::default()),
             rotation: None,
+            eval_rotation: None,
             ground: GroundSource::Auto,
             max_ground_depth_m: GROCO_MAX_DEPTH_M,
             tau: TauSetting::default(),
             gt: GtSource::None,
+            gt_dir: None,
             cache_images: true,
             cache_max_mib: 4096,
             side_uses_own_calib: false,
@@ -114,6 +124,13 @@ impl DatasetOptions {
                 }
             }
         }
+        if let Some(r) = &self.eval_rotation {
+            for (name, v) in [("pitch_deg", r.pitch_deg), ("yaw_deg", r.yaw_deg), ("roll_deg", r.roll_deg)] {
+                if !(v.is_finite() && v.abs() < 90.0) {
+                    return Err(format!("eval_rotation.{name} must be finite and within ±90 degrees, got {v}"));
+                }
+            }
+        }
         if self.max_ground_depth_m.is_nan() || self.max_ground_depth_m <= 0.0 {
             return Err(format!("max_ground_depth_m must be positive, got {}", self.max_ground_depth_m));
         }
@@ -132,6 +149,15 @@ impl DatasetOptions {
             }
         }
         Ok(())
+    }
+
+    /// The rotation of a sample: drawn from the augmentation in training mode, else the fixed
+    /// [`Self::eval_rotation`]; `None` = the plain resize path.
+    pub fn sample_rotation(&self, u_axis: f64, u_amp: f64) -> Option<Rotation> {
+        match self.active_rotation() {
+            Some(aug) => Some(aug.sampler().sample(u_axis, u_amp)),
+            None => self.eval_rotation,
+        }
     }
 
     /// The rotation augmentation that is actually drawn (training mode only).

@@ -21,7 +21,7 @@ use crate::gt::{velodyne_depth_map, DepthSource, GtMode};
 use crate::io::depth_png::read_depth_png;
 use crate::io::image::{read_image_rgb8, resize_rgb8_antialiased};
 use crate::io::rgb_png::Rgb8;
-use crate::kitti::{depth_gt_path, neighbours, read_velodyne, velodyne_path, CalibCache, SplitLine};
+use crate::kitti::{benchmark_gt_path, depth_gt_path, neighbours, read_velodyne, velodyne_path, CalibCache, SplitLine};
 use crate::rotation::RotationWarp;
 use crate::DepthMap;
 
@@ -131,7 +131,10 @@ impl KittiDataset {
                 let frames = neighbours(root, line, &offsets).map_err(|e| e.to_string())?;
                 let gt_path = match opts.gt {
                     GtSource::None => None,
-                    GtSource::Dense => Some(depth_gt_path(root, line)),
+                    GtSource::Dense => Some(match &opts.gt_dir {
+                        Some(dir) => benchmark_gt_path(dir, line),
+                        None => depth_gt_path(root, line),
+                    }),
                     GtSource::Velodyne => Some(velodyne_path(root, &line.drive, line.frame)),
                 };
                 if let Some(p) = &gt_path {
@@ -271,7 +274,7 @@ impl KittiDataset {
 
         // With rotation augmentation every sample takes the warp path, even a zero rotation
         // (which still crops to the output aspect ratio), as GroCo does.
-        let drawn = opts.active_rotation().map(|aug| aug.sampler().sample(u_axis, u_amp));
+        let drawn = opts.sample_rotation(u_axis, u_amp);
         let rotation = drawn.unwrap_or_default();
         let rotation_err =
             |source| DatasetError::Rotation { line: entry.line.to_string(), rotation, source: Box::new(source) };
