@@ -44,3 +44,15 @@ for cfg in "4 96 320 10" "1 192 640 5"; do
   rs=$($G bench train-step "${sargs[@]}" | last)
   printf '| batch %s, %sx%s | %s | %s | %s |\n' "$b" "$h" "$w" "$py" "$rs" "$(ratio "$py" "$rs")"
 done
+# Inference (depth network + fusion with the ground prior + clip, eval mode, no grad) at 192x640
+# vs the same network in PyTorch (tools/ref/infer_ref.py, inference_mode), 2 threads.
+echo
+echo "inference, GroCo depth network, 192x640, $T threads"
+printf '| inference | PyTorch ms | groco ms | speed-up |\n|---|---|---|---|\n'
+for cfg in "resnet18 1 20" "resnet18 8 8" "resnet50 1 20" "resnet50 8 6"; do
+  read -r e b n <<<"$cfg"
+  iargs=(--encoder "$e" --batch "$b" --height 192 --width 640 --iters "$n" --warmup 2 --threads "$T")
+  py=$($PY tools/ref/infer_ref.py "${iargs[@]}" | last)
+  rs=$($G bench infer "${iargs[@]}" | last)
+  printf '| %s, batch %s | %s | %s | %s |\n' "$e" "$b" "$py" "$rs" "$(ratio "$py" "$rs")"
+done

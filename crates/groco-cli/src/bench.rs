@@ -61,6 +61,9 @@ pub struct BenchInferArgs {
     /// cpu, cuda or cuda:N.
     #[arg(long, default_value = "cpu")]
     pub device: String,
+    /// Keep the default (NCHW) memory layout instead of the channels-last one eval/infer use.
+    #[arg(long)]
+    pub no_channels_last: bool,
 }
 
 #[derive(Args)]
@@ -452,11 +455,15 @@ fn bench_infer(a: &BenchInferArgs) -> Result<()> {
     }
     tch::manual_seed(0);
     let model_cfg = ModelConfig { kind, encoder, width_mult: a.width_mult, ..ModelConfig::default() };
-    let model = groco_train::Model::new(&model_cfg, &LossConfig::default(), GROCO_MAX_DEPTH_M, device)?;
+    let mut model = groco_train::Model::new(&model_cfg, &LossConfig::default(), GROCO_MAX_DEPTH_M, device)?;
     let parameters = depth_net_parameter_count(&model);
     let (b, h, w) = (a.batch as i64, a.height as i64, a.width as i64);
     let rgb = Tensor::rand([b, 3, h, w], (Kind::Float, device));
     let ground_m = flat_ground_m(a.batch, a.height, a.width, device)?;
+    // As `groco eval` / `groco infer` run it (channels-last weights and inputs), unless asked not to.
+    if !a.no_channels_last {
+        model.prepare_for_inference();
+    }
 
     // One forward as eval/infer run it, completed on the device; returns its milliseconds.
     let forward = || -> Result<f64> {
@@ -491,7 +498,7 @@ fn bench_infer(a: &BenchInferArgs) -> Result<()> {
             "median_ms": median, "mean_ms": mean, "min_ms": min, "images_per_s": images_per_s,
             "iters": a.iters, "warmup": a.warmup, "batch": a.batch, "height": a.height, "width": a.width,
             "encoder": a.encoder, "model": a.model, "width_mult": a.width_mult, "threads": threads,
-            "device": a.device, "parameters": parameters,
+            "device": a.device, "parameters": parameters, "channels_last": !a.no_channels_last,
         });
         std::fs::write(path, serde_json::to_string_pretty(&j)? + "\n")
             .with_context(|| format!("cannot write --json {}", path.display()))?;

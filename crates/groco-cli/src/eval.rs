@@ -191,7 +191,9 @@ pub fn run(a: EvalArgs) -> anyhow::Result<()> {
     if a.dataset == DatasetKind::Ddad {
         return crate::eval_ddad::run(&a, device);
     }
-    let (model, cfg) = load_model(&a.weights, device).with_context(|| format!("loading {}", a.weights.display()))?;
+    let (mut model, cfg) =
+        load_model(&a.weights, device).with_context(|| format!("loading {}", a.weights.display()))?;
+    model.prepare_for_inference();
     let split = a.split.clone().map(PathBuf::from).unwrap_or_else(|| a.data.join("splits/test_files.txt"));
     let lines = read_split(&split)?;
     if lines.is_empty() {

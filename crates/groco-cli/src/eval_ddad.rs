@@ -45,7 +45,9 @@ pub fn run(a: &EvalArgs, device: tch::Device) -> anyhow::Result<()> {
     for w in &plan.warnings {
         eprintln!("{w}");
     }
-    let (model, cfg) = load_model(&a.weights, device).with_context(|| format!("loading {}", a.weights.display()))?;
+    let (mut model, cfg) =
+        load_model(&a.weights, device).with_context(|| format!("loading {}", a.weights.display()))?;
+    model.prepare_for_inference();
     println!(
         "groco eval: {} model {} on DDAD {} ({} samples, cameras {}), {}x{}, {} < gt < {} m, {}",
         format!("{:?}", cfg.model.kind).to_lowercase(),

@@ -125,7 +125,9 @@ pub fn run(a: InferArgs) -> anyhow::Result<()> {
     if a.batch == 0 {
         bail!("--batch must be at least 1");
     }
-    let (model, cfg) = load_model(&a.weights, device).with_context(|| format!("loading {}", a.weights.display()))?;
+    let (mut model, cfg) =
+        load_model(&a.weights, device).with_context(|| format!("loading {}", a.weights.display()))?;
+    model.prepare_for_inference();
     let net = (cfg.data.dataset.width, cfg.data.dataset.height);
     let max_m = cfg.data.dataset.max_ground_depth_m;
     let save: Vec<&str> = a.save.split(',').map(str::trim).filter(|s| !s.is_empty()).collect();

@@ -502,12 +502,21 @@ fn train_resume_and_eval_through_the_cli() {
     for f in ["viz.png", "attn.png", "ground.png"] {
         assert!(inf.join(format!("0000000002.{f}")).is_file(), "{f}");
     }
-    // The ground output is the prior of `groco ground --camera` at the network size (64x192 here).
+    // The ground output is the prior of the drive's camera.toml at the network size (64x192 here),
+    // with the intrinsics of the pixel-area resize; `groco ground` (GroCo's plain scaling) differs
+    // from it by that half-pixel convention only.
+    let cam_file = groco_core::camera_file::CameraFile::read(&drive.join("camera.toml")).unwrap();
+    let k_net = cam_file.intrinsics.resized_pixel_area(192, 64);
+    let form = groco_core::ground::plane_ground_form(&cam_file.ground_plane(), &k_net, &nalgebra::Matrix3::identity());
+    let opts = groco_core::ground::GroundOptions { max_depth_m: Some(100.0), flip: false };
+    let expect = groco_core::ground::ground_prior(&form, &k_net, &opts);
+    let (_, _, g8) = read_grey8_png(&inf.join("0000000002.ground.png")).unwrap();
+    assert_eq!(g8, groco_core::ground::ground_to_u8(&expect, 100.0));
     let g = dir.path().join("g.npy");
     ok(&["ground", "--camera", s(&drive.join("camera.toml")), "--width", "192", "--height", "64", "--out", s(&g)]);
-    let prior = read_depth_npy(&g).unwrap();
-    let (_, _, g8) = read_grey8_png(&inf.join("0000000002.ground.png")).unwrap();
-    assert_eq!(g8, groco_core::ground::ground_to_u8(&prior, 100.0));
+    let plain = read_depth_npy(&g).unwrap();
+    let differ = groco_core::ground::ground_to_u8(&plain, 100.0).iter().zip(&g8).filter(|(a, b)| a != b).count();
+    assert!(differ > 0, "the two conventions give different 8-bit priors");
     let e = fails(&["infer", "--weights", s(&run), "--input", s(&image), "--out", s(&inf)]);
     assert!(e.contains("--camera"), "{e}");
     let cam = drive.join("camera.toml");

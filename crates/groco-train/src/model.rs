@@ -150,6 +150,15 @@ pub struct Model {
     pub model_cfg: ModelConfig,
     pub loss_cfg: LossConfig,
     pub max_ground_depth_m: f64,
+    /// Convolution weights and [`Model::predict`]'s inputs in channels-last (NHWC) memory order,
+    /// set by [`Model::prepare_for_inference`].
+    channels_last: bool,
+}
+
+/// The same tensor (same shape, same values) stored channels-last (NHWC strides), which
+/// libtorch's CPU convolutions (oneDNN) run faster for inference; other ops keep the layout.
+pub fn to_channels_last(t: &Tensor) -> Tensor {
+    t.permute([0, 2, 3, 1]).contiguous().permute([0, 3, 1, 2])
 }
 
 impl Model {
@@ -183,6 +192,7 @@ impl Model {
             model_cfg: model_cfg.clone(),
             loss_cfg: loss_cfg.clone(),
             max_ground_depth_m,
+            channels_last: false,
         })
     }
 
@@ -231,6 +241,21 @@ impl Model {
         }
     }
 
+    /// Stores every 4-D weight channels-last and makes [`Model::predict`] feed channels-last
+    /// inputs: ~10–15 % faster CPU inference (README, "Speed"), same values to float rounding.
+    /// For evaluation and inference only: training keeps the default layout.
+    pub fn prepare_for_inference(&mut self) {
+        tch::no_grad(|| {
+            for (_, mut v) in self.vs.variables() {
+                if v.dim() == 4 {
+                    let t = to_channels_last(&v);
+                    v.set_data(&t);
+                }
+            }
+        });
+        self.channels_last = true;
+    }
+
     /// Metric depth for evaluation and inference: the fused scale-0 depth clipped to
     /// [min_m, max_m] (spec §2.5), and the masked attention α'.
     pub fn predict(
@@ -241,6 +266,12 @@ impl Model {
         max_m: f64,
     ) -> Result<(Tensor, Option<Tensor>), ModelError> {
         tch::no_grad(|| {
+            let (rgb, ground_m) = if self.channels_last {
+                (to_channels_last(rgb), to_channels_last(ground_m))
+            } else {
+                (rgb.shallow_clone(), ground_m.shallow_clone())
+            };
+            let (rgb, ground_m) = (&rgb, &ground_m);
             let out = self.depth_forward(rgb, ground_m, false);
             let (d, a) = self.depth_at_scale(&out, 0, ground_m)?;
             Ok((d.clamp(min_m, max_m), a))
