@@ -268,3 +268,25 @@ fn ddad_eval_runs_on_the_dgp_sample_through_the_cli() {
     let e = groco(&["eval", "--dataset", "ddad", "--weights", s(&weights), "--data", s(&data), "--cameras", "77"]);
     assert!(!e.status.success() && String::from_utf8_lossy(&e.stderr).contains("CAMERA_77"));
 }
+
+#[test]
+fn weights_of_another_architecture_are_refused_by_key_and_nothing_is_written() {
+    let dir = tempfile::tempdir().unwrap();
+    let weights = ground_copying_weights(dir.path());
+    // The same tensors under metadata that claims a ResNet-34 encoder (more blocks per layer).
+    let mut meta = groco_nn::weights::read_metadata(&weights).unwrap();
+    let config = meta["config"].replace("encoder = \"resnet18\"", "encoder = \"resnet34\"");
+    assert_ne!(config, meta["config"], "the overfit config names its encoder");
+    meta.insert("config".into(), config);
+    let (model, _) = groco_train::checkpoint::load_model(&weights, tch::Device::Cpu).unwrap();
+    let other = dir.path().join("claims_resnet34.safetensors");
+    groco_nn::weights::save_var_store(&other, &model.vs, &meta).unwrap();
+    let img = shared_data().join("groco_example/img.png");
+    let calib_dir = shared_data().join("kitti_raw/2011_09_26");
+    let out = dir.path().join("out");
+    let o = groco(&["infer", "--weights", s(&other), "--input", s(&img), "--calib", s(&calib_dir), "--out", s(&out)]);
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(!o.status.success());
+    assert!(err.contains("claims_resnet34.safetensors") && err.contains("missing") && err.contains("layer1.2"), "{err}");
+    assert!(!out.exists(), "nothing may be written for weights that do not load");
+}
