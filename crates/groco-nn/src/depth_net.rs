@@ -203,6 +203,12 @@ impl DepthNet {
         &self.config
     }
 
+    /// Folds the encoder's BatchNorms into its convolutions for evaluation-mode forwards
+    /// ([`ResnetEncoder::fold_batch_norm`]).
+    pub fn fold_batch_norm(&mut self) {
+        self.encoder.fold_batch_norm();
+    }
+
     /// The encoder (e.g. for [`crate::weights::load_imagenet_encoder`]).
     pub fn encoder(&self) -> &ResnetEncoder {
         &self.encoder

@@ -95,11 +95,14 @@ fn conv_no_bias(p: nn::Path, cin: i64, cout: i64, k: i64, stride: i64, padding: 
     nn::conv2d(p, cin, cout, k, cfg)
 }
 
+/// torchvision's BatchNorm ε.
+const BN_EPS: f64 = 1e-5;
+
 /// torchvision BN: weight 1, bias 0, momentum 0.1, eps 1e-5.
 fn batch_norm(p: nn::Path, c: i64) -> nn::BatchNorm {
     let cfg = nn::BatchNormConfig {
         cudnn_enabled: true,
-        eps: 1e-5,
+        eps: BN_EPS,
         momentum: 0.1,
         affine: true,
         ws_init: nn::Init::Const(1.0),
@@ -130,6 +133,12 @@ fn record_bn(named: &mut Vec<(String, Tensor)>, name: &str, b: &nn::BatchNorm) {
 struct ConvBn {
     conv: nn::Conv2D,
     bn: nn::BatchNorm,
+    /// The conv's stride and padding (tch keeps its config private), for the folded forward.
+    stride: i64,
+    padding: i64,
+    /// The pair folded into one convolution for evaluation-mode forwards (weight, bias), set by
+    /// [`ResnetEncoder::fold_batch_norm`].
+    folded: Option<(Tensor, Tensor)>,
 }
 
 impl ConvBn {
@@ -149,11 +158,27 @@ impl ConvBn {
         let bn = batch_norm(p / bn_name, cout);
         record_conv(named, &format!("{prefix}.{conv_name}"), &conv);
         record_bn(named, &format!("{prefix}.{bn_name}"), &bn);
-        ConvBn { conv, bn }
+        ConvBn { conv, bn, stride, padding: k / 2, folded: None }
     }
 
     fn forward_t(&self, x: &Tensor, train: bool) -> Tensor {
-        x.apply(&self.conv).apply_t(&self.bn, train)
+        match (&self.folded, train) {
+            (Some((w, b)), false) => x.conv2d(w, Some(b), [self.stride; 2], [self.padding; 2], [1, 1], 1),
+            _ => x.apply(&self.conv).apply_t(&self.bn, train),
+        }
+    }
+
+    /// Eval-mode BN after a bias-free conv is the conv with weight `W·γ/√(var+ε)` (per output
+    /// channel) and bias `β − γ·mean/√(var+ε)`; the weight keeps the conv weight's memory layout.
+    fn fold(&mut self) {
+        let bn = &self.bn;
+        let inv_std = (&bn.running_var + BN_EPS).rsqrt();
+        let gamma = bn.ws.as_ref().map_or_else(|| inv_std.ones_like(), |g| g.shallow_clone());
+        let beta = bn.bs.as_ref().map_or_else(|| inv_std.zeros_like(), |b| b.shallow_clone());
+        let scale = &gamma * &inv_std;
+        let w = &self.conv.ws * scale.view([-1, 1, 1, 1]);
+        let b = beta - &bn.running_mean * &scale;
+        self.folded = Some((w.detach(), b.detach()));
     }
 }
 
@@ -241,7 +266,7 @@ impl ResnetEncoder {
         let bn1 = batch_norm(&e / "bn1", stem_ch);
         record_conv(&mut named, "conv1", &conv1);
         record_bn(&mut named, "bn1", &bn1);
-        let stem = ConvBn { conv: conv1, bn: bn1 };
+        let stem = ConvBn { conv: conv1, bn: bn1, stride: 2, padding: 3, folded: None };
         let bottleneck = cfg.depth.bottleneck();
         let expansion = if bottleneck { 4 } else { 1 };
         let mut inplanes = stem_ch;
@@ -280,6 +305,21 @@ impl ResnetEncoder {
             feats.push(y.shallow_clone());
         }
         feats
+    }
+
+    /// Folds every BatchNorm into the convolution before it, for evaluation-mode forwards (training
+    /// forwards ignore the folded copies). Call once the weights are final: a later change of the
+    /// weights is not seen by evaluation forwards until this is called again.
+    pub fn fold_batch_norm(&mut self) {
+        tch::no_grad(|| {
+            self.stem.fold();
+            for b in self.layers.iter_mut().flatten() {
+                b.convs.iter_mut().for_each(ConvBn::fold);
+                if let Some(d) = &mut b.downsample {
+                    d.fold();
+                }
+            }
+        });
     }
 
     /// Channels of f0..f4: `[64, 64, 128, 256, 512]` (R18/34), `[64, 256, 512, 1024, 2048]` (R50), scaled by

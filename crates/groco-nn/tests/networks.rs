@@ -221,6 +221,31 @@ fn groco_depth_net_eval_matches_pytorch() {
 }
 
 #[test]
+fn folded_batch_norm_gives_the_pytorch_outputs_and_leaves_training_alone() {
+    let fx = Fixture::open("nets_depth.safetensors");
+    let vs = VarStore::new(Device::Cpu);
+    let mut net = groco_r18(&vs);
+    let rgb = input_rgb("input.rgb", &[1, 3, H, W]);
+    let ground = input_ground_m("input.ground", &[1, 1, H, W]);
+    let before = tch::no_grad(|| net.forward_t(&rgb, Some(&ground), false));
+    net.fold_batch_norm();
+    let after = tch::no_grad(|| net.forward_t(&rgb, Some(&ground), false));
+    for (s, d) in after.depth_m.iter().enumerate() {
+        fx.check(&format!("groco_r18.depth{s}"), d);
+        let diff = (d - &before.depth_m[s]).abs().max().double_value(&[]);
+        let scale = before.depth_m[s].abs().max().double_value(&[]);
+        assert!(diff <= 1e-4 * scale, "scale {s}: folded vs BN differ by {diff}");
+    }
+    fx.check("groco_r18.attention", after.attention.as_ref().unwrap());
+    // Training forwards ignore the folded copies: batch statistics, as before folding.
+    let vs2 = VarStore::new(Device::Cpu);
+    let plain = groco_r18(&vs2);
+    let a = tch::no_grad(|| net.forward_t(&rgb, Some(&ground), true));
+    let b = tch::no_grad(|| plain.forward_t(&rgb, Some(&ground), true));
+    assert_eq!((&a.depth_m[0] - &b.depth_m[0]).abs().max().double_value(&[]), 0.0);
+}
+
+#[test]
 fn groco_depth_net_train_mode_matches_pytorch() {
     let fx = Fixture::open("nets_depth.safetensors");
     let vs = VarStore::new(Device::Cpu);

@@ -241,9 +241,10 @@ impl Model {
         }
     }
 
-    /// Stores every 4-D weight channels-last and makes [`Model::predict`] feed channels-last
-    /// inputs: ~10–15 % faster CPU inference (README, "Speed"), same values to float rounding.
-    /// For evaluation and inference only: training keeps the default layout.
+    /// Stores every 4-D weight channels-last, makes [`Model::predict`] feed channels-last inputs and
+    /// folds the encoder's BatchNorms into its convolutions: faster CPU inference (README, "Speed"),
+    /// same values to float rounding. Call after the weights are loaded, for evaluation and
+    /// inference only (training keeps the default layout and ignores the folded copies).
     pub fn prepare_for_inference(&mut self) {
         tch::no_grad(|| {
             for (_, mut v) in self.vs.variables() {
@@ -253,6 +254,7 @@ impl Model {
                 }
             }
         });
+        self.depth.fold_batch_norm();
         self.channels_last = true;
     }
 
