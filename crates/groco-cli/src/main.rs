@@ -2,6 +2,7 @@
 
 mod bench;
 mod common;
+mod ddad_export;
 mod demo;
 mod demo_train;
 mod eval;
@@ -43,6 +44,8 @@ enum Command {
     Infer(infer::InferArgs),
     /// Evaluate predicted depth maps (.npy) against GT (.npy or KITTI PNG).
     EvalDepth(eval_depth::EvalDepthArgs),
+    /// Export DDAD (DGP layout) cameras as a KITTI-raw-layout tree for training and evaluation.
+    DdadExport(ddad_export::DdadExportArgs),
     /// Time groco's kernels (prints `median_ms=...` last).
     #[command(subcommand)]
     Bench(bench::BenchCommand),
@@ -83,6 +86,7 @@ fn main() {
         Command::Ground(a) => ground::run(a),
         Command::Gt(a) => gt::run(a),
         Command::EvalDepth(a) => eval_depth::run(a),
+        Command::DdadExport(a) => ddad_export::run(a),
         Command::Synth(a) => synth::run(a),
         Command::Train(a) => train::run(a),
         Command::Eval(a) => eval::run(a),

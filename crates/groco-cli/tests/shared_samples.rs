@@ -287,6 +287,89 @@ fn weights_of_another_architecture_are_refused_by_key_and_nothing_is_written() {
     let o = groco(&["infer", "--weights", s(&other), "--input", s(&img), "--calib", s(&calib_dir), "--out", s(&out)]);
     let err = String::from_utf8_lossy(&o.stderr);
     assert!(!o.status.success());
-    assert!(err.contains("claims_resnet34.safetensors") && err.contains("missing") && err.contains("layer1.2"), "{err}");
+    assert!(
+        err.contains("claims_resnet34.safetensors") && err.contains("missing") && err.contains("layer1.2"),
+        "{err}"
+    );
     assert!(!out.exists(), "nothing may be written for weights that do not load");
+}
+
+#[test]
+fn ddad_export_trains_and_evaluates_like_the_dgp_reader() {
+    let dir = tempfile::tempdir().unwrap();
+    let weights = ground_copying_weights(dir.path());
+    let data = shared_data().join("ddad_dgp_sample");
+    let out = dir.path().join("ddad_kitti");
+    let (printed, warned) =
+        ok(&["ddad-export", "--data", s(&data), "--out", s(&out), "--train-cameras", "01", "--test-cameras", "05"]);
+    assert!(printed.contains("1 drives, 3 frames"), "{printed}");
+    assert!(warned.contains("CAMERA_05") && warned.contains("scene_02"), "{warned}");
+    let drive = "ddad_s000_cam01/ddad_s000_cam01_drive_0000_sync";
+    assert_eq!(std::fs::read_to_string(out.join("splits/train_files.txt")).unwrap(), format!("{drive} 1 l\n"));
+    // The camera.toml plane is the vehicle ground of the calibration.
+    let scene_file = std::fs::read_dir(data.join("scene_01"))
+        .unwrap()
+        .map(|e| e.unwrap().path())
+        .find(|p| p.extension().is_some_and(|e| e == "json"))
+        .unwrap();
+    let scene = groco_core::ddad::DdadScene::load(&scene_file).unwrap();
+    let cam = scene.camera("CAMERA_01").unwrap();
+    let plane = groco_core::ddad::ground_plane(cam).unwrap();
+    let cf = groco_core::camera_file::CameraFile::read(&out.join(drive).join("camera.toml")).unwrap();
+    assert!((cf.ground_plane().normal_cam - plane.normal_cam).norm() < 1e-12);
+    assert!((cf.ground_plane().height_m - plane.height_m).abs() < 1e-12);
+    // The GT PNG holds the projected LiDAR (to the PNG's 1/256 m).
+    let gt = groco_core::io::depth_png::read_depth_png(
+        &out.join(drive).join("proj_depth/groundtruth/image_02/0000000001.png"),
+    )
+    .unwrap();
+    let direct =
+        groco_core::ddad::project_lidar(&scene.samples[1].lidar_points_vehicle().unwrap(), cam, 1936, 1216).unwrap();
+    assert_eq!(gt.count_valid(), direct.count_valid());
+    for (a, b) in gt.data_m.iter().zip(&direct.data_m) {
+        assert!((a - b).abs() <= 0.5 / 256.0 + 1e-4, "{a} vs {b}");
+    }
+    // The exported frame through the KITTI path gives the metrics of the DGP path on the same frame.
+    let (kj, dj) = (dir.path().join("k.json"), dir.path().join("d.json"));
+    let split = out.join("splits/train_files.txt");
+    ok(&["eval", "--weights", s(&weights), "--data", s(&out), "--split", s(&split), "--json", s(&kj)]);
+    ok(&[
+        "eval",
+        "--dataset",
+        "ddad",
+        "--weights",
+        s(&weights),
+        "--data",
+        s(&data),
+        "--cameras",
+        "01",
+        "--width",
+        "192",
+        "--height",
+        "64",
+        "--json",
+        s(&dj),
+    ]);
+    let k: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&kj).unwrap()).unwrap();
+    let d: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&dj).unwrap()).unwrap();
+    let k_img = &k["runs"][0]["summary"]["per_image"][0];
+    let d_img = &d["cameras"][0]["summary"]["per_image"][1];
+    assert_eq!(k_img["valid_pixels"], d_img["valid_pixels"], "{k_img} vs {d_img}");
+    for m in ["abs_rel", "rmse", "a1"] {
+        let (a, b) = (k_img[m].as_f64().unwrap(), d_img[m].as_f64().unwrap());
+        assert!((a - b).abs() <= 1e-3 * b.abs().max(1e-3), "{m}: KITTI path {a} vs DGP path {b}");
+    }
+    // Training runs on the export (2 steps of the overfit configuration at 64x192, batch 1: the
+    // sample has one frame with both neighbours).
+    let overfit = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../configs/overfit.toml");
+    let text = std::fs::read_to_string(&overfit).unwrap();
+    assert!(text.contains("batch_size = 2"));
+    let config = dir.path().join("overfit_b1.toml");
+    std::fs::write(&config, text.replace("batch_size = 2", "batch_size = 1")).unwrap();
+    let run = dir.path().join("run");
+    ok(&["train", "--config", s(&config), "--data", s(&out), "--out", s(&run), "--max-steps", "2", "--no-progress"]);
+    assert!(run.join("weights.safetensors").is_file());
+    // A non-empty output is refused.
+    let o = groco(&["ddad-export", "--data", s(&data), "--out", s(&out)]);
+    assert!(!o.status.success() && String::from_utf8_lossy(&o.stderr).contains("not empty"));
 }

@@ -8,6 +8,7 @@ pub mod calib;
 pub mod camera;
 pub mod camera_file;
 pub mod ddad;
+pub mod ddad_export;
 pub mod depth_map;
 pub mod ground;
 pub mod gt;
