@@ -2,6 +2,7 @@
 
 mod bench;
 mod common;
+mod curves;
 mod ddad_export;
 mod demo;
 mod demo_train;
@@ -44,6 +45,8 @@ enum Command {
     Infer(infer::InferArgs),
     /// Evaluate predicted depth maps (.npy) against GT (.npy or KITTI PNG).
     EvalDepth(eval_depth::EvalDepthArgs),
+    /// Draw the learning curves of a training run as a PNG.
+    Curves(curves::CurvesArgs),
     /// Export DDAD (DGP layout) cameras as a KITTI-raw-layout tree for training and evaluation.
     DdadExport(ddad_export::DdadExportArgs),
     /// Time groco's kernels (prints `median_ms=...` last).
@@ -87,6 +90,7 @@ fn main() {
         Command::Gt(a) => gt::run(a),
         Command::EvalDepth(a) => eval_depth::run(a),
         Command::DdadExport(a) => ddad_export::run(a),
+        Command::Curves(a) => curves::run(a),
         Command::Synth(a) => synth::run(a),
         Command::Train(a) => train::run(a),
         Command::Eval(a) => eval::run(a),

@@ -398,6 +398,14 @@ fn train_resume_and_eval_through_the_cli() {
     let o = train("5", true);
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
     assert!(String::from_utf8_lossy(&o.stdout).contains("done after 5 steps"));
+    // Its learning curves as a PNG (5 logged steps: 1, then every log_every).
+    let curves = dir.path().join("curves.png");
+    let printed = ok(&["curves", "--run", s(&run), "--out", s(&curves), "--true-t", "1.0"]);
+    assert!(printed.contains("training points"), "{printed}");
+    let png = std::fs::read(&curves).unwrap();
+    assert_eq!(&png[1..4], b"PNG");
+    let e = fails(&["curves", "--run", s(&dir.path().join("no_run")), "--out", s(&curves)]);
+    assert!(e.contains("no_run"), "{e}");
     // Evaluation of the run on the held-out drive: both metric rows and the ratios.
     let json = dir.path().join("eval.json");
     let printed = ok(&["eval", "--weights", s(&run), "--data", s(&world), "--json", s(&json)]);

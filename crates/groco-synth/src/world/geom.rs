@@ -45,6 +45,13 @@ impl Frame2 {
         Self { cx, cy, c, s }
     }
 
+    /// A world point's horizontal coordinates in this frame (the arithmetic of [`Frame2::local_ray`]).
+    #[inline]
+    pub fn local_xy(&self, x: f64, y: f64) -> (f64, f64) {
+        let (dx, dy) = (x - self.cx, y - self.cy);
+        (self.c * dx + self.s * dy, -self.s * dx + self.c * dy)
+    }
+
     /// The world ray in this frame's local coordinates.
     #[inline]
     pub fn local_ray(&self, r: &Ray) -> Ray {
@@ -122,6 +129,47 @@ impl Aabb {
         } else {
             None
         }
+    }
+}
+
+/// [`Aabb::hit`] of the box whose bounds relative to the ray's origin are `lo`, `hi`
+/// (`box.lo − r.o`, `box.hi − r.o`, precomputed when many rays share the origin), on a ray whose
+/// direction `d` (with reciprocal `inv`) is `n` times the unit direction: the entry parameter is
+/// scaled by `n` into a distance before the `(tmin, tmax)` test.
+#[allow(clippy::too_many_arguments)]
+#[inline(always)]
+pub fn slab_hit_scaled(
+    lo: &[f64; 3],
+    hi: &[f64; 3],
+    d: &[f64; 3],
+    inv: &[f64; 3],
+    n: f64,
+    tmin: f64,
+    tmax: f64,
+) -> Option<(f64, u8)> {
+    let slab = |a: usize| {
+        let l = lo[a] * inv[a];
+        let h = hi[a] * inv[a];
+        (pmin(l, h), pmax(l, h))
+    };
+    let (nx, fx) = slab(0);
+    let (ny, fy) = slab(1);
+    let (nz, fz) = slab(2);
+    let s0 = pmax(pmax(nx, ny), nz);
+    let s1 = pmin(pmin(fx, fy), fz);
+    let t0 = s0 * n;
+    if s0 <= s1 && t0 > tmin && t0 < tmax {
+        let a = if s0 == nx {
+            0
+        } else if s0 == ny {
+            1
+        } else {
+            2
+        };
+        // Entering through the low face when moving up the axis (its normal points down it).
+        Some((t0, 2 * a as u8 + (d[a] < 0.0) as u8))
+    } else {
+        None
     }
 }
 

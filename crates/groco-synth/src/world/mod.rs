@@ -20,13 +20,17 @@
 //! cylinders (poles) and plates (signs). [`Drive::render`] projects every object's bounding box
 //! once per frame into 16×16-pixel tiles, each tile's list sorted nearest-first by a lower bound
 //! of the distance, so a pixel tests ~1 object on average and stops at the first bound beyond its
-//! best hit; [`Drive::cast`] (arbitrary rays, e.g. a LiDAR) walks a 2-D uniform grid over x–y with
+//! best hit; what every pixel of the frame shares (the camera centre in each candidate's frame,
+//! building boxes relative to it) is prepared with the lists, and boxes are tested on the
+//! unnormalised pixel ray; [`Drive::cast`] (arbitrary rays, e.g. a LiDAR) walks a 2-D uniform grid over x–y with
 //! a DDA (empty-space skipping, per-cell heights) up to the ground hit. Only the nearest hit is
 //! shaded. Textures are footprint-filtered: box-filtered analytic patterns (markings, slabs,
 //! bricks, windows, panels) and a multi-octave detail noise precomputed once per process as a
 //! pyramid whose level L has every octave finer than ~2 of its texels faded out, sampled at the
-//! level of the pixel's footprint on the surface. Rows are rendered in parallel with rayon; every
-//! pixel is a pure function of the drive, frame, pose and intrinsics.
+//! level of the pixel's footprint on the surface (integer bilinear lookups). Rows are rendered in
+//! parallel with rayon, by an AVX2 build of the row renderer where the CPU has one (bit-identical
+//! to the baseline build); every pixel is a pure function of the drive, frame, pose and
+//! intrinsics.
 
 mod geom;
 mod grid;
@@ -211,6 +215,7 @@ pub struct Drive {
 }
 
 /// Per-frame state used while tracing.
+#[derive(Clone, Copy)]
 struct FrameCtx<'a> {
     movers: &'a [Frame2],
     illum: f32,
@@ -224,18 +229,79 @@ struct Px {
     rgb: Rgb,
 }
 
-/// `[0, 1]` → `0..=255`, rounded.
+/// One image row of [`Drive::render`]'s outputs: colour, depth, class.
+type RowOut<'a> = (&'a mut [u8], &'a mut [f32], &'a mut [u8]);
+
+/// Whether the CPU runs [`Drive::render_row_wide`] (AVX2, BMI1/2, LZCNT, POPCNT; x86-64 only).
+fn has_wide_isa() -> bool {
+    #[cfg(target_arch = "x86_64")]
+    {
+        std::is_x86_feature_detected!("avx2")
+            && std::is_x86_feature_detected!("bmi1")
+            && std::is_x86_feature_detected!("bmi2")
+            && std::is_x86_feature_detected!("lzcnt")
+            && std::is_x86_feature_detected!("popcnt")
+    }
+    #[cfg(not(target_arch = "x86_64"))]
+    {
+        false
+    }
+}
+
+/// `[0, 1]` → `0..=255`, rounded (NaN → 0).
 #[inline(always)]
 fn to_u8(c: f32) -> u8 {
-    (c.clamp(0.0, 1.0) * 255.0 + 0.5) as u8
+    let x = pmin(pmax(c, 0.0), 1.0) * 255.0 + 0.5;
+    // SAFETY: x ∈ [0.5, 255.5] (pmax maps NaN to 0), so the truncation fits in an i32.
+    unsafe { x.to_int_unchecked::<i32>() as u8 }
 }
 
 /// Where a ray's object candidates come from.
 enum Source<'a> {
     /// The static grid (DDA) and all moving cars.
     Grid,
-    /// A pixel's candidates (sorted by `zmin`), for pixel `(u, v)`.
-    Cands { list: &'a [Cand], u: f32, v: f32 },
+    /// A pixel's candidates (sorted by `zmin`), for pixel `(u, v)`, with the frame's prepared
+    /// candidate data (`Cand::pid` indexes it); the ray starts at the camera centre.
+    Cands { list: &'a [Cand], prep: &'a [Prep<'a>], u: f32, v: f32, raw: RawDir },
+}
+
+/// A camera pixel's ray before normalisation: `w = R·(a, b, 1)` (the unit direction is `w / n`)
+/// and `1 / w_z`.
+#[derive(Clone, Copy)]
+struct RawDir {
+    w: [f64; 3],
+    n: f64,
+    inv_wz: f64,
+}
+
+/// What the ray test of a candidate needs besides its local frame.
+#[derive(Clone, Copy)]
+enum Shape<'a> {
+    /// A building's box, as bounds relative to the camera centre in the local frame.
+    Box { lo: [f64; 3], hi: [f64; 3] },
+    /// A car (parked or moving) in its local frame.
+    Car(&'a CarModel),
+    /// Anything else: tested by [`Object::intersect`] on the world ray.
+    Other,
+}
+
+/// Per-frame data of a candidate for rays from the camera centre: its yaw frame's rotation and
+/// the camera centre in that frame (shared by every pixel, so only directions are rotated).
+#[derive(Clone, Copy)]
+struct Prep<'a> {
+    c: f64,
+    s: f64,
+    o: [f64; 3],
+    shape: Shape<'a>,
+}
+
+impl Prep<'_> {
+    /// The world ray (from the camera centre) in the local frame, as [`Frame2::local_ray`].
+    #[inline(always)]
+    fn local_ray(&self, r: &Ray) -> Ray {
+        let d = [self.c * r.d[0] + self.s * r.d[1], -self.s * r.d[0] + self.c * r.d[1], r.d[2]];
+        Ray { o: self.o, d, inv: [1.0 / d[0], 1.0 / d[1], r.inv[2]] }
+    }
 }
 
 /// A possibly visible object of a frame: conservative pixel rectangle, a lower bound of the
@@ -248,6 +314,8 @@ struct Cand {
     v0: f32,
     v1: f32,
     id: u32,
+    /// Index of the candidate's [`Prep`] in the frame's table.
+    pid: u32,
 }
 
 fn cand_order(a: &Cand, b: &Cand) -> std::cmp::Ordering {
@@ -255,13 +323,14 @@ fn cand_order(a: &Cand, b: &Cand) -> std::cmp::Ordering {
 }
 
 /// Candidate lists of the image's tiles (CSR).
-struct Bins {
+struct Bins<'a> {
     ntx: usize,
     start: Vec<u32>,
     items: Vec<Cand>,
+    prep: Vec<Prep<'a>>,
 }
 
-impl Bins {
+impl Bins<'_> {
     #[inline]
     fn tile(&self, u: usize, v: usize) -> &[Cand] {
         let t = (v / TILE) * self.ntx + u / TILE;
@@ -479,7 +548,13 @@ impl Drive {
             return None;
         }
         let d = dir_w / n;
-        self.trace(&fc, &[origin_w.x, origin_w.y, origin_w.z], &[d.x, d.y, d.z], footprint, max_t, Source::Grid)
+        self.trace(
+            &fc,
+            &Ray::world([origin_w.x, origin_w.y, origin_w.z], [d.x, d.y, d.z]),
+            footprint,
+            max_t,
+            Source::Grid,
+        )
     }
 
     /// The hit and f64 depth of pixel `(u, v)` of the camera `world_from_cam` with intrinsics
@@ -501,13 +576,30 @@ impl Drive {
             .filter(|c| uf >= c.u0 && uf <= c.u1 && vf >= c.v0 && vf <= c.v1)
             .collect();
         list.sort_unstable_by(cand_order);
-        cam.pixel(self, &fc, u, v, &list).map(|(hit, depth)| PixelHit { hit, depth })
+        let prep: Vec<Prep> = list.iter().map(|c| self.prepare(&fc, &cam, c.id)).collect();
+        for (i, c) in list.iter_mut().enumerate() {
+            c.pid = i as u32;
+        }
+        cam.pixel(self, &fc, u, v, &list, &prep).map(|(hit, depth)| PixelHit { hit, depth })
     }
 
     /// Renders the pinhole camera `world_from_cam` (x right, y down, z forward) with intrinsics
     /// `k` at `frame`: colour, depth (z in the camera, 0 = sky) and classes. Multi-threaded over
-    /// rows; bit-identical for any thread count.
+    /// rows; bit-identical for any thread count, and on CPUs with or without AVX2 (the rows are
+    /// then rendered by an AVX2 build of the same code, which uses no fused or reassociated
+    /// arithmetic).
     pub fn render(&self, frame: usize, world_from_cam: &Isometry3<f64>, k: &Intrinsics) -> RenderedFrame {
+        self.render_with(frame, world_from_cam, k, true)
+    }
+
+    /// [`Drive::render`]; `allow_wide` = false forces the baseline (SSE2) build of the row renderer.
+    fn render_with(
+        &self,
+        frame: usize,
+        world_from_cam: &Isometry3<f64>,
+        k: &Intrinsics,
+        allow_wide: bool,
+    ) -> RenderedFrame {
         let fc = self.frame_ctx(frame);
         let (w, h) = (k.width, k.height);
         let cam = CamSetup::new(world_from_cam, k);
@@ -515,34 +607,65 @@ impl Drive {
         let mut rgb = vec![0u8; w * h * 3];
         let mut depth = vec![0f32; w * h];
         let mut class = vec![0u8; w * h];
+        let wide = allow_wide && has_wide_isa();
         rgb.par_chunks_mut(w * 3).zip(depth.par_chunks_mut(w)).zip(class.par_chunks_mut(w)).enumerate().for_each(
             |(v, ((rgb_row, depth_row), class_row))| {
-                let row = cam.row(v as u32 as f64);
-                let vs = v as u32 as f32;
-                for u in 0..w {
-                    let uf = u as u32 as f64;
-                    let (d, inv_n) = cam.dir_in_row(uf, &row);
-                    let fp = cam.inv_f * inv_n;
-                    let src = Source::Cands { list: bins.tile(u, v), u: u as u32 as f32, v: vs };
-                    let (c, z, cl) = match self.trace_px(&fc, &cam.o, &d, fp, f64::INFINITY, src) {
-                        Some(p) => (p.rgb, cam.depth(&d, p.t) as f32, p.class as u8),
-                        None => (self.sky_colour(&d, fp, fc.illum), 0.0, 0),
-                    };
-                    rgb_row[3 * u] = to_u8(c[0]);
-                    rgb_row[3 * u + 1] = to_u8(c[1]);
-                    rgb_row[3 * u + 2] = to_u8(c[2]);
-                    depth_row[u] = z;
-                    class_row[u] = cl;
+                let out = (rgb_row, depth_row, class_row);
+                #[cfg(target_arch = "x86_64")]
+                if wide {
+                    // SAFETY: `has_wide_isa` checked that the CPU has every feature the function enables.
+                    return unsafe { self.render_row_wide(&fc, &cam, &bins, v, out) };
                 }
+                self.render_row(&fc, &cam, &bins, v, out)
             },
         );
         RenderedFrame { rgb, depth: DepthMap::from_vec(w, h, depth), class }
     }
 
+    /// [`Drive::render_row`] compiled for AVX2 (+ BMI1/2, LZCNT, POPCNT): three-operand
+    /// instructions and `vroundsd` (~11 % faster on the KITTI-size benchmark). The whole
+    /// shading code is inlined into it (every hot function is `#[inline(always)]`): an
+    /// out-of-line call would run the baseline build and spill the caller-saved vector
+    /// registers (inlining alone gains ~7 %).
+    ///
+    /// # Safety
+    /// The CPU must support the enabled features (see [`has_wide_isa`]).
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2,bmi1,bmi2,lzcnt,popcnt")]
+    unsafe fn render_row_wide(&self, fc: &FrameCtx, cam: &CamSetup, bins: &Bins, v: usize, out: RowOut) {
+        self.render_row(fc, cam, bins, v, out)
+    }
+
+    /// Row `v` of [`Drive::render`] into `out`.
+    #[inline(always)]
+    fn render_row(&self, fc: &FrameCtx, cam: &CamSetup, bins: &Bins, v: usize, (rgb, depth, class): RowOut) {
+        let w = cam.k.width;
+        let fc = *fc;
+        let row = cam.row(v as u32 as f64);
+        let vs = v as u32 as f32;
+        for u in 0..w {
+            let uf = u as u32 as f64;
+            let (ray, inv_n, raw) = cam.ray_in_row(uf, &row);
+            let d = ray.d;
+            let fp = cam.inv_f * inv_n;
+            let src = Source::Cands { list: bins.tile(u, v), prep: &bins.prep, u: u as u32 as f32, v: vs, raw };
+            let (c, z, cl) = match self.trace_px(&fc, &ray, fp, f64::INFINITY, src) {
+                Some(p) => (p.rgb, cam.depth(&d, p.t) as f32, p.class as u8),
+                None => (self.sky_colour(&d, fp, fc.illum), 0.0, 0),
+            };
+            rgb[3 * u] = to_u8(c[0]);
+            rgb[3 * u + 1] = to_u8(c[1]);
+            rgb[3 * u + 2] = to_u8(c[2]);
+            depth[u] = z;
+            class[u] = cl;
+        }
+    }
+
     /// The core ray cast: `d` must be unit. Objects come either from the grid (any ray; all
     /// moving cars are tested) or from a pixel's candidate list (render).
-    fn trace(&self, fc: &FrameCtx, o: &[f64; 3], d: &[f64; 3], footprint: f64, max_t: f64, src: Source) -> Option<Hit> {
-        let p = self.trace_px(fc, o, d, footprint, max_t, src)?;
+    fn trace(&self, fc: &FrameCtx, ray: &Ray, footprint: f64, max_t: f64, src: Source) -> Option<Hit> {
+        let p = self.trace_px(fc, ray, footprint, max_t, src)?;
+        let (o, d) = (&ray.o, &ray.d);
         let q = [o[0] + p.t * d[0], o[1] + p.t * d[1], o[2] + p.t * d[2]];
         Some(Hit {
             t: p.t,
@@ -554,23 +677,14 @@ impl Drive {
     }
 
     /// [`Drive::trace`] without assembling a [`Hit`] (what the renderer needs).
-    #[inline]
-    fn trace_px(
-        &self,
-        fc: &FrameCtx,
-        o: &[f64; 3],
-        d: &[f64; 3],
-        footprint: f64,
-        max_t: f64,
-        src: Source,
-    ) -> Option<Px> {
-        let ray = Ray::world(*o, *d);
-        let (winner, ground_t) = self.find(fc, &ray, max_t, src);
-        Some(self.shade(fc, &ray, footprint, winner?, ground_t))
+    #[inline(always)]
+    fn trace_px(&self, fc: &FrameCtx, ray: &Ray, footprint: f64, max_t: f64, src: Source) -> Option<Px> {
+        let (winner, ground_t) = self.find(fc, ray, max_t, src);
+        Some(self.shade(fc, ray, footprint, winner?, ground_t))
     }
 
     /// The nearest surface along `ray` (unit direction) and the ground distance (∞ if none).
-    #[inline]
+    #[inline(always)]
     fn find(&self, fc: &FrameCtx, ray: &Ray, max_t: f64, src: Source) -> (Option<Winner>, f64) {
         let p = self.find_objects(fc, ray, max_t, src);
         if p.need_ground {
@@ -584,7 +698,7 @@ impl Drive {
 
     /// The ground / curb stage of [`Drive::find`], given the projection of the ground point to
     /// road coordinates.
-    #[inline]
+    #[inline(always)]
     fn finish_ground(&self, ray: &Ray, p: &Partial, (s, dd, cp): (f64, f64, road::CurvePoint)) -> Option<Winner> {
         let curb = if ray.o[2] > self.layout.curb_h {
             curb_hit(&self.curve, &self.layout, &ray.o, &ray.d, p.t_top, p.ground_t, s, dd, &cp)
@@ -602,7 +716,7 @@ impl Drive {
 
     /// The object stage of [`Drive::find`]: the nearest object and whether the ground (or a
     /// curb) may still be nearer.
-    #[inline]
+    #[inline(always)]
     fn find_objects(&self, fc: &FrameCtx, ray: &Ray, max_t: f64, src: Source) -> Partial {
         let (o, d) = (&ray.o, &ray.d);
         let ground_t = if d[2] < 0.0 && o[2] > 0.0 { -o[2] * ray.inv[2] } else { f64::INFINITY };
@@ -648,7 +762,7 @@ impl Drive {
                     }
                 }
             }
-            Source::Cands { list, u, v } => {
+            Source::Cands { list, prep, u, v, raw } => {
                 // Nearest-first by a lower bound of the hit distance: stop once it exceeds the best.
                 let n_static = self.objects.len() as u32;
                 for c in list {
@@ -658,17 +772,34 @@ impl Drive {
                     if u < c.u0 || u > c.u1 || v < c.v0 || v > c.v1 {
                         continue;
                     }
-                    if c.id < n_static {
-                        if let Some(h) = self.objects[c.id as usize].intersect(ray, T_MIN, t_best) {
-                            t_best = h.t;
-                            winner = Some(Winner::Static(c.id, h));
+                    let p = &prep[c.pid as usize];
+                    match p.shape {
+                        Shape::Box { lo, hi } => {
+                            // On the unnormalised ray (its parameter scaled by n at the end), which
+                            // does not wait for the normalisation.
+                            let w = &raw.w;
+                            let dl = [p.c * w[0] + p.s * w[1], -p.s * w[0] + p.c * w[1], w[2]];
+                            let inv = [1.0 / dl[0], 1.0 / dl[1], raw.inv_wz];
+                            if let Some((t, face)) = geom::slab_hit_scaled(&lo, &hi, &dl, &inv, raw.n, T_MIN, t_best) {
+                                t_best = t;
+                                winner = Some(Winner::Static(c.id, RawHit { t, part: 0, face }));
+                            }
                         }
-                    } else {
-                        let i = (c.id - n_static) as usize;
-                        let lr = fc.movers[i].local_ray(ray);
-                        if let Some(h) = self.movers[i].model.intersect_local(&lr, T_MIN, t_best) {
-                            t_best = h.t;
-                            winner = Some(Winner::Mover(i, h));
+                        Shape::Car(model) => {
+                            if let Some(h) = model.intersect_local(&p.local_ray(ray), T_MIN, t_best) {
+                                t_best = h.t;
+                                winner = Some(if c.id < n_static {
+                                    Winner::Static(c.id, h)
+                                } else {
+                                    Winner::Mover((c.id - n_static) as usize, h)
+                                });
+                            }
+                        }
+                        Shape::Other => {
+                            if let Some(h) = self.objects[c.id as usize].intersect(ray, T_MIN, t_best) {
+                                t_best = h.t;
+                                winner = Some(Winner::Static(c.id, h));
+                            }
                         }
                     }
                 }
@@ -749,15 +880,20 @@ impl Drive {
             v0: pmax(v0, -1.0) as f32,
             v1: pmin(v1, h) as f32,
             id,
+            pid: 0,
         })
     }
 
     /// Per-frame candidate lists for `TILE`×`TILE` pixel tiles, each sorted by (zmin, id).
-    fn build_bins(&self, fc: &FrameCtx, cam: &CamSetup) -> Bins {
+    fn build_bins<'a>(&'a self, fc: &FrameCtx<'a>, cam: &CamSetup) -> Bins<'a> {
         let (w, h) = (cam.k.width, cam.k.height);
         let (ntx, nty) = (w.div_ceil(TILE), h.div_ceil(TILE));
         let total = (self.objects.len() + self.movers.len()) as u32;
-        let cands: Vec<Cand> = (0..total).filter_map(|id| self.screen_cand(fc, cam, id)).collect();
+        let mut cands: Vec<Cand> = (0..total).filter_map(|id| self.screen_cand(fc, cam, id)).collect();
+        let prep: Vec<Prep> = cands.iter().map(|c| self.prepare(fc, cam, c.id)).collect();
+        for (i, c) in cands.iter_mut().enumerate() {
+            c.pid = i as u32;
+        }
         let tiles = |c: &Cand| {
             let tu0 = pmin(pmax(c.u0, 0.0) as usize / TILE, ntx - 1);
             let tu1 = pmin(pmax(c.u1, 0.0) as usize / TILE, ntx - 1);
@@ -779,7 +915,8 @@ impl Drive {
         }
         let start = count;
         let mut fill = start.clone();
-        let mut items = vec![Cand { zmin: 0.0, u0: 0.0, u1: 0.0, v0: 0.0, v1: 0.0, id: 0 }; start[ntx * nty] as usize];
+        let mut items =
+            vec![Cand { zmin: 0.0, u0: 0.0, u1: 0.0, v0: 0.0, v1: 0.0, id: 0, pid: 0 }; start[ntx * nty] as usize];
         for c in &cands {
             let (tu0, tu1, tv0, tv1) = tiles(c);
             for tv in tv0..=tv1 {
@@ -793,9 +930,35 @@ impl Drive {
         for t in 0..ntx * nty {
             items[start[t] as usize..start[t + 1] as usize].sort_unstable_by(cand_order);
         }
-        Bins { ntx, start, items }
+        Bins { ntx, start, items, prep }
     }
 
+    /// The [`Prep`] of object `id` (statics first, then movers) for rays from the camera centre.
+    fn prepare<'a>(&'a self, fc: &FrameCtx<'a>, cam: &CamSetup, id: u32) -> Prep<'a> {
+        let n_static = self.objects.len();
+        let (fr, shape) = if (id as usize) < n_static {
+            match &self.objects[id as usize] {
+                Object::Building(b) => (b.frame, Shape::Box { lo: [-b.hx, -b.hy, 0.0], hi: [b.hx, b.hy, b.h] }),
+                Object::Car(c) => (c.frame, Shape::Car(&c.model)),
+                _ => (Frame2::new(0.0, 0.0, 0.0), Shape::Other),
+            }
+        } else {
+            let i = id as usize - n_static;
+            (fc.movers[i], Shape::Car(&self.movers[i].model))
+        };
+        let (ox, oy) = fr.local_xy(cam.o[0], cam.o[1]);
+        let o = [ox, oy, cam.o[2]];
+        let shape = match shape {
+            Shape::Box { lo, hi } => Shape::Box {
+                lo: [lo[0] - o[0], lo[1] - o[1], lo[2] - o[2]],
+                hi: [hi[0] - o[0], hi[1] - o[1], hi[2] - o[2]],
+            },
+            other => other,
+        };
+        Prep { c: fr.c, s: fr.s, o, shape }
+    }
+
+    #[inline(always)]
     fn shade(&self, fc: &FrameCtx, ray: &Ray, footprint: f64, winner: Winner, ground_t: f64) -> Px {
         let (o, d) = (&ray.o, &ray.d);
         let (t, normal, class, albedo) = match winner {
@@ -842,6 +1005,7 @@ impl Drive {
 
     /// Sky colour of a (unit) direction: horizon-to-zenith gradient with a filtered cloud layer.
     /// Depends on the direction only (the sky is at infinity).
+    #[inline(always)]
     fn sky_colour(&self, d: &[f64; 3], footprint: f64, illum: f32) -> Rgb {
         let e = pmax(d[2], 0.0);
         let g = (e as f32).sqrt();
@@ -888,29 +1052,35 @@ impl CamSetup {
         }
     }
 
-    /// Unit world direction of pixel `(u, v)` and the reciprocal norm of its unit-depth ray.
+    /// The world ray of pixel `(u, v)` (unit direction), the reciprocal norm of its unit-depth
+    /// ray, and the ray before normalisation.
     #[inline]
-    fn dir(&self, u: f64, v: f64) -> ([f64; 3], f64) {
-        self.dir_in_row(u, &self.row(v))
+    fn ray(&self, u: f64, v: f64) -> (Ray, f64, RawDir) {
+        self.ray_in_row(u, &self.row(v))
     }
 
-    /// The part of the world ray of row `v` shared by its pixels: `R·(0, (v − cy)/fy, 1)`.
+    /// The part of the world ray of row `v` shared by its pixels, `R·(0, b, 1)` with
+    /// `b = (v − cy)/fy`, and the squared norm `b² + 1` of the camera-frame vector.
     #[inline]
-    fn row(&self, v: f64) -> [f64; 3] {
+    fn row(&self, v: f64) -> ([f64; 3], f64) {
         let b = (v - self.k.cy) * self.inv_fy;
         let r = &self.r;
-        [r[0][1] * b + r[0][2], r[1][1] * b + r[1][2], r[2][1] * b + r[2][2]]
+        ([r[0][1] * b + r[0][2], r[1][1] * b + r[1][2], r[2][1] * b + r[2][2]], b * b + 1.0)
     }
 
-    /// [`CamSetup::dir`] of pixel `(u, v)` given `row(v)`.
+    /// [`CamSetup::ray`] of pixel `(u, v)` given `row(v)`. The norm `n` of `w = R·(a, b, 1)` is
+    /// that of `(a, b, 1)` (R is a rotation) and the vertical reciprocal is `n · (1 / w_z)`, so
+    /// the square root and both divisions do not wait for one another.
     #[inline]
-    fn dir_in_row(&self, u: f64, row: &[f64; 3]) -> ([f64; 3], f64) {
+    fn ray_in_row(&self, u: f64, (row, nb): &([f64; 3], f64)) -> (Ray, f64, RawDir) {
         let a = (u - self.k.cx) * self.inv_fx;
         let r = &self.r;
         let w = [r[0][0] * a + row[0], r[1][0] * a + row[1], r[2][0] * a + row[2]];
-        let n = (w[0] * w[0] + w[1] * w[1] + w[2] * w[2]).sqrt();
-        let inv = 1.0 / n;
-        ([w[0] * inv, w[1] * inv, w[2] * inv], inv)
+        let n = (a * a + nb).sqrt();
+        let inv_wz = 1.0 / w[2];
+        let (inv, inv_z) = (1.0 / n, n * inv_wz);
+        let ray = Ray { o: self.o, d: [w[0] * inv, w[1] * inv, w[2] * inv], inv: [f64::NAN, f64::NAN, inv_z] };
+        (ray, inv, RawDir { w, n, inv_wz })
     }
 
     /// A world point in camera coordinates.
@@ -926,27 +1096,29 @@ impl CamSetup {
     }
 
     #[inline]
-    fn pixel(&self, drive: &Drive, fc: &FrameCtx, u: f64, v: f64, cands: &[Cand]) -> Option<(Hit, f64)> {
-        let (d, inv_n) = self.dir(u, v);
-        self.pixel_dir(drive, fc, &d, inv_n, u, v, cands)
+    fn pixel(&self, drive: &Drive, fc: &FrameCtx, u: f64, v: f64, cands: &[Cand], prep: &[Prep]) -> Option<(Hit, f64)> {
+        let (ray, inv_n, raw) = self.ray(u, v);
+        self.pixel_ray(drive, fc, &ray, inv_n, raw, u, v, cands, prep)
     }
 
-    /// The hit and depth of pixel `(u, v)` whose unit direction `d` (and reciprocal ray norm) is known.
+    /// The hit and depth of pixel `(u, v)` whose ray (and reciprocal ray norm) is known.
     #[allow(clippy::too_many_arguments)]
     #[inline]
-    fn pixel_dir(
+    fn pixel_ray(
         &self,
         drive: &Drive,
         fc: &FrameCtx,
-        d: &[f64; 3],
+        ray: &Ray,
         inv_n: f64,
+        raw: RawDir,
         u: f64,
         v: f64,
         cands: &[Cand],
+        prep: &[Prep],
     ) -> Option<(Hit, f64)> {
-        let src = Source::Cands { list: cands, u: u as f32, v: v as f32 };
-        let hit = drive.trace(fc, &self.o, d, self.inv_f * inv_n, f64::INFINITY, src)?;
-        let depth = self.depth(d, hit.t);
+        let src = Source::Cands { list: cands, prep, u: u as f32, v: v as f32, raw };
+        let hit = drive.trace(fc, ray, self.inv_f * inv_n, f64::INFINITY, src)?;
+        let depth = self.depth(&ray.d, hit.t);
         Some((hit, depth))
     }
 
@@ -1172,6 +1344,27 @@ mod tests {
         let ground: Vec<_> = SurfaceClass::ALL.iter().filter(|c| c.is_ground()).collect();
         assert_eq!(ground, [&SurfaceClass::Road, &SurfaceClass::LaneMarking, &SurfaceClass::Sidewalk]);
         assert_eq!(SurfaceClass::Sky as u8, 0);
+    }
+
+    #[test]
+    fn wide_and_baseline_renders_are_identical() {
+        // The AVX2 row renderer (where the CPU has it) must give the baseline's bytes exactly:
+        // datasets do not depend on the machine that rendered them.
+        let d = Drive::generate(&DriveParams { seed: 3, frames: 20, moving_cars: Some(3), ..Default::default() });
+        let k = Intrinsics { fx: 300.0, fy: 300.0, cx: 160.3, cy: 60.7, width: 320, height: 120 };
+        let vehicle_from_cam = Isometry3::from_parts(
+            Translation3::new(0.0, 0.0, 1.65),
+            UnitQuaternion::from_rotation_matrix(&nalgebra::Rotation3::from_matrix_unchecked(nalgebra::Matrix3::new(
+                0.0, 0.0, 1.0, -1.0, 0.0, 0.0, 0.0, -1.0, 0.0,
+            ))),
+        );
+        for f in [0, 11] {
+            let pose = d.world_from_vehicle(f) * vehicle_from_cam;
+            let (a, b) = (d.render_with(f, &pose, &k, true), d.render_with(f, &pose, &k, false));
+            assert!(a.class.contains(&(SurfaceClass::Building as u8)));
+            assert!(a.rgb == b.rgb && a.class == b.class, "frame {f}: colours or classes differ");
+            assert!(a.depth.data_m.iter().zip(&b.depth.data_m).all(|(x, y)| x.to_bits() == y.to_bits()), "frame {f}");
+        }
     }
 
     #[test]

@@ -5,8 +5,7 @@ use super::geom::{cylinder_hit, face_normal, Aabb, Frame2, Ray};
 use super::grid::Footprint;
 use super::rng::Rng;
 use super::texture::{
-    detail, ffloor, filtered_box, filtered_disc, filtered_pulse, filtered_rect, hash2f, mix, octave_fade, scale,
-    Periodic, Rgb,
+    detail, ffloor, filtered_box, filtered_disc, filtered_pulse, filtered_rect, hash2f, mix, scale, Periodic, Rgb,
 };
 use super::texture::{pmax, pmin};
 use super::SurfaceClass;
@@ -101,6 +100,81 @@ pub struct Facade {
     door: Rgb,
     shop: bool,
     seed: u32,
+    /// Derived layout (per building, fixed at generation so shading does not recompute it).
+    lay: FacadeLayout,
+}
+
+/// Layout values of a [`Facade`] derived from its parameters and the building's size: window
+/// bounds within a bay/floor, the top bands, the column grids of the two face widths (index 0:
+/// faces along x, width `2·hx`; 1: faces along y, width `2·hy`) and the shop bays of the front.
+#[derive(Clone, Debug, Default)]
+struct FacadeLayout {
+    /// Window opening `[a, a + win_w)` in a bay and its frame `[a − fw, a + win_w + fw)`.
+    a: f64,
+    a1: f64,
+    fa0: f64,
+    fa1: f64,
+    /// Pane `[sill, sill + win_h)` in a floor and its frame.
+    b1: f64,
+    fb0: f64,
+    fb1: f64,
+    /// Cornice band complement `[c/2, floor_h − c/2)`.
+    cb0: f64,
+    cb1: f64,
+    /// Parapet bottom and the top of the window zone.
+    top: f64,
+    body_top: f64,
+    /// Per face width: whether it has a window grid, the grid's width and its offset from u = 0.
+    cols: [(bool, f64, f64); 2],
+    /// Shop bays of the front (faces along x): bay width, reciprocal, span and offset.
+    sp: f64,
+    inv_sp: f64,
+    shop_span: f64,
+    shop_off: f64,
+    /// Door-leaf half width and its reciprocal.
+    half: f64,
+    inv_half: f64,
+}
+
+impl FacadeLayout {
+    fn new(f: &Facade, widths: [f64; 2], height: f64) -> Self {
+        let a = 0.5 * (f.pitch - f.win_w);
+        let fw = f.frame_w;
+        let top = height - f.parapet;
+        let cols = widths.map(|width| {
+            let ncols = ffloor((width - 0.8) * f.inv_pitch);
+            (width > f.pitch + 0.8, ncols * f.pitch, 0.5 * (width - ncols * f.pitch))
+        });
+        let sp = 2.0 * f.pitch;
+        let n = pmax(ffloor((widths[0] - 1.0) * 0.5 * f.inv_pitch), 1.0);
+        let half = f.door_w * 0.5;
+        Self {
+            a,
+            a1: a + f.win_w,
+            fa0: a - fw,
+            fa1: a + f.win_w + fw,
+            b1: f.sill + f.win_h,
+            fb0: f.sill - fw,
+            fb1: f.sill + f.win_h + fw,
+            cb0: 0.5 * f.cornice,
+            cb1: f.floor_h - 0.5 * f.cornice,
+            top,
+            body_top: top - 0.3,
+            cols,
+            sp,
+            inv_sp: 0.5 * f.inv_pitch,
+            shop_span: n * sp,
+            shop_off: 0.5 * (widths[0] - n * sp),
+            half,
+            inv_half: 1.0 / half,
+        }
+    }
+}
+
+/// [`octave_fade`] with the footprint's reciprocal supplied (no division).
+#[inline(always)]
+fn octave_fade_inv(lambda: f64, inv_ext: f64) -> f32 {
+    ((lambda * inv_ext - 2.0) * 0.5).clamp(0.0, 1.0) as f32
 }
 
 #[derive(Clone, Debug)]
@@ -154,7 +228,7 @@ impl Building {
         let pitch = rng.range(2.2, 3.8);
         let win_h = floor_h * rng.range(0.45, 0.62);
         let door_w = rng.range(1.0, 1.5);
-        let facade = Facade {
+        let mut facade = Facade {
             wall,
             trim,
             frame: frame_c,
@@ -181,7 +255,9 @@ impl Building {
             door: rng.pick(&[[0.30, 0.20, 0.12], [0.20, 0.20, 0.22], [0.45, 0.30, 0.18], [0.15, 0.25, 0.20]]),
             shop: rng.chance(0.35),
             seed: rng.next_u64() as u32,
+            lay: FacadeLayout::default(),
         };
+        facade.lay = FacadeLayout::new(&facade, [width, depth], height);
         Self { frame, hx: 0.5 * width, hy: 0.5 * depth, h: height, front, facade }
     }
 
@@ -190,13 +266,14 @@ impl Building {
         Aabb::new([-self.hx, -self.hy, 0.0], [self.hx, self.hy, self.h])
     }
 
-    #[inline]
+    #[inline(always)]
     pub fn intersect(&self, r: &Ray, tmin: f64, tmax: f64) -> Option<RawHit> {
         let lr = self.frame.local_ray(r);
         let (t, face) = self.aabb().hit(&lr, tmin, tmax)?;
         Some(RawHit { t, part: 0, face })
     }
 
+    #[inline(always)]
     pub fn shade(&self, r: &Ray, raw: &RawHit, w: f64) -> ([f64; 3], Rgb) {
         let h = &ObjHit::resolve(raw, &self.frame.local_od(r));
         let n = self.frame.world_dir(face_normal(h.face));
@@ -215,11 +292,11 @@ impl Building {
             1 => {
                 let u = p[0] + self.hx;
                 let windows = h.face == self.front || f.side_windows;
-                f.shade(u, p[2], 2.0 * self.hx, self.h, e[0], e[2], windows, h.face == self.front)
+                f.shade(u, p[2], 0, self.h, e[0], e[2], windows, h.face == self.front)
             }
             _ => {
                 let u = p[1] + self.hy;
-                f.shade(u, p[2], 2.0 * self.hy, self.h, e[1], e[2], f.side_windows, false)
+                f.shade(u, p[2], 1, self.h, e[1], e[2], f.side_windows, false)
             }
         };
         (n, c)
@@ -227,11 +304,15 @@ impl Building {
 }
 
 impl Facade {
-    /// Albedo at `(u, v)` (m along the face, m up) of a face `width` × `height`, footprints `eu`, `ev`.
+    /// Albedo at `(u, v)` (m along the face, m up) of a face of width index `axis` (see
+    /// [`FacadeLayout::cols`]) and `height`, footprints `eu`, `ev`.
     #[allow(clippy::too_many_arguments)]
-    fn shade(&self, u: f64, v: f64, width: f64, height: f64, eu: f64, ev: f64, windows: bool, front: bool) -> Rgb {
+    #[inline(always)]
+    fn shade(&self, u: f64, v: f64, axis: usize, height: f64, eu: f64, ev: f64, windows: bool, front: bool) -> Rgb {
+        let lay = &self.lay;
         let emax = pmax(eu, ev);
         let (ieu, iev) = (1.0 / pmax(eu, 1e-12), 1.0 / pmax(ev, 1e-12));
+        let iemax = pmin(ieu, iev);
         // Wall material: multi-octave grain (1.25 cm texels: 5 cm … 3 m) plus the pattern.
         let noise = detail(u, v, 80.0, emax, self.seed);
         let mut c = scale(self.wall, 1.0 + 0.28 * noise);
@@ -244,7 +325,7 @@ impl Facade {
             Material::Brick => {
                 const COURSE: f64 = 0.075;
                 const BRICK: f64 = 0.24;
-                let course_fade = octave_fade(COURSE, ev);
+                let course_fade = octave_fade_inv(COURSE, iev);
                 let mv = Periodic::with_inv(v, COURSE, 1.0 / COURSE, ev, iev).cover(0.0, 0.012);
                 let mortar = if course_fade > 0.0 {
                     let row = ffloor(v * (1.0 / COURSE));
@@ -254,7 +335,7 @@ impl Facade {
                     let tint =
                         (hash2f(ffloor((u + shift) * (1.0 / BRICK)) as i64 as i32, row as i64 as i32, self.seed) - 0.5)
                             * course_fade
-                            * octave_fade(BRICK, eu);
+                            * octave_fade_inv(BRICK, ieu);
                     c = scale(c, 1.0 + 0.22 * tint);
                     1.0 - (1.0 - mv) * (1.0 - mu)
                 } else {
@@ -271,7 +352,7 @@ impl Facade {
                     ffloor((v - self.ground_h) * self.inv_floor) as i32,
                     self.seed,
                 ) - 0.5)
-                    * octave_fade(self.pitch, emax);
+                    * octave_fade_inv(self.pitch, iemax);
                 c = scale(mix(c, scale(c, 0.55), seam), 1.0 + 0.1 * tint);
             }
         }
@@ -280,7 +361,7 @@ impl Facade {
             let plinth = filtered_box(v, -1.0, self.plinth_h, ev);
             c = mix(c, scale(self.plinth, 1.0 + 0.25 * noise), plinth);
         }
-        let top = height - self.parapet;
+        let top = lay.top;
         if v > top - ev {
             let parapet = filtered_box(v, top, height + 1.0, ev);
             c = mix(c, scale(self.trim, 0.85 + 0.25 * noise), parapet);
@@ -290,29 +371,26 @@ impl Facade {
             let floors = Periodic::with_inv(vv, self.floor_h, self.inv_floor, ev, iev);
             if self.cornice > 0.0 {
                 // The band [−c/2, c/2) around each floor line = the complement of [c/2, h − c/2).
-                let band = 1.0 - floors.cover(0.5 * self.cornice, self.floor_h - 0.5 * self.cornice);
+                let band = 1.0 - floors.cover(lay.cb0, lay.cb1);
                 c = mix(c, self.trim, band * filtered_box(v, 0.0, top, ev));
             }
-            let body_top = top - 0.3;
-            if windows && vv > 0.0 && v < body_top + ev && width > self.pitch + 0.8 {
+            let body_top = lay.body_top;
+            let (has_cols, cols_w, cols_off) = lay.cols[axis];
+            if windows && vv > 0.0 && v < body_top + ev && has_cols {
                 // Upper-floor windows: a grid of framed panes centred on the face.
-                let ncols = ffloor((width - 0.8) * self.inv_pitch);
-                let uu = u - 0.5 * (width - ncols * self.pitch);
-                let a = 0.5 * (self.pitch - self.win_w);
-                let (b0, b1) = (self.sill, self.sill + self.win_h);
-                let fw = self.frame_w;
+                let uu = u - cols_off;
                 let cols = Periodic::with_inv(uu, self.pitch, self.inv_pitch, eu, ieu);
-                let ou = cols.cover(a - fw, a + self.win_w + fw);
-                let ov = if ou > 0.0 { floors.cover(b0 - fw, b1 + fw) } else { 0.0 };
+                let ou = cols.cover(lay.fa0, lay.fa1);
+                let ov = if ou > 0.0 { floors.cover(lay.fb0, lay.fb1) } else { 0.0 };
                 if ov > 0.0 {
-                    let mask =
-                        filtered_box(uu, 0.0, ncols * self.pitch, eu) * filtered_box(v, self.ground_h, body_top, ev);
-                    let inner = cols.cover(a, a + self.win_w) * floors.cover(b0, b1);
+                    let mask = filtered_box(uu, 0.0, cols_w, eu) * filtered_box(v, self.ground_h, body_top, ev);
+                    let inner = cols.cover(lay.a, lay.a1) * floors.cover(self.sill, lay.b1);
                     c = mix(c, self.frame, mask * (ou * ov - inner));
                     if inner > 0.0 {
                         let col = ffloor(uu * self.inv_pitch);
                         let row = ffloor(vv * self.inv_floor);
-                        let glass = self.glass_colour(vv - row * self.floor_h - b0, col as i32, row as i32, emax);
+                        let glass =
+                            self.glass_colour(vv - row * self.floor_h - self.sill, col as i32, row as i32, emax, iemax);
                         c = mix(c, glass, mask * inner);
                     }
                 }
@@ -322,17 +400,16 @@ impl Facade {
             // Ground floor: shop windows and a door.
             let in_door = filtered_box(u, self.door_u - 0.4, self.door_u + self.door_w + 0.4, eu);
             if self.shop && in_door < 1.0 && v > 0.6 - ev && v < self.ground_h - 0.5 + ev {
-                let sp = 2.0 * self.pitch;
-                let n = pmax(ffloor((width - 1.0) * 0.5 * self.inv_pitch), 1.0);
-                let uu = u - 0.5 * (width - n * sp);
-                let span = filtered_box(uu, 0.0, n * sp, eu) * (1.0 - in_door);
+                let sp = lay.sp;
+                let uu = u - lay.shop_off;
+                let span = filtered_box(uu, 0.0, lay.shop_span, eu) * (1.0 - in_door);
                 if span > 0.0 {
-                    let bays = Periodic::with_inv(uu, sp, 0.5 * self.inv_pitch, eu, ieu);
+                    let bays = Periodic::with_inv(uu, sp, lay.inv_sp, eu, ieu);
                     let frame = span * bays.cover(0.15, sp - 0.15) * filtered_box(v, 0.6, self.ground_h - 0.5, ev);
                     let cover = span * bays.cover(0.25, sp - 0.25) * filtered_box(v, 0.7, self.ground_h - 0.6, ev);
                     c = mix(c, scale(self.frame, 0.7), frame - cover);
                     if cover > 0.0 {
-                        let g = self.glass_colour(v - 0.7, ffloor(uu / sp) as i32, -1, emax);
+                        let g = self.glass_colour(v - 0.7, ffloor(uu * lay.inv_sp) as i32, -1, emax, iemax);
                         c = mix(c, scale(g, 1.3), cover);
                     }
                 }
@@ -350,8 +427,8 @@ impl Facade {
                 );
                 let door = filtered_rect(u, v, self.door_u, self.door_u + self.door_w, 0.0, self.door_h, eu, ev);
                 // Two panels on the door leaf.
-                let half = self.door_w * 0.5;
-                let panel = Periodic::with_inv(u - self.door_u, half, 1.0 / half, eu, ieu).cover(0.08, half - 0.08)
+                let half = lay.half;
+                let panel = Periodic::with_inv(u - self.door_u, half, lay.inv_half, eu, ieu).cover(0.08, half - 0.08)
                     * filtered_box(v, 0.3, self.door_h - 0.3, ev);
                 let leaf = scale(self.door, 1.0 + 0.25 * panel + 0.1 * noise);
                 c = mix(c, self.frame, frame - door);
@@ -364,11 +441,11 @@ impl Facade {
     /// Glass of pane `(col, row)` at height `y` metres above its sill: dark with a sky-reflection
     /// gradient upwards and a per-pane tone (curtains, blinds over the top part), the per-pane
     /// variation faded when panes are sub-pixel.
-    #[inline]
-    fn glass_colour(&self, y: f64, col: i32, row: i32, ext: f64) -> Rgb {
+    #[inline(always)]
+    fn glass_colour(&self, y: f64, col: i32, row: i32, ext: f64, inv_ext: f64) -> Rgb {
         let refl = (y * self.inv_win_h).clamp(0.0, 1.0) as f32;
         let g = scale(self.glass, 0.75 + 0.9 * refl);
-        let fade = octave_fade(self.pitch, ext);
+        let fade = octave_fade_inv(self.pitch, inv_ext);
         if fade <= 0.0 {
             return g;
         }
@@ -455,29 +532,34 @@ impl CarModel {
     }
 
     /// Intersection with the ray already in the car's local frame.
-    #[inline]
+    #[inline(always)]
     pub fn intersect_local(&self, lr: &Ray, tmin: f64, tmax: f64) -> Option<RawHit> {
         let (t0, t1) = self.bound.span(lr)?;
         if t1 <= tmin || t0 >= tmax {
             return None;
         }
-        let mut best: Option<(f64, u8, u8)> = None;
+        let mut best: Option<RawHit> = None;
         let mut tm = tmax;
-        let parts = [&self.body, &self.cabin, &self.wheels[0], &self.wheels[1], &self.wheels[2], &self.wheels[3]];
-        // The wheels sit under the body, inset from its sides: a ray staying above the body's
-        // underside inside the bound meets the body before any wheel.
-        let low = pmin(lr.o[2] + t0 * lr.d[2], lr.o[2] + t1 * lr.d[2]) < self.body.lo[2];
-        let n = if low { 6 } else { 2 };
-        for (i, b) in parts.iter().enumerate().take(n) {
-            if let Some((t, f)) = b.hit(lr, tmin, tm) {
-                best = Some((t, i as u8, f));
+        let mut test = |part: u8, b: &Aabb| {
+            if let Some((t, face)) = b.hit(lr, tmin, tm) {
+                best = Some(RawHit { t, part, face });
                 tm = t;
             }
+        };
+        test(0, &self.body);
+        test(1, &self.cabin);
+        // The wheels sit under the body, inset from its sides: a ray staying above the body's
+        // underside inside the bound meets the body before any wheel.
+        if pmin(lr.o[2] + t0 * lr.d[2], lr.o[2] + t1 * lr.d[2]) < self.body.lo[2] {
+            for (i, w) in self.wheels.iter().enumerate() {
+                test(2 + i as u8, w);
+            }
         }
-        best.map(|(t, part, face)| RawHit { t, part, face })
+        best
     }
 
     /// Local normal and albedo at a hit of the ray `lr` (in the car's frame).
+    #[inline(always)]
     pub fn shade(&self, lr: &Ray, raw: &RawHit, w: f64) -> ([f64; 3], Rgb) {
         let h = &ObjHit::resolve(raw, lr);
         let n = face_normal(h.face);
@@ -663,7 +745,7 @@ impl Pole {
         b
     }
 
-    #[inline]
+    #[inline(always)]
     pub fn intersect(&self, r: &Ray, tmin: f64, tmax: f64) -> Option<RawHit> {
         let mut best = cylinder_hit(r, self.x, self.y, self.r, 0.0, self.h, tmin, tmax).map(|(t, cap)| RawHit {
             t,
@@ -683,6 +765,7 @@ impl Pole {
     }
 
     /// World normal and albedo.
+    #[inline(always)]
     pub fn shade(&self, r: &Ray, raw: &RawHit, w: f64) -> ([f64; 3], Rgb) {
         let h = &match (raw.part, &self.arm) {
             (1 | 2, Some((fr, ..))) => ObjHit::resolve(raw, &fr.local_od(r)),
@@ -806,7 +889,7 @@ impl Sign {
         }
     }
 
-    #[inline]
+    #[inline(always)]
     pub fn intersect(&self, r: &Ray, tmin: f64, tmax: f64) -> Option<RawHit> {
         let mut best = self.pole.intersect(r, tmin, tmax);
         let tm = best.map_or(tmax, |b| b.t);
@@ -821,6 +904,7 @@ impl Sign {
         best
     }
 
+    #[inline(always)]
     pub fn shade(&self, r: &Ray, raw: &RawHit, w: f64) -> ([f64; 3], Rgb) {
         if raw.part == 0 {
             return self.pole.shade(r, raw, w);
@@ -935,7 +1019,7 @@ impl Object {
         }
     }
 
-    #[inline]
+    #[inline(always)]
     pub fn intersect(&self, r: &Ray, tmin: f64, tmax: f64) -> Option<RawHit> {
         match self {
             Object::Building(b) => b.intersect(r, tmin, tmax),
@@ -946,6 +1030,7 @@ impl Object {
     }
 
     /// World normal and albedo at a hit; `w` = footprint (m) across the ray at the hit.
+    #[inline(always)]
     pub fn shade(&self, r: &Ray, h: &RawHit, w: f64) -> ([f64; 3], Rgb) {
         match self {
             Object::Building(b) => b.shade(r, h, w),

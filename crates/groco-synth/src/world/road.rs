@@ -305,7 +305,7 @@ impl RoadCurve {
     /// answer (a Newton step from it is exact to ~1e-6 m). Without a hint, near the road (within
     /// ~90 m) the coarse grid's osculating circle gives `d` to ~1e-4 m and `s` to a few mm;
     /// farther away an iterated projection (whose `s` is approximate: only `d` matters there).
-    #[inline]
+    #[inline(always)]
     pub fn project(&self, x: f64, y: f64, hint: Option<f64>) -> (f64, f64, CurvePoint) {
         if let Some(s0) = hint {
             return self.refine(x, y, s0);
@@ -478,6 +478,7 @@ impl Layout {
     /// Class and albedo of the ground (z = 0) at world `(x, y)`, road coordinates `(s, d)`, with
     /// footprints `ext_s`, `ext_d` along the road tangent and normal and `ext` for isotropic noise.
     #[allow(clippy::too_many_arguments)]
+    #[inline(always)]
     pub fn ground(&self, x: f64, y: f64, s: f64, d: f64, ext_s: f64, ext_d: f64, ext: f64) -> (SurfaceClass, Rgb) {
         let side = self.side(d);
         let ad = d.abs();
@@ -550,6 +551,7 @@ impl Layout {
 
     /// Albedo of a curb at arc length `s`; `v` is the second texture coordinate (height on the
     /// faces, lateral position on the top); `ext` the footprint.
+    #[inline(always)]
     pub fn curb(&self, x: f64, y: f64, s: f64, v: f64, ext_s: f64, ext: f64) -> Rgb {
         let joint = Periodic::new(s, 1.0, 1.0, ext_s).cover(0.0, 0.012);
         let grain = detail(x + v, y - v, 250.0, ext, self.seed ^ 0xC0B);
@@ -576,6 +578,7 @@ pub struct CurbHit {
 /// `t_top` (where it crosses the curb height); between `t_top` and `t_g` its lateral coordinate is
 /// interpolated linearly and refined by one exact projection.
 #[allow(clippy::too_many_arguments)]
+#[inline(always)]
 pub fn curb_hit(
     curve: &RoadCurve,
     layout: &Layout,
@@ -659,8 +662,8 @@ pub fn curb_hit(
 #[inline(always)]
 fn to_index(f: f64) -> usize {
     debug_assert!((0.0..9.0e15).contains(&f));
-    // SAFETY: the callers guarantee 0 ≤ f < 2⁵³, which an i64 holds.
-    unsafe { f.to_int_unchecked::<i64>() as usize }
+    // A saturating cast (NaN → 0): defined for any input, whatever a camera description makes of the rays.
+    f as i64 as usize
 }
 
 #[inline]

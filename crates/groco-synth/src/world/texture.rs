@@ -172,6 +172,9 @@ const DL: usize = 9;
 const D_OCTAVES: u32 = 8;
 const D_GAIN: f32 = 0.65;
 
+/// The pyramid: level `l` (`n = DN >> l` texels square) stored as `(n + 1) × (n + 1)` bytes from
+/// `off[l]`, row-major with stride `n + 1`, whose last column and row repeat the first (the
+/// pattern is periodic), so a bilinear footprint never wraps inside a row or between rows.
 struct Detail {
     data: Vec<u8>,
     off: [usize; DL],
@@ -202,7 +205,7 @@ fn build_detail() -> Detail {
     let mut total = 0;
     for (l, o) in off.iter_mut().enumerate() {
         *o = total;
-        total += (DN >> l) * (DN >> l);
+        total += ((DN >> l) + 1) * ((DN >> l) + 1);
     }
     let norm: f32 = (0..D_OCTAVES).map(|k| D_GAIN.powi(k as i32)).sum();
     let mut data = vec![0u8; total];
@@ -226,7 +229,8 @@ fn build_detail() -> Detail {
                 Some((amp, period, lattice, lattice_weights(n, texel, lambda, period)))
             })
             .collect();
-        data[off[l]..off[l] + n * n].par_chunks_mut(n).enumerate().for_each(|(j, row)| {
+        let level = &mut data[off[l]..off[l] + (n + 1) * (n + 1)];
+        level[..n * (n + 1)].par_chunks_mut(n + 1).enumerate().for_each(|(j, row)| {
             let mut acc = vec![0f32; n];
             for (amp, period, lattice, w) in &octaves {
                 let (b0, wy) = w[j];
@@ -244,7 +248,10 @@ fn build_detail() -> Detail {
                 // Scale so the level-0 values span about ±1 (std ≈ 0.3), then quantise.
                 *px = ((v * 1.5).clamp(-1.0, 1.0) * 127.5 + 127.5).round() as u8;
             }
+            row[n] = row[0];
         });
+        let (body, border) = level.split_at_mut(n * (n + 1));
+        border.copy_from_slice(&body[..n + 1]);
     }
     Detail { data, off }
 }
@@ -257,33 +264,41 @@ pub fn init_detail() {
 /// Fixed-point bits of the texel coordinates used for sampling.
 const FIX: u32 = 16;
 
+/// `round(x)` as an integer for |x| < 2⁵¹ without a float→int conversion (the low mantissa bits
+/// of `x + 1.5·2⁵²`); larger values and NaN give some integer (callers mask the result).
+#[inline(always)]
+fn round_to_i64(x: f64) -> i64 {
+    ((x + ROUND_MAGIC).to_bits() as i64).wrapping_sub(ROUND_MAGIC.to_bits() as i64)
+}
+
 impl Detail {
     /// Bilinear sample of level `l` at level-0 texel coordinates given in fixed point
     /// (`FIX` fractional bits), in [−1, 1]. Integer shifts replace floors: level `l`'s texel
-    /// index is the coordinate shifted by `FIX + l` after the half-texel offset.
+    /// index is the coordinate shifted by `FIX + l` after the half-texel offset; the
+    /// interpolation is exact integer arithmetic with one conversion at the end.
     #[inline(always)]
     fn bilinear(&self, l: u32, u: i64, v: i64) -> f32 {
-        let half = 1i64 << (FIX - 1 + l);
-        let (ul, vl) = (u - half, v - half);
         let sh = FIX + l;
+        let half = 1i64 << (sh - 1);
+        let (ul, vl) = (u.wrapping_sub(half), v.wrapping_sub(half));
         let fmask = (1i64 << FIX) - 1;
-        let fx = ((ul >> l) & fmask) as f32 * (1.0 / (1u32 << FIX) as f32);
-        let fy = ((vl >> l) & fmask) as f32 * (1.0 / (1u32 << FIX) as f32);
-        let size_sh = 10 - l;
-        let m = (1usize << size_sh) - 1;
-        let i = (ul >> sh) as usize;
-        let j = (vl >> sh) as usize;
-        let (i0, i1) = (i & m, i.wrapping_add(1) & m);
-        let base = self.off[l as usize];
-        let (j0, j1) = (base + ((j & m) << size_sh), base + ((j.wrapping_add(1) & m) << size_sh));
-        let d = &self.data;
-        let a = d[j0 + i0] as f32;
-        let b = d[j0 + i1] as f32;
-        let c = d[j1 + i0] as f32;
-        let e = d[j1 + i1] as f32;
-        let ab = a + (b - a) * fx;
-        let ce = c + (e - c) * fx;
-        (ab + (ce - ab) * fy) * (1.0 / 127.5) - 1.0
+        let fx = ((ul >> l) & fmask) as i32;
+        let fy = (vl >> l) & fmask;
+        let m = (DN >> l) - 1;
+        let stride = m + 2;
+        let i = (ul >> sh) as usize & m;
+        let j = (vl >> sh) as usize & m;
+        let p = self.off[l as usize] + j * stride + i;
+        debug_assert!(p + stride + 1 < self.data.len());
+        // SAFETY: i, j ≤ m = n − 1, so p + stride + 1 ≤ off[l] + (n + 1)² − 1, inside level l.
+        let (a, b, c, e) = unsafe {
+            let d = self.data.as_ptr().add(p);
+            (*d as i32, *d.add(1) as i32, *d.add(stride) as i32, *d.add(stride + 1) as i32)
+        };
+        let ab = (a << FIX) + (b - a) * fx;
+        let ce = (c << FIX) + (e - c) * fx;
+        let r = ((ab as i64) << FIX) + (ce - ab) as i64 * fy;
+        r as f32 * (1.0 / (65536.0 * 65536.0 * 127.5)) - 1.0
     }
 }
 
@@ -296,16 +311,15 @@ const ROT: [(f64, f64); 8] =
 /// with footprint `ext` metres: octaves finer than ~2 footprints are faded out (trilinear
 /// sampling of the pre-filtered pyramid, blending levels over the middle of each octave of
 /// footprint). `key` rotates and shifts the pattern.
-#[inline]
+#[inline(always)]
 pub fn detail(x: f64, y: f64, scale: f64, ext: f64, key: u32) -> f32 {
     let t = DETAIL.get_or_init(build_detail);
     let (c, s) = ROT[(key & 7) as usize];
-    let ox = ((key >> 3) & 1023) as f64;
-    let oy = ((key >> 13) & 1023) as f64;
     let fs = scale * (1u64 << FIX) as f64;
-    // Fixed-point texel coordinates (saturating casts keep absurd distances harmless).
-    let u = ((c * x - s * y) * fs + ox * (1u64 << FIX) as f64) as i64;
-    let v = ((s * x + c * y) * fs + oy * (1u64 << FIX) as f64) as i64;
+    // Fixed-point texel coordinates (absurd distances give some in-range texel), shifted by
+    // whole texels per key.
+    let u = round_to_i64((c * x - s * y) * fs).wrapping_add((((key >> 3) & 1023) as i64) << FIX);
+    let v = round_to_i64((s * x + c * y) * fs).wrapping_add((((key >> 13) & 1023) as i64) << FIX);
     let e = ext * scale;
     if e <= 1.0 {
         return t.bilinear(0, u, v);
@@ -399,7 +413,7 @@ fn pulse_integral(x: f64, period: f64, lo: f64, hi: f64) -> f64 {
 
 /// Coverage in [0, 1] of the pulse train `[lo, hi)` mod `period` (0 ≤ lo < hi ≤ period) over a
 /// box footprint of width `w` centred at `x`; fades to the duty cycle once `w` exceeds the period.
-#[inline]
+#[inline(always)]
 pub fn filtered_pulse(x: f64, period: f64, lo: f64, hi: f64, w: f64) -> f32 {
     let duty = ((hi - lo) / period) as f32;
     if w >= 2.0 * period {
