@@ -308,18 +308,36 @@ fn stats_ms(t: &[f64]) -> (f64, f64, f64) {
     (median, s.iter().sum::<f64>() / s.len() as f64, s[0])
 }
 
-/// `groco bench train-step`: warmed-up wall time of the trainer's step
-/// (`Model::step_loss` + `backward` + `Adam::step`), exactly as `groco_train::trainer` runs it.
-fn bench_train_step(a: &BenchTrainStepArgs) -> Result<()> {
+/// The benchmarked model, freshly initialised (seed 0) after the shared argument checks, with the
+/// libtorch thread count set: what `train-step` and `infer` both time.
+#[allow(clippy::too_many_arguments)]
+fn bench_model(
+    encoder: &str,
+    model: &str,
+    height: usize,
+    width: usize,
+    batch: usize,
+    iters: usize,
+    width_mult: f64,
+    device: &str,
+    threads: Option<usize>,
+) -> Result<(groco_train::Model, tch::Device)> {
     use groco_train::config::{LossConfig, ModelConfig};
-    let (encoder, kind) = parse_net_args(&a.encoder, &a.model, a.height, a.width, a.batch, a.iters, a.width_mult)?;
-    let device = crate::train::parse_device(&a.device)?;
-    if let Some(n) = a.threads {
+    let (encoder, kind) = parse_net_args(encoder, model, height, width, batch, iters, width_mult)?;
+    let device = crate::train::parse_device(device)?;
+    if let Some(n) = threads {
         tch::set_num_threads(n as i32);
     }
     tch::manual_seed(0);
-    let model_cfg = ModelConfig { kind, encoder, width_mult: a.width_mult, ..ModelConfig::default() };
-    let model = groco_train::Model::new(&model_cfg, &LossConfig::default(), GROCO_MAX_DEPTH_M, device)?;
+    let model_cfg = ModelConfig { kind, encoder, width_mult, ..ModelConfig::default() };
+    Ok((groco_train::Model::new(&model_cfg, &LossConfig::default(), GROCO_MAX_DEPTH_M, device)?, device))
+}
+
+/// `groco bench train-step`: warmed-up wall time of the trainer's step
+/// (`Model::step_loss` + `backward` + `Adam::step`), exactly as `groco_train::trainer` runs it.
+fn bench_train_step(a: &BenchTrainStepArgs) -> Result<()> {
+    let (model, device) =
+        bench_model(&a.encoder, &a.model, a.height, a.width, a.batch, a.iters, a.width_mult, &a.device, a.threads)?;
     let mut adam = groco_train::adam::Adam::new(&[(&model.vs, "", 0)], 0.9, 0.999, 1e-8);
     let batch = synthetic_batch(a.batch, a.height, a.width, device)?;
 
@@ -446,16 +464,9 @@ fn depth_net_parameter_count(model: &groco_train::Model) -> i64 {
 /// prior, clipped to [0.1, 100] m) on a synthetic batch (random RGB, the level-camera flat-ground prior).
 fn bench_infer(a: &BenchInferArgs) -> Result<()> {
     use groco_nn::depth_net::{DEFAULT_MAX_DEPTH_M, DEFAULT_MIN_DEPTH_M};
-    use groco_train::config::{LossConfig, ModelConfig};
     use tch::{Kind, Tensor};
-    let (encoder, kind) = parse_net_args(&a.encoder, &a.model, a.height, a.width, a.batch, a.iters, a.width_mult)?;
-    let device = crate::train::parse_device(&a.device)?;
-    if let Some(n) = a.threads {
-        tch::set_num_threads(n as i32);
-    }
-    tch::manual_seed(0);
-    let model_cfg = ModelConfig { kind, encoder, width_mult: a.width_mult, ..ModelConfig::default() };
-    let mut model = groco_train::Model::new(&model_cfg, &LossConfig::default(), GROCO_MAX_DEPTH_M, device)?;
+    let (mut model, device) =
+        bench_model(&a.encoder, &a.model, a.height, a.width, a.batch, a.iters, a.width_mult, &a.device, a.threads)?;
     let parameters = depth_net_parameter_count(&model);
     let (b, h, w) = (a.batch as i64, a.height as i64, a.width as i64);
     let rgb = Tensor::rand([b, 3, h, w], (Kind::Float, device));

@@ -18,7 +18,7 @@ use groco_train::config::Config;
 use groco_train::model::Model;
 use groco_train::report::{metrics_table, write_prediction_grid};
 use groco_train::trainer::{detect_gt, val_options};
-use groco_train::validate::{predict_split, ValAccumulator, ValOptions, ValReport};
+use groco_train::validate::{predict_split, ValAccumulator, ValOptions, ValReport, ValidateError};
 use indicatif::{ProgressBar, ProgressStyle};
 use serde::Serialize;
 
@@ -318,14 +318,10 @@ fn evaluate_split(
     let mut evaluator = Evaluator::new(proto.eval)?;
     let mut acc = ValAccumulator::default();
     let mut skipped = Vec::new();
-    let mut failure: Option<anyhow::Error> = None;
     predict_split(model, ds, a.batch, a.max_images, |p| {
         if let Some(d) = save_dir {
-            let path = d.join(format!("{:06}.npy", p.index));
-            if let Err(e) = write_depth_npy(&path, &p.depth_gt_res) {
-                failure = Some(e.into());
-                return Err(groco_train::validate::ValidateError::Other(format!("writing {}", path.display())));
-            }
+            write_depth_npy(&d.join(format!("{:06}.npy", p.index)), &p.depth_gt_res)
+                .map_err(|e| ValidateError::Other(e.to_string()))?;
         }
         let name = format!("{} {} {}", p.line.drive, p.line.frame, p.line.side.token());
         match evaluator.add(name.clone(), p.gt, &p.depth_gt_res) {
@@ -339,17 +335,12 @@ fn evaluate_split(
                 }
                 skipped.push(name);
             }
-            Err(e) => {
-                let msg = format!("{}: {e}", p.line);
-                failure = Some(anyhow::anyhow!(msg.clone()));
-                return Err(groco_train::validate::ValidateError::Other(msg));
-            }
+            Err(e) => return Err(ValidateError::Other(format!("{}: {e}", p.line))),
         }
         acc.add(&p, &vo);
         pb.inc(1);
         Ok(())
-    })
-    .map_err(|e| failure.take().unwrap_or_else(|| e.into()))?;
+    })?;
     pb.finish_and_clear();
     if evaluator.is_empty() {
         bail!("no line of the split has a valid GT pixel under the protocol ({})", describe(&proto.eval));
