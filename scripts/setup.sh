@@ -63,7 +63,7 @@ ensure_venv() {
 
 pip_install() {
     log "pip install $*"
-    "$VPY" -m pip install --disable-pip-version-check --no-input "$@"
+    "$VPY" -m pip install --disable-pip-version-check --no-input --no-cache-dir "$@"
 }
 
 # Reads a libtorch directory's version: its build-version file (official libtorch zips) or,
