@@ -44,6 +44,21 @@ for cfg in "4 96 320 10" "1 192 640 5"; do
   rs=$($G bench train-step "${sargs[@]}" | last)
   printf '| batch %s, %sx%s | %s | %s | %s |\n' "$b" "$h" "$w" "$py" "$rs" "$(ratio "$py" "$rs")"
 done
+# End-to-end training (loading + augmentation + step) on a synthetic world: groco's trainer
+# (`groco bench train`, configs/bench.toml) vs a Monodepth2-style PyTorch DataLoader feeding the same
+# step (tools/ref/train_e2e_ref.py), 2 loader workers each. The world is generated once, into
+# GROCO_BENCH_WORLD (default target/bench_world; 10 KITTI-size drives of 60 frames).
+WORLD=${GROCO_BENCH_WORLD:-target/bench_world}
+[ -f "$WORLD/splits/train_files.txt" ] || $G synth --out "$WORLD" --drives 10 --frames 60 --seed 3 --force >/dev/null
+echo
+echo "end-to-end training, resnet18 GroCo, batch 4, 96x320, $T threads, 2 loader workers"
+printf '| end-to-end training | PyTorch ms/step | groco ms/step | speed-up |\n|---|---|---|---|\n'
+py=$($PY tools/ref/train_e2e_ref.py --data "$WORLD" --batch 4 --height 96 --width 320 --steps 35 --warmup 5 --threads "$T" --workers 2 | last)
+eargs=(bench train --config configs/bench.toml --data "$WORLD" --steps 35 --threads "$T")
+rs=$($G "${eargs[@]}" 2>/dev/null | last)
+nc=$($G "${eargs[@]}" --no-cache 2>/dev/null | last)
+printf '| batch 4, 96x320 | %s | %s | %s |\n' "$py" "$rs" "$(ratio "$py" "$rs")"
+printf '| same, groco decoding every frame (--no-cache) | %s | %s | %s |\n' "$py" "$nc" "$(ratio "$py" "$nc")"
 # Inference (depth network + fusion with the ground prior + clip, eval mode, no grad) at 192x640
 # vs the same network in PyTorch (tools/ref/infer_ref.py, inference_mode), 2 threads.
 echo

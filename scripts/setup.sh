@@ -2,7 +2,7 @@
 # Idempotent installer for the libtorch that tch / torch-sys 0.26 build against.
 #
 #   bash scripts/setup.sh               # .venv + torch 2.13.0 (no deps) + .libtorch symlink
-#   bash scripts/setup.sh --python-ref  # ... and numpy, for the tools/ref/ scripts
+#   bash scripts/setup.sh --python-ref  # ... and numpy, pillow, torchvision for the tools/ref/ scripts
 #
 # Result: <repo>/.libtorch -> a libtorch 2.13.0 directory (with lib/ and include/).
 # .cargo/config.toml sets LIBTORCH=<repo>/.libtorch, so plain `cargo build` works afterwards.
@@ -135,11 +135,18 @@ fi
 
 if [[ "$PYTHON_REF" == 1 ]]; then
     ensure_venv
-    if [[ -n "$(venv_dist_version numpy)" ]]; then
-        log "numpy $(venv_dist_version numpy) already in .venv; skipping pip"
-    else
-        pip_install numpy
-    fi
+    # numpy for every tools/ref script; pillow + torchvision (the build matching torch 2.13.0,
+    # without dependencies so torch stays as installed) for train_e2e_ref.py's Monodepth2 loader.
+    for pkg in numpy pillow "torchvision==0.28.0"; do
+        name="${pkg%%==*}"
+        if [[ -n "$(venv_dist_version "$name")" ]]; then
+            log "$name $(venv_dist_version "$name") already in .venv; skipping pip"
+        elif [[ "$name" == torchvision ]]; then
+            pip_install --no-deps "$pkg"
+        else
+            pip_install "$pkg"
+        fi
+    done
 fi
 
 log "done: LIBTORCH=$LINK (set for cargo by .cargo/config.toml)"

@@ -23,6 +23,10 @@ pub enum BenchCommand {
     /// One full training step (depth + pose forward, 4-scale warps, losses, backward, Adam) on
     /// synthetic tensors; compare with `tools/ref/train_step_ref.py`.
     TrainStep(BenchTrainStepArgs),
+    /// End-to-end training speed: the trainer itself (worker-thread loading, augmentation, step)
+    /// on a real data tree for a few steps, validation and checkpoints off; compare with
+    /// `tools/ref/train_e2e_ref.py`.
+    Train(BenchTrainArgs),
     /// Inference forwards of the depth network (`Model::predict`: eval mode, no grad, fusion with the
     /// ground prior, clip to [0.1, 100] m) on synthetic tensors; compare with `tools/ref/infer_ref.py`.
     Infer(BenchInferArgs),
@@ -64,6 +68,39 @@ pub struct BenchInferArgs {
     /// Keep the default (NCHW) memory layout instead of the channels-last one eval/infer use.
     #[arg(long)]
     pub no_channels_last: bool,
+}
+
+#[derive(Args)]
+pub struct BenchTrainArgs {
+    /// Training configuration (model, losses, batch, size, augmentation, workers).
+    #[arg(long)]
+    pub config: PathBuf,
+    /// KITTI-raw-layout data root (e.g. a `groco synth` world).
+    #[arg(long)]
+    pub data: Option<PathBuf>,
+    /// Directory with train_files.txt (default: <data>/splits).
+    #[arg(long)]
+    pub split_dir: Option<PathBuf>,
+    /// Steps to run; the first 5 are not timed.
+    #[arg(long, default_value_t = 45)]
+    pub steps: u64,
+    /// libtorch threads (overrides train.threads).
+    #[arg(long)]
+    pub threads: Option<usize>,
+    /// Loader worker threads (overrides train.workers).
+    #[arg(long)]
+    pub workers: Option<usize>,
+    /// Do not keep decoded, resized frames in memory (every sample decodes its PNGs, as
+    /// Monodepth2's loader does).
+    #[arg(long)]
+    pub no_cache: bool,
+    /// Write the timing ({steps, batch_size, median_step_ms, mean_step_ms, median_data_wait_ms,
+    /// examples_per_s}) here.
+    #[arg(long)]
+    pub json: Option<PathBuf>,
+    /// cpu, cuda or cuda:N.
+    #[arg(long, default_value = "cpu")]
+    pub device: String,
 }
 
 #[derive(Args)]
@@ -221,6 +258,7 @@ pub fn run(cmd: BenchCommand) -> Result<()> {
             println!("median_ms={ms:.3}");
         }
         BenchCommand::TrainStep(a) => bench_train_step(&a)?,
+        BenchCommand::Train(a) => bench_train(&a)?,
         BenchCommand::Infer(a) => bench_infer(&a)?,
         BenchCommand::Gt(a) => {
             let calib = KittiCalib::load(&a.calib)?;
@@ -335,6 +373,65 @@ fn bench_model(
 
 /// `groco bench train-step`: warmed-up wall time of the trainer's step
 /// (`Model::step_loss` + `backward` + `Adam::step`), exactly as `groco_train::trainer` runs it.
+fn bench_train(a: &BenchTrainArgs) -> Result<()> {
+    if a.steps <= groco_train::trainer::TIMING_WARMUP_STEPS as u64 {
+        anyhow::bail!("--steps {} leaves nothing to time (the first {} are warm-up)", a.steps, groco_train::trainer::TIMING_WARMUP_STEPS);
+    }
+    let mut config = groco_train::Config::read(&a.config)?;
+    let (data_root, split_dir) = crate::train::resolve_data(&mut config, a.data.as_ref(), a.split_dir.as_ref())?;
+    config.train.max_steps = Some(a.steps);
+    if let Some(t) = a.threads {
+        config.train.threads = t;
+    }
+    if let Some(w) = a.workers {
+        config.train.workers = w;
+    }
+    if a.no_cache {
+        config.data.dataset.cache_images = false;
+    }
+    // Only the steps: no validation, checkpoints, images; θ initialisation kept (it is setup).
+    config.data.val_split = String::new();
+    config.train.val_every = 0;
+    config.train.checkpoint_every = 0;
+    config.train.image_every = 0;
+    let tmp = tempfile::tempdir().context("cannot create a temporary run directory")?;
+    let opts = groco_train::TrainOptions {
+        config: config.clone(),
+        data_root,
+        split_dir,
+        out_dir: tmp.path().join("run"),
+        resume: false,
+        device: crate::train::parse_device(&a.device)?,
+        progress: false,
+        time_budget_s: None,
+    };
+    let s = groco_train::train(&opts)?;
+    let t = s.timing.context("no timed steps")?;
+    let threads = tch::get_num_threads();
+    println!(
+        "train end to end {:?} {:?} width_mult {} batch {} {}x{}: {} timed steps, threads={threads}, workers={}, cache={}",
+        config.model.kind,
+        config.model.encoder,
+        config.model.width_mult,
+        t.batch_size,
+        config.data.dataset.height,
+        config.data.dataset.width,
+        t.steps,
+        config.train.workers,
+        config.data.dataset.cache_images
+    );
+    println!(
+        "mean {:.1} ms/step, {:.2} examples/s, median data wait {:.1} ms",
+        t.mean_step_ms, t.examples_per_s, t.median_data_wait_ms
+    );
+    if let Some(path) = &a.json {
+        std::fs::write(path, serde_json::to_string_pretty(&t)? + "\n")
+            .with_context(|| format!("cannot write --json {}", path.display()))?;
+    }
+    println!("median_ms={:.3}", t.median_step_ms);
+    Ok(())
+}
+
 fn bench_train_step(a: &BenchTrainStepArgs) -> Result<()> {
     let (model, device) =
         bench_model(&a.encoder, &a.model, a.height, a.width, a.batch, a.iters, a.width_mult, &a.device, a.threads)?;

@@ -59,6 +59,26 @@ pub fn parse_device(s: &str) -> anyhow::Result<tch::Device> {
     }
 }
 
+/// The data root and split directory: `--data` / `--split-dir`, else the config's, else `<data>/splits`
+/// (written back into the config so the run's config.toml records them).
+pub fn resolve_data(
+    config: &mut Config,
+    data: Option<&PathBuf>,
+    split_dir: Option<&PathBuf>,
+) -> anyhow::Result<(PathBuf, PathBuf)> {
+    let data_root = data
+        .cloned()
+        .or_else(|| config.data.root.clone())
+        .context("no data root: pass --data ROOT or set data.root in the config")?;
+    if !data_root.is_dir() {
+        bail!("data root {} is not a directory", data_root.display());
+    }
+    let split_dir = split_dir.cloned().or_else(|| config.data.split_dir.clone()).unwrap_or_else(|| data_root.join("splits"));
+    config.data.root = Some(data_root.clone());
+    config.data.split_dir = Some(split_dir.clone());
+    Ok((data_root, split_dir))
+}
+
 pub fn run(a: TrainArgs) -> anyhow::Result<()> {
     let mut config = Config::read(&a.config)?;
     if let Some(n) = a.max_steps {
@@ -67,18 +87,7 @@ pub fn run(a: TrainArgs) -> anyhow::Result<()> {
     if let Some(t) = a.threads {
         config.train.threads = t;
     }
-    let data_root = a
-        .data
-        .clone()
-        .or_else(|| config.data.root.clone())
-        .context("no data root: pass --data ROOT or set data.root in the config")?;
-    if !data_root.is_dir() {
-        bail!("data root {} is not a directory", data_root.display());
-    }
-    let split_dir =
-        a.split_dir.clone().or_else(|| config.data.split_dir.clone()).unwrap_or_else(|| data_root.join("splits"));
-    config.data.root = Some(data_root.clone());
-    config.data.split_dir = Some(split_dir.clone());
+    let (data_root, split_dir) = resolve_data(&mut config, a.data.as_ref(), a.split_dir.as_ref())?;
     let device = parse_device(&a.device)?;
     let opts = TrainOptions {
         config,
@@ -98,6 +107,12 @@ pub fn run(a: TrainArgs) -> anyhow::Result<()> {
         s.seconds / 60.0,
         s.run_dir.display()
     );
+    if let Some(t) = &s.timing {
+        println!(
+            "speed: {:.2} examples/s, median step {:.0} ms (of which waiting for data {:.1} ms)",
+            t.examples_per_s, t.median_step_ms, t.median_data_wait_ms
+        );
+    }
     if let Some(v) = &s.val {
         println!("{}", v.summary_line());
     }

@@ -1,4 +1,5 @@
-//! `groco bench infer`: output convention (`median_ms=` last), JSON fields, parameter count and errors.
+//! `groco bench infer` and `groco bench train`: output convention (`median_ms=` last), JSON fields,
+//! parameter count and errors.
 
 use std::process::{Command, Output};
 
@@ -102,4 +103,35 @@ fn bench_infer_rejects_unknown_encoder() {
     let err = String::from_utf8_lossy(&o.stderr);
     assert!(err.contains("resnet99"), "{err}");
     assert!(o.stdout.is_empty(), "nothing timed: {}", String::from_utf8_lossy(&o.stdout));
+}
+
+/// `groco bench train`: the trainer's own loop on a tiny world; the first 5 steps are warm-up.
+#[test]
+fn bench_train_times_the_trainer_end_to_end() {
+    let dir = tempfile::tempdir().unwrap();
+    let world = dir.path().join("world");
+    let w = world.to_str().unwrap();
+    ok(&["synth", "--out", w, "--drives", "2", "--frames", "6", "--width", "320", "--height", "96"]);
+    let config = concat!(env!("CARGO_MANIFEST_DIR"), "/../../configs/overfit.toml");
+    let json = dir.path().join("train.json");
+    let args = ["bench", "train", "--config", config, "--data", w, "--threads", "1", "--json", json.to_str().unwrap()];
+    let mut a = args.to_vec();
+    a.extend(["--steps", "8"]);
+    let out = ok(&a);
+    let median = last_median_ms(&out);
+    let j: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
+    assert_eq!(j["steps"], 3, "8 steps minus 5 warm-up: {j}");
+    assert_eq!(j["batch_size"], 2, "overfit.toml's batch: {j}");
+    assert!((j["median_step_ms"].as_f64().unwrap() - median).abs() < 1e-3, "{j} vs {median}");
+    let (mean, eps) = (j["mean_step_ms"].as_f64().unwrap(), j["examples_per_s"].as_f64().unwrap());
+    assert!((eps * mean / 1e3 - 2.0).abs() < 1e-9, "examples/s = batch / mean step: {j}");
+    assert!(j["median_data_wait_ms"].as_f64().unwrap() >= 0.0 && j["median_data_wait_ms"].as_f64().unwrap() <= median);
+    // Nothing left to time, and a data root that is not there, are named.
+    let mut a = args.to_vec();
+    a.extend(["--steps", "5"]);
+    let o = groco(&a);
+    assert!(!o.status.success() && String::from_utf8_lossy(&o.stderr).contains("warm-up"));
+    let missing = dir.path().join("no_world");
+    let o = groco(&["bench", "train", "--config", config, "--data", missing.to_str().unwrap()]);
+    assert!(!o.status.success() && String::from_utf8_lossy(&o.stderr).contains("no_world"));
 }

@@ -42,35 +42,96 @@ fn check_same(name: &'static str, a: &Tensor, b: &Tensor) -> Result<Vec<i64>, Lo
     Ok(sa)
 }
 
+/// 3×3 mean of every channel, stride 1, no padding (`avg_pool2d(3, 1)` on a pre-padded input),
+/// as a depthwise convolution: the same sums, and on CPU ~3× faster than libtorch's NCHW
+/// `avg_pool2d` forward and backward.
+fn box3(t: &Tensor) -> Tensor {
+    let c = t.size()[1];
+    let k = Tensor::full([c, 1, 3, 3], 1.0 / 9.0, (t.kind(), t.device()));
+    t.conv2d(&k, None::<Tensor>, [1, 1], [0, 0], [1, 1], c)
+}
+
+/// The statistics SSIM needs of its second argument (reflection-padded image, 3×3 mean μ_y and
+/// variance σ_y²), computed once and shared by every comparison against the same target: the
+/// training step compares its target frame with 2 identity and 8 warped images per step.
+#[derive(Debug)]
+pub struct SsimTarget {
+    padded: Tensor,
+    mu: Tensor,
+    sigma: Tensor,
+    size: Vec<i64>,
+}
+
+impl SsimTarget {
+    /// Statistics of `y: B×C×H×W` (H, W ≥ 2). Differentiable in `y`.
+    pub fn new(y: &Tensor) -> Result<Self, LossError> {
+        let s = check_4d("ssim_loss y", y)?;
+        if s[2] < 2 || s[3] < 2 {
+            return Err(mismatch("ssim_loss", format!("reflection padding needs H, W >= 2, got {s:?}")));
+        }
+        let padded = y.reflection_pad2d([1, 1, 1, 1]);
+        let c = s[1];
+        let stats = box3(&Tensor::cat(&[&padded, &(&padded * &padded)], 1));
+        let mu = stats.narrow(1, 0, c);
+        let sigma = stats.narrow(1, c, c) - &mu * &mu;
+        Ok(SsimTarget { padded, mu, sigma, size: s })
+    }
+}
+
 /// Structural dissimilarity (spec §3.2), per pixel and channel, `B×C×H×W`:
 /// reflection-pad `x, y` by 1, `μ, σ², σ_xy` by 3×3 mean pooling (stride 1),
 /// `ssim = ((2μxμy + C1)(2σxy + C2)) / ((μx² + μy² + C1)(σx² + σy² + C2))`,
 /// `ssim_loss = clamp((1 − ssim)/2, 0, 1)`. H, W ≥ 2.
 pub fn ssim_loss(x: &Tensor, y: &Tensor) -> Result<Tensor, LossError> {
-    let s = check_same("ssim_loss (x, y)", x, y)?;
-    if s[2] < 2 || s[3] < 2 {
-        return Err(mismatch("ssim_loss", format!("reflection padding needs H, W >= 2, got {s:?}")));
+    check_same("ssim_loss (x, y)", x, y)?;
+    ssim_loss_to(x, &SsimTarget::new(y)?)
+}
+
+/// [`ssim_loss`] of `x` against a target whose statistics are already computed.
+pub fn ssim_loss_to(x: &Tensor, y: &SsimTarget) -> Result<Tensor, LossError> {
+    let s = check_4d("ssim_loss x", x)?;
+    if s != y.size {
+        return Err(mismatch("ssim_loss (x, y)", format!("shapes differ: {s:?} vs {:?}", y.size)));
     }
-    let pool = |t: &Tensor| t.avg_pool2d([3, 3], [1, 1], [0, 0], false, true, None::<i64>);
-    let x = x.reflection_pad2d([1, 1, 1, 1]);
-    let y = y.reflection_pad2d([1, 1, 1, 1]);
-    let mu_x = pool(&x);
-    let mu_y = pool(&y);
-    let sigma_x = pool(&(&x * &x)) - &mu_x * &mu_x;
-    let sigma_y = pool(&(&y * &y)) - &mu_y * &mu_y;
-    let sigma_xy = pool(&(&x * &y)) - &mu_x * &mu_y;
-    let n = (2.0 * &mu_x * &mu_y + SSIM_C1) * (2.0 * sigma_xy + SSIM_C2);
-    let d = (&mu_x * &mu_x + &mu_y * &mu_y + SSIM_C1) * (sigma_x + sigma_y + SSIM_C2);
+    let c = s[1];
+    let xp = x.reflection_pad2d([1, 1, 1, 1]);
+    let stats = box3(&Tensor::cat(&[&xp, &(&xp * &xp), &(&xp * &y.padded)], 1));
+    let mu_x = stats.narrow(1, 0, c);
+    let sigma_x = stats.narrow(1, c, c) - &mu_x * &mu_x;
+    let sigma_xy = stats.narrow(1, 2 * c, c) - &mu_x * &y.mu;
+    let n = (2.0 * &mu_x * &y.mu + SSIM_C1) * (2.0 * sigma_xy + SSIM_C2);
+    let d = (&mu_x * &mu_x + &y.mu * &y.mu + SSIM_C1) * (sigma_x + &y.sigma + SSIM_C2);
     let ssim: Tensor = n / d;
     Ok(((1f64 - ssim) / 2f64).clamp(0f64, 1f64))
+}
+
+/// A photometric-error target: the image and its [`SsimTarget`] statistics.
+#[derive(Debug)]
+pub struct PhotometricTarget<'a> {
+    image: &'a Tensor,
+    ssim: SsimTarget,
+}
+
+impl<'a> PhotometricTarget<'a> {
+    /// Prepares `target: B×C×H×W` for repeated [`photometric_error_to`] calls.
+    pub fn new(target: &'a Tensor) -> Result<Self, LossError> {
+        Ok(PhotometricTarget { image: target, ssim: SsimTarget::new(target)? })
+    }
 }
 
 /// Photometric error (spec §3.2), `B×1×H×W`:
 /// `pe(a, b) = w·mean_c ssim_loss(a, b) + (1 − w)·mean_c |a − b|`, `w` = [`SSIM_WEIGHT`] (0.85).
 pub fn photometric_error(pred: &Tensor, target: &Tensor, ssim_weight: f64) -> Result<Tensor, LossError> {
     check_same("photometric_error (pred, target)", pred, target)?;
-    let l1 = (pred - target).abs().mean_dim(1, true, None::<Kind>);
-    let ssim = ssim_loss(pred, target)?.mean_dim(1, true, None::<Kind>);
+    photometric_error_to(pred, &PhotometricTarget::new(target)?, ssim_weight)
+}
+
+/// [`photometric_error`] against a prepared target (same values, the target's SSIM statistics
+/// computed once).
+pub fn photometric_error_to(pred: &Tensor, target: &PhotometricTarget, ssim_weight: f64) -> Result<Tensor, LossError> {
+    check_same("photometric_error (pred, target)", pred, target.image)?;
+    let l1 = (pred - target.image).abs().mean_dim(1, true, None::<Kind>);
+    let ssim = ssim_loss_to(pred, &target.ssim)?.mean_dim(1, true, None::<Kind>);
     Ok(ssim_weight * ssim + (1.0 - ssim_weight) * l1)
 }
 
@@ -215,6 +276,11 @@ pub fn upsample_to(x: &Tensor, height: i64, width: i64) -> Result<Tensor, LossEr
     check_4d("upsample_to x", x)?;
     if height < 1 || width < 1 {
         return Err(mismatch("upsample_to", format!("target size must be positive, got {height}x{width}")));
+    }
+    let s = x.size();
+    if s[2] == height && s[3] == width {
+        // Same size: bilinear with align_corners=False is the identity (weights 1 and 0).
+        return Ok(x.shallow_clone());
     }
     Ok(x.upsample_bilinear2d([height, width], false, None::<f64>, None::<f64>))
 }

@@ -3,7 +3,8 @@
 
 use groco_nn::losses::{
     depth_from_disp, disp_from_depth, edge_aware_smoothness, identity_noise_like, loss_const, loss_reg, mean_normalise,
-    min_reprojection, photometric_error, smoothness, ssim_loss, upsample_to, SSIM_WEIGHT,
+    min_reprojection, photometric_error, photometric_error_to, smoothness, ssim_loss, upsample_to, PhotometricTarget,
+    SSIM_WEIGHT,
 };
 use tch::{Device, Kind, Tensor};
 
@@ -132,6 +133,29 @@ fn ssim_and_photometric_error_parity_with_pytorch() {
     let e3 = assert_close("ssim f32", &s32, &g("ssim"), 1e-5, 1e-5);
     let e4 = assert_close("pe f32", &photometric_error(&fx["x"], &fx["y"], 0.85).unwrap(), &g("pe"), 1e-5, 1e-5);
     println!("ssim max|Δ| f64 {e1:.1e} f32 {e3:.1e}; pe f64 {e2:.1e} f32 {e4:.1e}");
+}
+
+/// A prepared target (its SSIM statistics computed once, as the training step shares them) gives
+/// every comparison the PyTorch fixture's values and the same values and gradients as one-off calls.
+#[test]
+fn prepared_photometric_target_matches_pytorch_and_one_off_calls() {
+    let fx = fixture("loss_ssim.safetensors");
+    let g = |n: &str| fx[n].to_kind(Kind::Double);
+    let y = g("y");
+    let pt = PhotometricTarget::new(&y).unwrap();
+    assert_close("pe_to f64", &photometric_error_to(&g("x"), &pt, 0.85).unwrap(), &g("pe"), 1e-6, 1e-7);
+    for seed in 0..3 {
+        let x = (g("x") + Tensor::randn(y.size(), F64) * 0.05 * seed as f64).clamp(0.0, 1.0).set_requires_grad(true);
+        let shared = photometric_error_to(&x, &pt, 0.85).unwrap();
+        let one_off = photometric_error(&x, &y, 0.85).unwrap();
+        assert_close("shared vs one-off", &shared, &one_off, 1e-12, 1e-12);
+        let w = Tensor::rand(shared.size(), F64);
+        let ga = Tensor::run_backward(&[(&shared * &w).sum(Kind::Double)], &[&x], false, false).remove(0);
+        let gb = Tensor::run_backward(&[(&one_off * &w).sum(Kind::Double)], &[&x], false, false).remove(0);
+        assert_close("shared vs one-off gradient", &ga, &gb, 1e-12, 1e-12);
+    }
+    let wrong = Tensor::zeros([y.size()[0], y.size()[1], y.size()[2] + 1, y.size()[3]], F64);
+    assert!(photometric_error_to(&wrong, &pt, 0.85).is_err(), "size mismatch with the prepared target is refused");
 }
 
 #[test]

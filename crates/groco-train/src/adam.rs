@@ -109,11 +109,14 @@ impl Adam {
                 if !g.defined() {
                     continue;
                 }
-                let _ = s.exp_avg.g_mul_scalar_(b1).g_add_(&(&g * (1.0 - b1)));
-                let _ = s.exp_avg_sq.g_mul_scalar_(b2).g_add_(&(&g * &g * (1.0 - b2)));
-                let denom = s.exp_avg_sq.sqrt() / bc2.sqrt() + eps;
-                let update = &s.exp_avg / denom * (lr / bc1);
-                let _ = s.param.g_sub_(&update);
+                // torch.optim.Adam's single-tensor update, in place: lerp_, mul_ + addcmul_,
+                // sqrt / √bc2 + ε, addcdiv_ (tch's addcdiv_ has no `value`, so −lr/bc1 divides
+                // the denominator instead: the same update to rounding).
+                let _ = s.exp_avg.lerp_(&g, 1.0 - b1);
+                let _ = s.exp_avg_sq.g_mul_scalar_(b2).addcmul_(&g, &(&g * (1.0 - b2)));
+                let mut denom = s.exp_avg_sq.sqrt();
+                let _ = denom.g_div_scalar_(bc2.sqrt()).g_add_scalar_(eps).g_mul_scalar_(-bc1 / lr);
+                let _ = s.param.addcdiv_(&s.exp_avg, &denom);
             }
         });
     }

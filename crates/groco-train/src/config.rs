@@ -264,6 +264,7 @@ pub struct DataConfig {
     /// Directory with train_files.txt / val_files.txt; `--split-dir` overrides. Default: `<root>/splits`.
     pub split_dir: Option<PathBuf>,
     pub train_split: String,
+    /// Validation split file name; empty = no validation.
     pub val_split: String,
     /// Use only the first N training lines (0 = all): the overfit config.
     pub max_train_lines: usize,

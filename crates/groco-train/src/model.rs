@@ -9,7 +9,7 @@ use groco_nn::depth_net::{DepthNet, DepthNetConfig, DepthOutputKind, DepthOutput
 use groco_nn::geometry::{intrinsics_tensor, inv_intrinsics_tensor, transformation_from_parameters};
 use groco_nn::losses::{
     disp_from_depth, edge_aware_smoothness, identity_noise_like, loss_const, loss_reg, min_reprojection,
-    photometric_error, upsample_to,
+    photometric_error_to, upsample_to, PhotometricTarget,
 };
 use groco_nn::pose_net::{PoseNet, PoseNetConfig};
 use groco_nn::warp::warp_image;
@@ -322,12 +322,14 @@ impl Model {
             )));
         }
         let (poses, t_mean) = self.poses(batch, train)?;
+        // The target's SSIM statistics, shared by every photometric error of the step.
+        let pt = PhotometricTarget::new(target).map_err(op("photometric target"))?;
 
         // Identity reprojection errors (automasking), shared by every scale.
         let identity: Vec<Tensor> = if lc.automask {
             poses
                 .iter()
-                .map(|(i, _)| photometric_error(&batch.images[*i], target, lc.ssim_weight))
+                .map(|(i, _)| photometric_error_to(&batch.images[*i], &pt, lc.ssim_weight))
                 .collect::<Result<_, _>>()
                 .map_err(op("identity error"))?
         } else {
@@ -352,7 +354,7 @@ impl Model {
             let mut reproj = Vec::with_capacity(main_poses.len());
             for (i, m) in &main_poses {
                 let warped = warp_image(&batch.images[*i], &d_warp, &batch.inv_k, &batch.k, m).map_err(op("warp"))?;
-                reproj.push(photometric_error(&warped, target, lc.ssim_weight).map_err(op("photometric"))?);
+                reproj.push(photometric_error_to(&warped, &pt, lc.ssim_weight).map_err(op("photometric"))?);
             }
             let id = if lc.automask { Some(identity.as_slice()) } else { None };
             let mr = min_reprojection(&reproj, id, noise.as_ref()).map_err(op("min_reprojection"))?;
@@ -404,7 +406,7 @@ impl Model {
         }
         let gw_weight = lc.ground_warp_at(step);
         if gw_weight > 0.0 {
-            let gw = self.ground_warp_loss(batch, &poses, &identity, noise.as_ref())?;
+            let gw = self.ground_warp_loss(batch, &pt, &poses, &identity, noise.as_ref())?;
             terms.ground_warp = gw.double_value(&[]);
             total = total + gw * gw_weight;
         }
@@ -427,19 +429,18 @@ impl Model {
     fn ground_warp_loss(
         &self,
         batch: &ModelBatch,
+        target: &PhotometricTarget,
         poses: &[(usize, Tensor)],
         identity: &[Tensor],
         noise: Option<&Tensor>,
     ) -> Result<Tensor, ModelError> {
         let lc = &self.loss_cfg;
-        let t0 = batch.index_of(0).expect("checked");
-        let target = &batch.images[t0];
         let valid = batch.ground_m.gt(0.0).to_kind(Kind::Float);
         let depth = &batch.ground_m * &valid + (1.0 - &valid) * 10.0;
         let mut reproj = Vec::new();
         for (i, m) in poses {
             let warped = warp_image(&batch.images[*i], &depth, &batch.inv_k, &batch.k, m).map_err(op("ground warp"))?;
-            reproj.push(photometric_error(&warped, target, lc.ssim_weight).map_err(op("ground warp"))?);
+            reproj.push(photometric_error_to(&warped, target, lc.ssim_weight).map_err(op("ground warp"))?);
         }
         let id = if lc.automask { Some(identity) } else { None };
         let mr = min_reprojection(&reproj, id, noise).map_err(op("ground warp min"))?;

@@ -77,6 +77,51 @@ pub struct TrainSummary {
     pub last_terms: Option<LossTerms>,
     pub val: Option<ValReport>,
     pub run_dir: PathBuf,
+    /// Speed of this process's steps (data wait + forward + backward + Adam), the first
+    /// [`TIMING_WARMUP_STEPS`] excluded; `None` when it ran no more steps than that.
+    pub timing: Option<StepTiming>,
+}
+
+/// Steps of a process excluded from [`StepTiming`] (allocator and oneDNN warm-up).
+pub const TIMING_WARMUP_STEPS: usize = 5;
+
+/// End-to-end training speed: each step timed from asking the loader for its batch to the end of
+/// the optimiser update (logging, validation and checkpoints excluded).
+#[derive(Clone, Debug, Serialize)]
+pub struct StepTiming {
+    pub steps: usize,
+    pub batch_size: usize,
+    pub median_step_ms: f64,
+    pub mean_step_ms: f64,
+    /// Median time spent waiting for the loader (0 when prefetching keeps up).
+    pub median_data_wait_ms: f64,
+    /// `steps · batch_size / Σ step time`.
+    pub examples_per_s: f64,
+}
+
+impl StepTiming {
+    /// From per-step `(step_ms, wait_ms)`, skipping the first [`TIMING_WARMUP_STEPS`].
+    pub fn from_steps(times: &[(f64, f64)], batch_size: usize) -> Option<Self> {
+        let t = times.get(TIMING_WARMUP_STEPS..).filter(|t| !t.is_empty())?;
+        let median = |mut v: Vec<f64>| {
+            v.sort_by(f64::total_cmp);
+            let n = v.len();
+            if n % 2 == 1 {
+                v[n / 2]
+            } else {
+                0.5 * (v[n / 2 - 1] + v[n / 2])
+            }
+        };
+        let total: f64 = t.iter().map(|x| x.0).sum();
+        Some(StepTiming {
+            steps: t.len(),
+            batch_size,
+            median_step_ms: median(t.iter().map(|x| x.0).collect()),
+            mean_step_ms: total / t.len() as f64,
+            median_data_wait_ms: median(t.iter().map(|x| x.1).collect()),
+            examples_per_s: (t.len() * batch_size) as f64 / (total / 1e3),
+        })
+    }
 }
 
 static INTERRUPTED: AtomicBool = AtomicBool::new(false);
@@ -180,7 +225,9 @@ pub fn train(opts: &TrainOptions) -> Result<TrainSummary, TrainError> {
             cfg.train.batch_size
         )));
     }
-    let val_ds = match read_split_file(&opts.split_dir, &cfg.data.val_split) {
+    let val_lines =
+        if cfg.data.val_split.is_empty() { Ok(Vec::new()) } else { read_split_file(&opts.split_dir, &cfg.data.val_split) };
+    let val_ds = match val_lines {
         Ok(lines) if !lines.is_empty() => {
             let gt = detect_gt(&opts.data_root, &lines);
             if matches!(gt, GtSource::None) {
@@ -262,6 +309,7 @@ pub fn train(opts: &TrainOptions) -> Result<TrainSummary, TrainError> {
     let mut interrupted = false;
     let mut window_sum = 0.0;
     let mut window_n = 0u32;
+    let mut step_times: Vec<(f64, f64)> = Vec::new();
     'epochs: while state.step < total_steps && !state.finished {
         let epoch = state.epoch;
         set_lrs(&mut adam, epoch);
@@ -277,7 +325,11 @@ pub fn train(opts: &TrainOptions) -> Result<TrainSummary, TrainError> {
             cfg.train.prefetch,
             move |i| sample_seed(seed, epoch, i),
         )?;
-        for batch in loader {
+        let mut batches = loader.into_iter();
+        loop {
+            let t_ask = Instant::now();
+            let Some(batch) = batches.next() else { break };
+            let wait_ms = t_ask.elapsed().as_secs_f64() * 1e3;
             let batch = batch?;
             let mb = ModelBatch::from_batch(&batch, &dopts.frame_offsets, opts.device)?;
             tch::manual_seed(seed_for_step(cfg.train.seed, state.step));
@@ -294,6 +346,7 @@ pub fn train(opts: &TrainOptions) -> Result<TrainSummary, TrainError> {
             }
             loss.backward();
             adam.step();
+            step_times.push((t_ask.elapsed().as_secs_f64() * 1e3, wait_ms));
             state.step += 1;
             state.batch_in_epoch += 1;
             window_sum += terms.total;
@@ -373,6 +426,7 @@ pub fn train(opts: &TrainOptions) -> Result<TrainSummary, TrainError> {
         last_terms,
         val: last_val,
         run_dir: run.clone(),
+        timing: StepTiming::from_steps(&step_times, cfg.train.batch_size),
     };
     let sp = run.join("summary.json");
     let text = serde_json::to_string_pretty(&summary).expect("summary serialises");

@@ -209,6 +209,15 @@ fn adam_matches_the_pytorch_update_closed_form() {
     // Constant gradients: every Adam step moves each weight by ≈ lr in the gradient's direction.
     assert!((p.double_value(&[0]) - 0.7).abs() < 1e-4 && (p.double_value(&[1]) - 1.3).abs() < 1e-4);
     assert_eq!(adam.steps_taken(), 3);
+    // A zero learning rate (the update divides by −lr/bc1) leaves the weights exactly as they were.
+    let before: Vec<f64> = (0..2).map(|i| p.double_value(&[i])).collect();
+    adam.set_lr(0, 0.0);
+    adam.zero_grad();
+    loss_of(&p).backward();
+    adam.step();
+    for i in 0..2 {
+        assert_eq!(p.double_value(&[i as i64]), before[i], "lr 0 moved w{i}");
+    }
 }
 
 #[test]
