@@ -19,19 +19,25 @@ Usage (by hand; CI never runs Python; needs pillow and torchvision: scripts/setu
 Prints the timing and, as its last line, ``median_ms=<value>``.
 """
 
-import argparse
 import os
-import random
-import re
-import statistics
-import sys
-import time
 
-import numpy as np
-import torch
-from PIL import Image
-from torchvision import transforms
-import torchvision.transforms.functional as TF
+# As the groco binary does for its network commands (crates/groco-cli/src/main.rs) and infer_ref.py:
+# libgomp's default busy waiting between parallel regions slows a step badly when other threads (the
+# data loader) share the cores; libgomp reads this only when torch loads it, so before the import.
+os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
+
+import argparse  # noqa: E402
+import random  # noqa: E402
+import re  # noqa: E402
+import statistics  # noqa: E402
+import sys  # noqa: E402
+import time  # noqa: E402
+
+import numpy as np  # noqa: E402
+import torch  # noqa: E402
+from PIL import Image  # noqa: E402
+from torchvision import transforms  # noqa: E402
+import torchvision.transforms.functional as TF  # noqa: E402
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 from train_step_ref import FRAME_OFFSETS, DepthNet, PoseNet, step_loss  # noqa: E402

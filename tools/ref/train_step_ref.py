@@ -16,14 +16,20 @@ Usage (by hand; CI never runs Python):
 Prints per-iteration ms and, as its last line, ``median_ms=<value>``.
 """
 
-import argparse
 import os
-import statistics
-import sys
-import time
 
-import torch
-import torch.nn.functional as F
+# As the groco binary does for its network commands (crates/groco-cli/src/main.rs) and infer_ref.py:
+# libgomp's default busy waiting between parallel regions slows a step badly when other threads (the
+# data loader) share the cores; libgomp reads this only when torch loads it, so before the import.
+os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
+
+import argparse  # noqa: E402
+import statistics  # noqa: E402
+import sys  # noqa: E402
+import time  # noqa: E402
+
+import torch  # noqa: E402
+import torch.nn.functional as F  # noqa: E402
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 from losses_ref import (  # noqa: E402

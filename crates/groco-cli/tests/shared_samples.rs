@@ -372,4 +372,23 @@ fn ddad_export_trains_and_evaluates_like_the_dgp_reader() {
     // A non-empty output is refused.
     let o = groco(&["ddad-export", "--data", s(&data), "--out", s(&out)]);
     assert!(!o.status.success() && String::from_utf8_lossy(&o.stderr).contains("not empty"));
+    // Bad input is named and nothing is written: an unparsable camera, a camera the sample does not
+    // have (checked before the cameras that exist are written), no index, a corrupt index.
+    let fresh = dir.path().join("fresh");
+    let fails = |args: &[&str], expect: &[&str]| {
+        let o = groco(args);
+        let e = String::from_utf8_lossy(&o.stderr).into_owned();
+        assert!(!o.status.success(), "{args:?} succeeded");
+        for x in expect {
+            assert!(e.contains(x), "{args:?}: {e}");
+        }
+        assert!(!fresh.exists(), "{args:?} wrote {}", fresh.display());
+    };
+    fails(&["ddad-export", "--data", s(&data), "--out", s(&fresh), "--train-cameras", "1x"], &["\"1x\""]);
+    fails(&["ddad-export", "--data", s(&data), "--out", s(&fresh), "--test-cameras", "07"], &["CAMERA_07", "CAMERA_01"]);
+    let empty = dir.path().join("empty_root");
+    std::fs::create_dir_all(&empty).unwrap();
+    fails(&["ddad-export", "--data", s(&empty), "--out", s(&fresh)], &["empty_root", "scene_dataset_v1.0.json"]);
+    std::fs::write(empty.join("scene_dataset_v1.0.json"), "{not json").unwrap();
+    fails(&["ddad-export", "--data", s(&empty), "--out", s(&fresh)], &["scene_dataset_v1.0.json", "JSON"]);
 }

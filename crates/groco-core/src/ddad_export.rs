@@ -107,6 +107,14 @@ pub fn export_kitti_layout(
     let mut splits: BTreeMap<&str, Vec<String>> = BTreeMap::new();
     let cameras: Vec<(&String, bool)> =
         opts.train_cameras.iter().map(|c| (c, true)).chain(opts.test_cameras.iter().map(|c| (c, false))).collect();
+    // Every scene and camera checked before anything is written, so a bad camera name or a broken
+    // scene leaves no half-written tree.
+    for scene_path in &scenes {
+        let scene = DdadScene::load(scene_path)?;
+        for &(camera, _) in &cameras {
+            ground_plane(scene.camera(camera)?)?;
+        }
+    }
     for (si, scene_path) in scenes.iter().enumerate() {
         let scene = DdadScene::load(scene_path)?;
         for &(camera, train) in &cameras {
