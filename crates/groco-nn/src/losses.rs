@@ -83,7 +83,6 @@ impl SsimTarget {
 /// `ssim = ((2μxμy + C1)(2σxy + C2)) / ((μx² + μy² + C1)(σx² + σy² + C2))`,
 /// `ssim_loss = clamp((1 − ssim)/2, 0, 1)`. H, W ≥ 2.
 pub fn ssim_loss(x: &Tensor, y: &Tensor) -> Result<Tensor, LossError> {
-    check_same("ssim_loss (x, y)", x, y)?;
     ssim_loss_to(x, &SsimTarget::new(y)?)
 }
 
@@ -122,7 +121,6 @@ impl<'a> PhotometricTarget<'a> {
 /// Photometric error (spec §3.2), `B×1×H×W`:
 /// `pe(a, b) = w·mean_c ssim_loss(a, b) + (1 − w)·mean_c |a − b|`, `w` = [`SSIM_WEIGHT`] (0.85).
 pub fn photometric_error(pred: &Tensor, target: &Tensor, ssim_weight: f64) -> Result<Tensor, LossError> {
-    check_same("photometric_error (pred, target)", pred, target)?;
     photometric_error_to(pred, &PhotometricTarget::new(target)?, ssim_weight)
 }
 

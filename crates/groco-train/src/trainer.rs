@@ -103,15 +103,7 @@ impl StepTiming {
     /// From per-step `(step_ms, wait_ms)`, skipping the first [`TIMING_WARMUP_STEPS`].
     pub fn from_steps(times: &[(f64, f64)], batch_size: usize) -> Option<Self> {
         let t = times.get(TIMING_WARMUP_STEPS..).filter(|t| !t.is_empty())?;
-        let median = |mut v: Vec<f64>| {
-            v.sort_by(f64::total_cmp);
-            let n = v.len();
-            if n % 2 == 1 {
-                v[n / 2]
-            } else {
-                0.5 * (v[n / 2 - 1] + v[n / 2])
-            }
-        };
+        let median = |mut v: Vec<f64>| groco_core::metrics::median_in_place(&mut v).unwrap_or(f64::NAN);
         let total: f64 = t.iter().map(|x| x.0).sum();
         Some(StepTiming {
             steps: t.len(),
