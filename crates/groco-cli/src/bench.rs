@@ -72,21 +72,12 @@ pub struct BenchInferArgs {
 
 #[derive(Args)]
 pub struct BenchTrainArgs {
-    /// Training configuration (model, losses, batch, size, augmentation, workers).
-    #[arg(long)]
-    pub config: PathBuf,
-    /// KITTI-raw-layout data root (e.g. a `groco synth` world).
-    #[arg(long)]
-    pub data: Option<PathBuf>,
-    /// Directory with train_files.txt (default: <data>/splits).
-    #[arg(long)]
-    pub split_dir: Option<PathBuf>,
+    /// Configuration (model, losses, batch, size, augmentation, workers), data, threads, device.
+    #[command(flatten)]
+    pub source: crate::train::TrainSource,
     /// Steps to run; the first 5 are not timed.
     #[arg(long, default_value_t = 45)]
     pub steps: u64,
-    /// libtorch threads (overrides train.threads).
-    #[arg(long)]
-    pub threads: Option<usize>,
     /// Loader worker threads (overrides train.workers).
     #[arg(long)]
     pub workers: Option<usize>,
@@ -98,9 +89,6 @@ pub struct BenchTrainArgs {
     /// examples_per_s}) here.
     #[arg(long)]
     pub json: Option<PathBuf>,
-    /// cpu, cuda or cuda:N.
-    #[arg(long, default_value = "cpu")]
-    pub device: String,
 }
 
 #[derive(Args)]
@@ -377,12 +365,8 @@ fn bench_train(a: &BenchTrainArgs) -> Result<()> {
     if a.steps <= groco_train::trainer::TIMING_WARMUP_STEPS as u64 {
         anyhow::bail!("--steps {} leaves nothing to time (the first {} are warm-up)", a.steps, groco_train::trainer::TIMING_WARMUP_STEPS);
     }
-    let mut config = groco_train::Config::read(&a.config)?;
-    let (data_root, split_dir) = crate::train::resolve_data(&mut config, a.data.as_ref(), a.split_dir.as_ref())?;
+    let (mut config, data_root, split_dir, device) = a.source.load()?;
     config.train.max_steps = Some(a.steps);
-    if let Some(t) = a.threads {
-        config.train.threads = t;
-    }
     if let Some(w) = a.workers {
         config.train.workers = w;
     }
@@ -401,7 +385,7 @@ fn bench_train(a: &BenchTrainArgs) -> Result<()> {
         split_dir,
         out_dir: tmp.path().join("run"),
         resume: false,
-        device: crate::train::parse_device(&a.device)?,
+        device,
         progress: false,
         time_budget_s: None,
     };

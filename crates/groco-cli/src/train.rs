@@ -6,8 +6,9 @@ use anyhow::{bail, Context};
 use clap::Args;
 use groco_train::{train, Config, TrainOptions};
 
+/// The configuration and data of a training run (shared by `groco train` and `groco bench train`).
 #[derive(Args)]
-pub struct TrainArgs {
+pub struct TrainSource {
     /// Training configuration (configs/kitti.toml, configs/synth.toml, configs/overfit.toml, ...).
     #[arg(long)]
     pub config: PathBuf,
@@ -17,24 +18,44 @@ pub struct TrainArgs {
     /// Directory with the split files (default: data.split_dir, else <data>/splits).
     #[arg(long)]
     pub split_dir: Option<PathBuf>,
+    /// libtorch threads (overrides train.threads).
+    #[arg(long)]
+    pub threads: Option<usize>,
+    /// cpu or cuda (cuda:N for a given GPU).
+    #[arg(long, default_value = "cpu")]
+    pub device: String,
+}
+
+impl TrainSource {
+    /// Reads the config, applies `--threads`, resolves the data root and split directory
+    /// ([`resolve_data`]) and the device.
+    pub fn load(&self) -> anyhow::Result<(Config, PathBuf, PathBuf, tch::Device)> {
+        let mut config = Config::read(&self.config)?;
+        if let Some(t) = self.threads {
+            config.train.threads = t;
+        }
+        let (data_root, split_dir) = resolve_data(&mut config, self.data.as_ref(), self.split_dir.as_ref())?;
+        let device = parse_device(&self.device)?;
+        Ok((config, data_root, split_dir, device))
+    }
+}
+
+#[derive(Args)]
+pub struct TrainArgs {
+    #[command(flatten)]
+    pub source: TrainSource,
     /// Run directory for checkpoints and logs.
     #[arg(long)]
     pub out: PathBuf,
     /// Continue the run in --out from its last checkpoint.
     #[arg(long)]
     pub resume: bool,
-    /// cpu or cuda (cuda:N for a given GPU).
-    #[arg(long, default_value = "cpu")]
-    pub device: String,
     /// Stop after N optimiser steps (overrides train.max_steps).
     #[arg(long)]
     pub max_steps: Option<u64>,
     /// Stop (with a checkpoint) after this many minutes of wall-clock time.
     #[arg(long)]
     pub minutes: Option<f64>,
-    /// libtorch threads (overrides train.threads).
-    #[arg(long)]
-    pub threads: Option<usize>,
     /// No progress bar; one log line per train.log_every steps.
     #[arg(long)]
     pub no_progress: bool,
@@ -80,15 +101,10 @@ pub fn resolve_data(
 }
 
 pub fn run(a: TrainArgs) -> anyhow::Result<()> {
-    let mut config = Config::read(&a.config)?;
+    let (mut config, data_root, split_dir, device) = a.source.load()?;
     if let Some(n) = a.max_steps {
         config.train.max_steps = Some(n);
     }
-    if let Some(t) = a.threads {
-        config.train.threads = t;
-    }
-    let (data_root, split_dir) = resolve_data(&mut config, a.data.as_ref(), a.split_dir.as_ref())?;
-    let device = parse_device(&a.device)?;
     let opts = TrainOptions {
         config,
         data_root,

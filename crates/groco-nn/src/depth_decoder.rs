@@ -82,20 +82,27 @@ impl DepthDecoder {
         DepthDecoder { upconvs, outconvs }
     }
 
-    /// Decodes the encoder features f0..f4 (spec §2.2 loop i = 4..0).
+    /// Decodes the encoder features f0..f4 (spec §2.2 loop i = 4..0), all [`NUM_SCALES`] outputs.
     pub fn forward(&self, feats: &[Tensor]) -> DecoderOutputs {
+        self.forward_scales(feats, NUM_SCALES)
+    }
+
+    /// [`DepthDecoder::forward`] computing only the output convs of scales `0..scales` (inference
+    /// needs scale 0 alone; the features are the same). `scales` is clamped to 1..=[`NUM_SCALES`].
+    pub fn forward_scales(&self, feats: &[Tensor], scales: usize) -> DecoderOutputs {
+        let scales = scales.clamp(1, NUM_SCALES);
         let mut x = feats[4].shallow_clone();
         let mut features = Vec::with_capacity(5);
-        let mut raw: Vec<Option<Tensor>> = (0..NUM_SCALES).map(|_| None).collect();
+        let mut raw: Vec<Option<Tensor>> = (0..scales).map(|_| None).collect();
         for (step, i) in (0..5usize).rev().enumerate() {
-            x = self.upconvs[2 * step].forward(&x).elu();
+            x = self.upconvs[2 * step].forward(&x).elu_();
             let (h, w) = (x.size()[2], x.size()[3]);
             x = x.upsample_nearest2d([2 * h, 2 * w], None, None);
             if i > 0 {
                 x = Tensor::cat(&[&x, &feats[i - 1]], 1);
             }
-            x = self.upconvs[2 * step + 1].forward(&x).elu();
-            if i < NUM_SCALES {
+            x = self.upconvs[2 * step + 1].forward(&x).elu_();
+            if i < scales {
                 raw[i] = Some(self.outconvs[i].forward(&x));
             }
             features.push(x.shallow_clone());

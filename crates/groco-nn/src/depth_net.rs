@@ -9,7 +9,7 @@
 use tch::nn;
 use tch::{Kind, Tensor};
 
-use crate::depth_decoder::{DepthDecoder, NUM_CH_DEC};
+use crate::depth_decoder::{DepthDecoder, NUM_CH_DEC, NUM_SCALES};
 use crate::ground_attention::GroundAttention;
 use crate::resnet::{ResnetDepth, ResnetEncoder, ResnetEncoderConfig, ResnetError};
 
@@ -98,7 +98,8 @@ pub enum DepthNetError {
 /// What [`DepthNet::forward_t`] returns.
 #[derive(Debug)]
 pub struct DepthOutputs {
-    /// D̂_s in metres (GroCo) or monodepth2's disparity-derived depth, scale s at H/2^s × W/2^s, s = 0..3.
+    /// D̂_s in metres (GroCo) or monodepth2's disparity-derived depth, scale s at H/2^s × W/2^s, s = 0..3
+    /// (s = 0..scales−1 from the `*_scales_t` forwards).
     pub depth_m: Vec<Tensor>,
     /// The sigmoid outputs (baseline); empty for GroCo.
     pub disparity: Vec<Tensor>,
@@ -226,6 +227,12 @@ impl DepthNet {
         self.f_forward_t(rgb, ground_m, train).unwrap_or_else(|e| panic!("DepthNet::forward_t: {e}"))
     }
 
+    /// [`DepthNet::forward_t`] with the depths of scales `0..scales` only (panics on bad input).
+    pub fn forward_scales_t(&self, rgb: &Tensor, ground_m: Option<&Tensor>, train: bool, scales: usize) -> DepthOutputs {
+        self.f_forward_scales_t(rgb, ground_m, train, scales)
+            .unwrap_or_else(|e| panic!("DepthNet::forward_scales_t: {e}"))
+    }
+
     /// [`DepthNet::forward_t`] returning an error on bad input shapes / a missing ground prior.
     pub fn f_forward_t(
         &self,
@@ -233,6 +240,12 @@ impl DepthNet {
         ground_m: Option<&Tensor>,
         train: bool,
     ) -> Result<DepthOutputs, DepthNetError> {
+        let x = self.checked_encoder_input(rgb, ground_m)?;
+        Ok(self.forward_encoded_t(&x, train))
+    }
+
+    /// The normalised encoder input of `rgb` (+ `ground_m`), after checking their shapes.
+    fn checked_encoder_input(&self, rgb: &Tensor, ground_m: Option<&Tensor>) -> Result<Tensor, DepthNetError> {
         let rs = rgb.size();
         if rs.len() != 4 || rs[1] != 3 || rs[2] % 32 != 0 || rs[3] % 32 != 0 || rs[2] == 0 || rs[3] == 0 {
             return Err(DepthNetError::BadShape {
@@ -255,13 +268,31 @@ impl DepthNet {
         } else {
             None
         };
-        Ok(self.forward_encoded_t(&encoder_input(rgb, ground, GROUND_NORM_M), train))
+        Ok(encoder_input(rgb, ground, GROUND_NORM_M))
     }
 
     /// Forward from an already normalised encoder input (see [`encoder_input`]), B×C×H×W with C = 4 or 3.
     pub fn forward_encoded_t(&self, x: &Tensor, train: bool) -> DepthOutputs {
+        self.forward_encoded_scales_t(x, train, NUM_SCALES)
+    }
+
+    /// [`DepthNet::f_forward_t`] computing only the depths of scales `0..scales` (1 for inference:
+    /// the same scale-0 depth and attention without the coarser outputs).
+    pub fn f_forward_scales_t(
+        &self,
+        rgb: &Tensor,
+        ground_m: Option<&Tensor>,
+        train: bool,
+        scales: usize,
+    ) -> Result<DepthOutputs, DepthNetError> {
+        let x = self.checked_encoder_input(rgb, ground_m)?;
+        Ok(self.forward_encoded_scales_t(&x, train, scales))
+    }
+
+    /// [`DepthNet::forward_encoded_t`] with the depths of scales `0..scales` only.
+    pub fn forward_encoded_scales_t(&self, x: &Tensor, train: bool, scales: usize) -> DepthOutputs {
         let feats = self.encoder.forward_t(x, train);
-        let dec = self.decoder.forward(&feats);
+        let dec = self.decoder.forward_scales(&feats, scales);
         let attention = self.attention.as_ref().map(|a| a.forward(&dec.features));
         let (depth_m, disparity) = match (&self.config.output, &self.theta) {
             (DepthOutputKind::SoftplusExp { .. }, Some(theta)) => {
@@ -298,7 +329,7 @@ pub fn predict_metric_depth(
         return Err(DepthNetError::BadDepthRange { min: min_depth_m, max: max_depth_m });
     }
     tch::no_grad(|| {
-        let out = net.f_forward_t(rgb, ground_m, false)?;
+        let out = net.f_forward_scales_t(rgb, ground_m, false, 1)?;
         let d0 = out.depth_m[0].shallow_clone();
         let depth = match (&out.attention, ground_m) {
             (Some(a), Some(g)) => f_fuse_with_ground(&d0, a, g)?.0,

@@ -114,7 +114,7 @@ impl PoseNet {
         for (i, c) in self.convs.iter().enumerate() {
             out = out.apply(c);
             if i < 3 {
-                out = out.relu();
+                out = out.relu_();
             }
         }
         // mean over W then H (monodepth2 `.mean(3).mean(2)`), view (B, 2, 1, 6), keep pose 0.

@@ -227,14 +227,15 @@ impl Block {
         for (i, c) in self.convs.iter().enumerate() {
             out = c.forward_t(&out, train);
             if i != last {
-                out = out.relu();
+                out = out.relu_();
             }
         }
         let identity = match &self.downsample {
             Some(d) => d.forward_t(x, train),
             None => x.shallow_clone(),
         };
-        (out + identity).relu()
+        out += identity;
+        out.relu_()
     }
 }
 
@@ -294,7 +295,7 @@ impl ResnetEncoder {
     /// input `x` (B×in_channels×H×W, H and W multiples of 32). `train`: BN uses batch statistics and updates
     /// its running stats (momentum 0.1).
     pub fn forward_t(&self, x: &Tensor, train: bool) -> Vec<Tensor> {
-        let f0 = self.stem.forward_t(x, train).relu();
+        let f0 = self.stem.forward_t(x, train).relu_();
         let mut feats = Vec::with_capacity(5);
         let mut y = f0.max_pool2d([3, 3], [2, 2], [1, 1], [1, 1], false);
         feats.push(f0);

@@ -221,6 +221,26 @@ fn groco_depth_net_eval_matches_pytorch() {
 }
 
 #[test]
+fn scale_zero_forward_equals_the_full_forward_at_scale_zero() {
+    let vs = VarStore::new(Device::Cpu);
+    let net = groco_r18(&vs);
+    let rgb = input_rgb("input.rgb", &[1, 3, H, W]);
+    let ground = input_ground_m("input.ground", &[1, 1, H, W]);
+    let full = tch::no_grad(|| net.forward_t(&rgb, Some(&ground), false));
+    for scales in [1, 2, 4] {
+        let part = tch::no_grad(|| net.forward_scales_t(&rgb, Some(&ground), false, scales));
+        assert_eq!(part.depth_m.len(), scales);
+        for s in 0..scales {
+            assert_eq!((&part.depth_m[s] - &full.depth_m[s]).abs().max().double_value(&[]), 0.0, "scale {s}");
+        }
+        let (a, b) = (part.attention.as_ref().unwrap(), full.attention.as_ref().unwrap());
+        assert_eq!((a - b).abs().max().double_value(&[]), 0.0);
+    }
+    // Bad shapes are still errors on this path.
+    assert!(net.f_forward_scales_t(&rgb.narrow(3, 0, 20), Some(&ground), false, 1).is_err());
+}
+
+#[test]
 fn folded_batch_norm_gives_the_pytorch_outputs_and_leaves_training_alone() {
     let fx = Fixture::open("nets_depth.safetensors");
     let vs = VarStore::new(Device::Cpu);

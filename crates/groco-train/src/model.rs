@@ -274,7 +274,8 @@ impl Model {
                 (rgb.shallow_clone(), ground_m.shallow_clone())
             };
             let (rgb, ground_m) = (&rgb, &ground_m);
-            let out = self.depth_forward(rgb, ground_m, false);
+            // Scale 0 only: the coarser outputs are not used for inference.
+            let out = self.depth.forward_scales_t(rgb, self.ground_input(ground_m), false, 1);
             let (d, a) = self.depth_at_scale(&out, 0, ground_m)?;
             Ok((d.clamp(min_m, max_m), a))
         })
