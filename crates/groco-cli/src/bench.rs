@@ -363,7 +363,11 @@ fn bench_model(
 /// (`Model::step_loss` + `backward` + `Adam::step`), exactly as `groco_train::trainer` runs it.
 fn bench_train(a: &BenchTrainArgs) -> Result<()> {
     if a.steps <= groco_train::trainer::TIMING_WARMUP_STEPS as u64 {
-        anyhow::bail!("--steps {} leaves nothing to time (the first {} are warm-up)", a.steps, groco_train::trainer::TIMING_WARMUP_STEPS);
+        anyhow::bail!(
+            "--steps {} leaves nothing to time (the first {} are warm-up)",
+            a.steps,
+            groco_train::trainer::TIMING_WARMUP_STEPS
+        );
     }
     let (mut config, data_root, split_dir, device) = a.source.load()?;
     config.train.max_steps = Some(a.steps);

@@ -94,7 +94,8 @@ pub fn resolve_data(
     if !data_root.is_dir() {
         bail!("data root {} is not a directory", data_root.display());
     }
-    let split_dir = split_dir.cloned().or_else(|| config.data.split_dir.clone()).unwrap_or_else(|| data_root.join("splits"));
+    let split_dir =
+        split_dir.cloned().or_else(|| config.data.split_dir.clone()).unwrap_or_else(|| data_root.join("splits"));
     config.data.root = Some(data_root.clone());
     config.data.split_dir = Some(split_dir.clone());
     Ok((data_root, split_dir))

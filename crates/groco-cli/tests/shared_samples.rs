@@ -385,7 +385,10 @@ fn ddad_export_trains_and_evaluates_like_the_dgp_reader() {
         assert!(!fresh.exists(), "{args:?} wrote {}", fresh.display());
     };
     fails(&["ddad-export", "--data", s(&data), "--out", s(&fresh), "--train-cameras", "1x"], &["\"1x\""]);
-    fails(&["ddad-export", "--data", s(&data), "--out", s(&fresh), "--test-cameras", "07"], &["CAMERA_07", "CAMERA_01"]);
+    fails(
+        &["ddad-export", "--data", s(&data), "--out", s(&fresh), "--test-cameras", "07"],
+        &["CAMERA_07", "CAMERA_01"],
+    );
     let empty = dir.path().join("empty_root");
     std::fs::create_dir_all(&empty).unwrap();
     fails(&["ddad-export", "--data", s(&empty), "--out", s(&fresh)], &["empty_root", "scene_dataset_v1.0.json"]);

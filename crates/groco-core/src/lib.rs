@@ -7,6 +7,7 @@
 pub mod calib;
 pub mod camera;
 pub mod camera_file;
+pub mod dataset;
 pub mod ddad;
 pub mod ddad_export;
 pub mod depth_map;
@@ -16,7 +17,6 @@ pub mod io;
 pub mod kitti;
 pub mod metrics;
 pub mod pointcloud;
-pub mod dataset;
 pub mod rotation;
 
 pub use camera::{CameraMount, Intrinsics};

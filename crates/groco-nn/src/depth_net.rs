@@ -228,7 +228,13 @@ impl DepthNet {
     }
 
     /// [`DepthNet::forward_t`] with the depths of scales `0..scales` only (panics on bad input).
-    pub fn forward_scales_t(&self, rgb: &Tensor, ground_m: Option<&Tensor>, train: bool, scales: usize) -> DepthOutputs {
+    pub fn forward_scales_t(
+        &self,
+        rgb: &Tensor,
+        ground_m: Option<&Tensor>,
+        train: bool,
+        scales: usize,
+    ) -> DepthOutputs {
         self.f_forward_scales_t(rgb, ground_m, train, scales)
             .unwrap_or_else(|e| panic!("DepthNet::forward_scales_t: {e}"))
     }

@@ -217,8 +217,11 @@ pub fn train(opts: &TrainOptions) -> Result<TrainSummary, TrainError> {
             cfg.train.batch_size
         )));
     }
-    let val_lines =
-        if cfg.data.val_split.is_empty() { Ok(Vec::new()) } else { read_split_file(&opts.split_dir, &cfg.data.val_split) };
+    let val_lines = if cfg.data.val_split.is_empty() {
+        Ok(Vec::new())
+    } else {
+        read_split_file(&opts.split_dir, &cfg.data.val_split)
+    };
     let val_ds = match val_lines {
         Ok(lines) if !lines.is_empty() => {
             let gt = detect_gt(&opts.data_root, &lines);

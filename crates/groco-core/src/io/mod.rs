@@ -5,8 +5,8 @@ pub mod colormap;
 pub mod depth_png;
 pub mod image;
 pub mod npy;
-pub mod ply;
 pub mod plot;
+pub mod ply;
 pub mod rgb_png;
 pub mod tensorboard;
 
