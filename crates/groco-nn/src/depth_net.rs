@@ -246,8 +246,7 @@ impl DepthNet {
         ground_m: Option<&Tensor>,
         train: bool,
     ) -> Result<DepthOutputs, DepthNetError> {
-        let x = self.checked_encoder_input(rgb, ground_m)?;
-        Ok(self.forward_encoded_t(&x, train))
+        self.f_forward_scales_t(rgb, ground_m, train, NUM_SCALES)
     }
 
     /// The normalised encoder input of `rgb` (+ `ground_m`), after checking their shapes.
