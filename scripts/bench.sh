@@ -11,7 +11,7 @@ cargo build --release -q -p groco-cli
 G=target/release/groco
 PY=.venv/bin/python
 last() { tail -n 1 | sed 's/^median_ms=//'; }
-ratio() { awk -v a="$1" -v b="$2" 'BEGIN { printf "%.1fx", a / b }'; }
+ratio() { awk -v a="$1" -v b="$2" 'BEGIN { printf "%.2fx", a / b }'; }
 echo "machine: $(nproc) cores; numpy $($PY -c 'import numpy; print(numpy.__version__)')"
 printf '| kernel | numpy ms | groco ms | speed-up |\n|---|---|---|---|\n'
 for threads in 1 0; do
@@ -36,13 +36,15 @@ printf '| velodyne -> depth, projection only (files read once) | %s | %s | %s |\
 T=${GROCO_BENCH_THREADS:-2}
 echo
 echo "training step, resnet18 GroCo, $T threads; torch $($PY -c 'import torch; print(torch.__version__)')"
-printf '| training step | PyTorch ms | groco ms | speed-up |\n|---|---|---|---|\n'
+# groco trains channels-last on the CPU; the last column is PyTorch with the same layout.
+printf '| training step | PyTorch ms | groco ms | speed-up | PyTorch channels-last ms | speed-up vs it |\n|---|---|---|---|---|---|\n'
 for cfg in "4 96 320 10" "1 192 640 5"; do
   read -r b h w n <<<"$cfg"
   sargs=(--encoder resnet18 --batch "$b" --height "$h" --width "$w" --iters "$n" --warmup 2 --threads "$T")
   py=$($PY tools/ref/train_step_ref.py "${sargs[@]}" | last)
   rs=$($G bench train-step "${sargs[@]}" | last)
-  printf '| batch %s, %sx%s | %s | %s | %s |\n' "$b" "$h" "$w" "$py" "$rs" "$(ratio "$py" "$rs")"
+  pc=$($PY tools/ref/train_step_ref.py "${sargs[@]}" --channels-last | last)
+  printf '| batch %s, %sx%s | %s | %s | %s | %s | %s |\n' "$b" "$h" "$w" "$py" "$rs" "$(ratio "$py" "$rs")" "$pc" "$(ratio "$pc" "$rs")"
 done
 # End-to-end training (loading + augmentation + step) on a synthetic world: groco's trainer
 # (`groco bench train`, configs/bench.toml) vs a Monodepth2-style PyTorch DataLoader feeding the same
@@ -52,13 +54,15 @@ WORLD=${GROCO_BENCH_WORLD:-target/bench_world}
 [ -f "$WORLD/splits/train_files.txt" ] || $G synth --out "$WORLD" --drives 10 --frames 60 --seed 3 --force >/dev/null
 echo
 echo "end-to-end training, resnet18 GroCo, batch 4, 96x320, $T threads, 2 loader workers"
-printf '| end-to-end training | PyTorch ms/step | groco ms/step | speed-up |\n|---|---|---|---|\n'
-py=$($PY tools/ref/train_e2e_ref.py --data "$WORLD" --batch 4 --height 96 --width 320 --steps 35 --warmup 5 --threads "$T" --workers 2 | last)
+printf '| end-to-end training | PyTorch ms/step | groco ms/step | speed-up | PyTorch channels-last ms/step | speed-up vs it |\n|---|---|---|---|---|---|\n'
+pargs=(--data "$WORLD" --batch 4 --height 96 --width 320 --steps 35 --warmup 5 --threads "$T" --workers 2)
+py=$($PY tools/ref/train_e2e_ref.py "${pargs[@]}" | last)
+pc=$($PY tools/ref/train_e2e_ref.py "${pargs[@]}" --channels-last | last)
 eargs=(bench train --config configs/bench.toml --data "$WORLD" --steps 35 --threads "$T")
 rs=$($G "${eargs[@]}" 2>/dev/null | last)
 nc=$($G "${eargs[@]}" --no-cache 2>/dev/null | last)
-printf '| batch 4, 96x320 | %s | %s | %s |\n' "$py" "$rs" "$(ratio "$py" "$rs")"
-printf '| same, groco decoding every frame (--no-cache) | %s | %s | %s |\n' "$py" "$nc" "$(ratio "$py" "$nc")"
+printf '| batch 4, 96x320 | %s | %s | %s | %s | %s |\n' "$py" "$rs" "$(ratio "$py" "$rs")" "$pc" "$(ratio "$pc" "$rs")"
+printf '| same, groco decoding every frame (--no-cache) | %s | %s | %s | %s | %s |\n' "$py" "$nc" "$(ratio "$py" "$nc")" "$pc" "$(ratio "$pc" "$nc")"
 # Inference (depth network + fusion with the ground prior + clip, eval mode, no grad) at 192x640
 # vs the same network in PyTorch (tools/ref/infer_ref.py, inference_mode), 2 threads.
 echo

@@ -15,7 +15,7 @@ This is a speed reference only (its ground prior and jitter are not groco's nume
 
 Usage (by hand; CI never runs Python; needs pillow and torchvision: scripts/setup.sh --python-ref):
     .venv/bin/python tools/ref/train_e2e_ref.py --data ROOT [--split ROOT/splits/train_files.txt] \\
-        --batch 4 --height 96 --width 320 --steps 45 --warmup 5 --threads 2 --workers 2
+        --batch 4 --height 96 --width 320 --steps 45 --warmup 5 --threads 2 --workers 2 [--channels-last]
 Prints the timing and, as its last line, ``median_ms=<value>``.
 """
 
@@ -159,6 +159,8 @@ def main():
     p.add_argument("--warmup", type=int, default=5)
     p.add_argument("--threads", type=int, default=2)
     p.add_argument("--workers", type=int, default=2)
+    p.add_argument("--channels-last", action="store_true",
+                   help="networks and their input frames in torch.channels_last (as groco trains on the CPU)")
     a = p.parse_args()
     if a.steps <= a.warmup:
         p.error("--steps must exceed --warmup")
@@ -172,6 +174,9 @@ def main():
     groco = a.model == "groco"
     depth_net = DepthNet(int(a.encoder[len("resnet"):]), a.width_mult, groco).train()
     pose_net = PoseNet().train()
+    if a.channels_last:
+        depth_net = depth_net.to(memory_format=torch.channels_last)
+        pose_net = pose_net.to(memory_format=torch.channels_last)
     opt = torch.optim.Adam(list(depth_net.parameters()) + list(pose_net.parameters()), lr=1e-4)
     tau = torch.full((a.batch,), 0.25)
 
@@ -187,6 +192,8 @@ def main():
         t1 = time.perf_counter()
         images = list(b["images"].unbind(1))
         images_aug = list(b["images_aug"].unbind(1))
+        if a.channels_last:
+            images_aug = [t.contiguous(memory_format=torch.channels_last) for t in images_aug]
         opt.zero_grad()
         loss, terms = step_loss(depth_net, pose_net, (images, images_aug, b["ground"], b["K"], b["inv_K"], tau), groco)
         if not all(v == v and abs(v) != float("inf") for v in terms.values()):

@@ -12,7 +12,8 @@ implementation for CPU tensors).
 
 Usage (by hand; CI never runs Python):
     .venv/bin/python tools/ref/train_step_ref.py --encoder resnet18 --batch 4 --height 96 --width 320 \\
-        --iters 10 --warmup 3 --threads 2 [--model groco|monodepth2] [--width-mult 1.0] [--breakdown]
+        --iters 10 --warmup 3 --threads 2 [--model groco|monodepth2] [--width-mult 1.0] [--breakdown] \\
+        [--channels-last]
 Prints per-iteration ms and, as its last line, ``median_ms=<value>``.
 """
 
@@ -173,6 +174,8 @@ def main():
     p.add_argument("--width-mult", type=float, default=1.0)
     p.add_argument("--model", default="groco", choices=["groco", "monodepth2"])
     p.add_argument("--breakdown", action="store_true", help="also time forward+losses / backward / adam")
+    p.add_argument("--channels-last", action="store_true",
+                   help="networks and their input frames in torch.channels_last (as groco trains on the CPU)")
     a = p.parse_args()
     if a.height % 32 or a.width % 32 or a.height <= 0 or a.width <= 0:
         p.error(f"--height {a.height} / --width {a.width}: both must be positive multiples of 32")
@@ -184,12 +187,17 @@ def main():
     groco = a.model == "groco"
     depth_net = DepthNet(int(a.encoder[len("resnet"):]), a.width_mult, groco).train()
     pose_net = PoseNet().train()
+    if a.channels_last:
+        depth_net = depth_net.to(memory_format=torch.channels_last)
+        pose_net = pose_net.to(memory_format=torch.channels_last)
     params = list(depth_net.parameters()) + list(pose_net.parameters())
     opt = torch.optim.Adam(params, lr=1e-4, betas=(0.9, 0.999), eps=1e-8)
 
     b, h, w = a.batch, a.height, a.width
     images = [torch.rand(b, 3, h, w) for _ in FRAME_OFFSETS]
     images_aug = [(t * 1.05).clamp(0, 1) for t in images]
+    if a.channels_last:  # the network inputs (the warps and losses read `images`, as in groco)
+        images_aug = [t.contiguous(memory_format=torch.channels_last) for t in images_aug]
     K, inv_K = kitti_like_k(b, h, w)
     batch = (images, images_aug, flat_ground_m(b, h, w), K, inv_K, torch.full((b,), 0.25))
 
@@ -220,7 +228,8 @@ def main():
         for v, x in zip(phases, ph):
             v.append(x)
     print(f"train step (pytorch {torch.__version__}) {a.model} {a.encoder} width_mult {a.width_mult} batch {b} "
-          f"{h}x{w}, threads={torch.get_num_threads()}, {len(params)} parameter tensors")
+          f"{h}x{w}, threads={torch.get_num_threads()}, {len(params)} parameter tensors, "
+          f"{'channels-last' if a.channels_last else 'NCHW'}")
     if a.breakdown:
         m = [statistics.median(v) for v in phases]
         print(f"median phases: forward+losses {m[0]:.2f} ms, backward {m[1]:.2f} ms, adam {m[2]:.2f} ms")

@@ -114,7 +114,8 @@ pub struct BenchTrainStepArgs {
     /// Depth-encoder channel width multiplier.
     #[arg(long, default_value_t = 1.0)]
     pub width_mult: f64,
-    /// Write {median_ms, mean_ms, min_ms, iters, batch, height, width, encoder, threads, device} here.
+    /// Write {median_ms, mean_ms, min_ms, iters, batch, height, width, encoder, threads, device,
+    /// channels_last} here.
     #[arg(long)]
     pub json: Option<PathBuf>,
     /// groco (ground channel + attention) or monodepth2 (the baseline).
@@ -127,6 +128,10 @@ pub struct BenchTrainStepArgs {
     /// (synchronises the device between the phases).
     #[arg(long)]
     pub breakdown: bool,
+    /// Keep the default (NCHW) memory layout instead of the channels-last one `groco train` uses
+    /// on the CPU (`train.channels_last`).
+    #[arg(long)]
+    pub no_channels_last: bool,
 }
 
 #[derive(Args)]
@@ -421,8 +426,13 @@ fn bench_train(a: &BenchTrainArgs) -> Result<()> {
 }
 
 fn bench_train_step(a: &BenchTrainStepArgs) -> Result<()> {
-    let (model, device) =
+    let (mut model, device) =
         bench_model(&a.encoder, &a.model, a.height, a.width, a.batch, a.iters, a.width_mult, &a.device, a.threads)?;
+    // As `groco train` runs it on the CPU, unless asked not to.
+    let channels_last = !a.no_channels_last && device == tch::Device::Cpu;
+    if channels_last {
+        model.use_channels_last();
+    }
     let mut adam = groco_train::adam::Adam::new(&[(&model.vs, "", 0)], 0.9, 0.999, 1e-8);
     let batch = synthetic_batch(a.batch, a.height, a.width, device)?;
 
@@ -470,7 +480,7 @@ fn bench_train_step(a: &BenchTrainStepArgs) -> Result<()> {
     let (median, mean, min) = stats_ms(&total);
     let threads = tch::get_num_threads();
     println!(
-        "train step {} {} width_mult {} batch {} {}x{} on {:?}, threads={threads}, {} parameter tensors",
+        "train step {} {} width_mult {} batch {} {}x{} on {:?}, threads={threads}, {} parameter tensors, {}",
         a.model,
         a.encoder,
         a.width_mult,
@@ -478,7 +488,8 @@ fn bench_train_step(a: &BenchTrainStepArgs) -> Result<()> {
         a.height,
         a.width,
         device,
-        adam.num_params()
+        adam.num_params(),
+        if channels_last { "channels-last" } else { "NCHW" }
     );
     if a.breakdown {
         let m: Vec<f64> = phases.iter().map(|v| stats_ms(v).0).collect();
@@ -488,7 +499,7 @@ fn bench_train_step(a: &BenchTrainStepArgs) -> Result<()> {
         let j = serde_json::json!({
             "median_ms": median, "mean_ms": mean, "min_ms": min, "iters": a.iters, "batch": a.batch,
             "height": a.height, "width": a.width, "encoder": a.encoder, "threads": threads,
-            "device": a.device,
+            "device": a.device, "channels_last": channels_last,
         });
         std::fs::write(path, serde_json::to_string_pretty(&j)? + "\n")
             .with_context(|| format!("cannot write --json {}", path.display()))?;

@@ -232,6 +232,9 @@ pub struct TrainConfig {
     pub trivial_constant_m: f64,
     /// Validation depth cap (KITTI protocol: 80 m).
     pub val_max_depth_m: f64,
+    /// Keep convolution weights and network inputs channels-last (NHWC) on the CPU: the same
+    /// network, ~5 % faster steps with oneDNN. Not applied on CUDA (untested there).
+    pub channels_last: bool,
 }
 
 impl Default for TrainConfig {
@@ -251,6 +254,7 @@ impl Default for TrainConfig {
             image_every: 0,
             trivial_constant_m: 20.0,
             val_max_depth_m: 80.0,
+            channels_last: true,
         }
     }
 }

@@ -150,13 +150,13 @@ pub struct Model {
     pub model_cfg: ModelConfig,
     pub loss_cfg: LossConfig,
     pub max_ground_depth_m: f64,
-    /// Convolution weights and [`Model::predict`]'s inputs in channels-last (NHWC) memory order,
-    /// set by [`Model::prepare_for_inference`].
+    /// Convolution weights and the networks' inputs in channels-last (NHWC) memory order, set by
+    /// [`Model::use_channels_last`] (training) or [`Model::prepare_for_inference`].
     channels_last: bool,
 }
 
 /// The same tensor (same shape, same values) stored channels-last (NHWC strides), which
-/// libtorch's CPU convolutions (oneDNN) run faster for inference; other ops keep the layout.
+/// libtorch's CPU convolutions (oneDNN) run faster; other ops keep the layout.
 pub fn to_channels_last(t: &Tensor) -> Tensor {
     t.permute([0, 2, 3, 1]).contiguous().permute([0, 3, 1, 2])
 }
@@ -217,7 +217,39 @@ impl Model {
 
     /// Depth-network forward on the target frame.
     pub fn depth_forward(&self, rgb: &Tensor, ground_m: &Tensor, train: bool) -> DepthOutputs {
-        self.depth.forward_t(rgb, self.ground_input(ground_m), train)
+        let (rgb, ground_m) = (self.net_input(rgb), self.net_input(ground_m));
+        self.depth.forward_t(&rgb, self.ground_input(&ground_m), train)
+    }
+
+    /// A network input in the networks' memory order: channels-last after
+    /// [`Model::use_channels_last`], else the tensor itself. Same shape and values either way.
+    fn net_input(&self, t: &Tensor) -> Tensor {
+        if self.channels_last {
+            to_channels_last(t)
+        } else {
+            t.shallow_clone()
+        }
+    }
+
+    /// Stores every 4-D weight channels-last and feeds the networks channels-last inputs: the same
+    /// network (values to float rounding; checkpoints are written in the usual order), ~5 % faster
+    /// CPU training steps with oneDNN (README, "Speed"). Call before creating the optimiser, so its
+    /// state takes the same layout.
+    pub fn use_channels_last(&mut self) {
+        tch::no_grad(|| {
+            for (_, mut v) in self.vs.variables() {
+                if v.dim() == 4 {
+                    let t = to_channels_last(&v);
+                    v.set_data(&t);
+                }
+            }
+        });
+        self.channels_last = true;
+    }
+
+    /// Whether the weights and network inputs are channels-last ([`Model::use_channels_last`]).
+    pub fn is_channels_last(&self) -> bool {
+        self.channels_last
     }
 
     /// Full-resolution depth at scale `s`: fused with the ground for GroCo (spec §2.5,
@@ -246,16 +278,8 @@ impl Model {
     /// same values to float rounding. Call after the weights are loaded, for evaluation and
     /// inference only (training keeps the default layout and ignores the folded copies).
     pub fn prepare_for_inference(&mut self) {
-        tch::no_grad(|| {
-            for (_, mut v) in self.vs.variables() {
-                if v.dim() == 4 {
-                    let t = to_channels_last(&v);
-                    v.set_data(&t);
-                }
-            }
-        });
+        self.use_channels_last();
         self.depth.fold_batch_norm();
-        self.channels_last = true;
     }
 
     /// Metric depth for evaluation and inference: the fused scale-0 depth clipped to
@@ -268,12 +292,7 @@ impl Model {
         max_m: f64,
     ) -> Result<(Tensor, Option<Tensor>), ModelError> {
         tch::no_grad(|| {
-            let (rgb, ground_m) = if self.channels_last {
-                (to_channels_last(rgb), to_channels_last(ground_m))
-            } else {
-                (rgb.shallow_clone(), ground_m.shallow_clone())
-            };
-            let (rgb, ground_m) = (&rgb, &ground_m);
+            let (rgb, ground_m) = (&self.net_input(rgb), &self.net_input(ground_m));
             // Scale 0 only: the coarser outputs are not used for inference.
             let out = self.depth.forward_scales_t(rgb, self.ground_input(ground_m), false, 1);
             let (d, a) = self.depth_at_scale(&out, 0, ground_m)?;
@@ -287,12 +306,13 @@ impl Model {
         let t0 = batch.index_of(0).ok_or_else(|| ModelError::Input("frame offset 0 (target) missing".into()))?;
         let mut out = Vec::new();
         let mut t_norms = Vec::new();
+        let frames: Vec<Tensor> = batch.images_aug.iter().map(|t| self.net_input(t)).collect();
         for (i, &f) in batch.frame_offsets.iter().enumerate() {
             if f == 0 {
                 continue;
             }
             let (a, b) = if f < 0 { (i, t0) } else { (t0, i) };
-            let (axisangle, translation) = self.pose.forward_t(&batch.images_aug[a], &batch.images_aug[b], train);
+            let (axisangle, translation) = self.pose.forward_t(&frames[a], &frames[b], train);
             t_norms.push(translation.norm_scalaropt_dim(2.0, [1i64].as_slice(), false).mean(Kind::Float));
             let m = transformation_from_parameters(&axisangle, &translation, f < 0).map_err(op("pose matrix"))?;
             out.push((i, m));

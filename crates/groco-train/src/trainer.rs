@@ -238,9 +238,12 @@ pub fn train(opts: &TrainOptions) -> Result<TrainSummary, TrainError> {
 
     // Model and optimiser.
     tch::manual_seed(seed_for_step(cfg.train.seed, u64::MAX));
-    let model = Model::new(&cfg.model, &cfg.loss, dopts.max_ground_depth_m, opts.device)?;
+    let mut model = Model::new(&cfg.model, &cfg.loss, dopts.max_ground_depth_m, opts.device)?;
     if let Some(p) = &cfg.model.pretrained {
         model.load_imagenet(p)?;
+    }
+    if cfg.train.channels_last && opts.device == tch::Device::Cpu {
+        model.use_channels_last();
     }
     let mut adam = Adam::new(&[(&model.vs, "", 0)], cfg.optim.beta1, cfg.optim.beta2, cfg.optim.eps);
     let mut state = TrainState::default();

@@ -235,3 +235,89 @@ fn every_shipped_config_parses_and_bad_keys_are_named() {
     let err = Config::parse("[model]\ntheta_init = \"median\"\n", Path::new("z.toml")).unwrap_err().to_string();
     assert!(err.contains("median_ground"), "{err}");
 }
+
+#[test]
+fn channels_last_training_is_the_same_network_and_saves_in_the_usual_order() {
+    let _guard = torch_lock();
+    let cfg = overfit_config(1);
+    let (b, h, w) = (2, 64, 192);
+    let k = groco_core::Intrinsics::new(100.0, 100.0, 96.0, 32.0, 192, 64).unwrap();
+    let mut ground = vec![0f32; b * h * w];
+    for (i, g) in ground.iter_mut().enumerate() {
+        let v = (i / w) % h;
+        if v > 36 {
+            *g = 1.65 * 100.0 / (v as f32 - 32.0);
+        }
+    }
+    tch::manual_seed(3);
+    let img = || Tensor::rand([b as i64, 3, h as i64, w as i64], (Kind::Float, Device::Cpu));
+    let images = vec![img(), img(), img()];
+    let batch = ModelBatch {
+        frame_offsets: vec![0, -1, 1],
+        images_aug: images.iter().map(|t| (t * 0.9 + 0.05).clamp(0.0, 1.0)).collect(),
+        images,
+        ground_m: Tensor::from_slice(&ground).view([b as i64, 1, h as i64, w as i64]),
+        k: groco_nn::geometry::intrinsics_tensor(&[k; 2], (Kind::Float, Device::Cpu)).unwrap(),
+        inv_k: groco_nn::geometry::inv_intrinsics_tensor(&[k; 2], (Kind::Float, Device::Cpu)).unwrap(),
+        tau: Tensor::from_slice(&[0.25f32, 0.25]),
+    };
+    // The same initial weights in both layouts; the same identity noise (seeded) in both steps.
+    let build = |channels_last: bool| {
+        tch::manual_seed(0);
+        let mut m = Model::new(&cfg.model, &cfg.loss, 100.0, Device::Cpu).unwrap();
+        if channels_last {
+            m.use_channels_last();
+        }
+        m
+    };
+    let step = |m: &Model| {
+        tch::manual_seed(7);
+        let (loss, terms, _) = m.step_loss(&batch, 10, true).unwrap();
+        loss.backward();
+        (loss.double_value(&[]), terms)
+    };
+    let plain = build(false);
+    let cl = build(true);
+    assert!(cl.is_channels_last() && !plain.is_channels_last());
+    let vars_cl = cl.vs.variables();
+    let vars_plain = plain.vs.variables();
+    let conv1 = &vars_cl["encoder.conv1.weight"];
+    let s = conv1.size();
+    assert_eq!(conv1.stride(), vec![s[1] * s[2] * s[3], 1, s[3] * s[1], s[1]], "conv1 is not channels-last");
+    assert!(vars_plain["encoder.conv1.weight"].is_contiguous());
+
+    let (loss_plain, terms_plain) = step(&plain);
+    let (loss_cl, terms_cl) = step(&cl);
+    assert!(loss_plain.is_finite() && loss_plain > 0.0);
+    assert!((loss_cl - loss_plain).abs() <= 1e-5 * loss_plain, "loss {loss_cl} vs {loss_plain}");
+    assert!(
+        (terms_cl.photometric - terms_plain.photometric).abs() <= 1e-5 * terms_plain.photometric,
+        "{terms_cl:?} vs {terms_plain:?}"
+    );
+    let mut checked = 0;
+    for (name, vp) in &vars_plain {
+        let vc = &vars_cl[name];
+        assert_eq!(vp.size(), vc.size(), "{name}");
+        let (gp, gc) = (vp.grad(), vc.grad());
+        if !gp.defined() {
+            continue;
+        }
+        let scale = gp.abs().max().double_value(&[]).max(1e-12);
+        let diff = (&gp - &gc).abs().max().double_value(&[]);
+        assert!(diff <= 1e-3 * scale, "gradient of {name}: max diff {diff} vs max |g| {scale}");
+        checked += 1;
+    }
+    assert!(checked > 100, "only {checked} gradients compared");
+
+    // A checkpoint of the channels-last model loads into a plain one with the same values.
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("w.safetensors");
+    groco_nn::weights::save_var_store(&path, &cl.vs, &Default::default()).unwrap();
+    tch::manual_seed(1);
+    let fresh = Model::new(&cfg.model, &cfg.loss, 100.0, Device::Cpu).unwrap();
+    groco_nn::weights::load_var_store(&path, &fresh.vs).unwrap();
+    for (name, v) in fresh.vs.variables() {
+        assert!(v.is_contiguous(), "{name}");
+        assert!(v.equal(&vars_cl[&name]), "{name} differs after save/load");
+    }
+}
