@@ -50,6 +50,9 @@ pub struct TrainState {
     /// θ after initialisation (for the record).
     pub theta: Option<f64>,
     pub finished: bool,
+    /// The step after which `optim.budget_decay_fraction` lowered the rates (None = not yet).
+    #[serde(default)]
+    pub budget_decay_step: Option<u64>,
 }
 
 #[derive(Serialize, Deserialize)]

@@ -189,6 +189,10 @@ pub struct OptimConfig {
     /// StepLR: multiply every rate by `gamma` every `step_epochs` epochs (0 = never).
     pub step_epochs: usize,
     pub gamma: f64,
+    /// With a time budget (`--minutes`): multiply every rate by `gamma` once, when this fraction of
+    /// the budget has passed (0 = never), so a budgeted run ends at a lower rate whatever its
+    /// machine's speed. The step is kept in the checkpoint: `--resume` goes on at the lowered rates.
+    pub budget_decay_fraction: f64,
 }
 
 impl Default for OptimConfig {
@@ -202,6 +206,7 @@ impl Default for OptimConfig {
             eps: 1e-8,
             step_epochs: 15,
             gamma: 0.1,
+            budget_decay_fraction: 0.0,
         }
     }
 }
@@ -368,6 +373,12 @@ impl Config {
                     return bad(format!("{k} = {v} must be > 0"));
                 }
             }
+        }
+        if !(0.0..1.0).contains(&o.budget_decay_fraction) {
+            return bad(format!("optim.budget_decay_fraction = {} must be in [0, 1)", o.budget_decay_fraction));
+        }
+        if !(o.gamma > 0.0 && o.gamma.is_finite()) {
+            return bad(format!("optim.gamma = {} must be > 0", o.gamma));
         }
         let t = &self.train;
         if t.batch_size == 0 {

@@ -266,9 +266,12 @@ pub fn train(opts: &TrainOptions) -> Result<TrainSummary, TrainError> {
         }
     }
 
-    let set_lrs = |adam: &mut Adam, epoch: u64| {
+    let set_lrs = |adam: &mut Adam, epoch: u64, state: &TrainState| {
         let o = &cfg.optim;
-        let decay = if o.step_epochs > 0 { o.gamma.powi((epoch / o.step_epochs as u64) as i32) } else { 1.0 };
+        let mut decay = if o.step_epochs > 0 { o.gamma.powi((epoch / o.step_epochs as u64) as i32) } else { 1.0 };
+        if state.budget_decay_step.is_some() {
+            decay *= o.gamma;
+        }
         adam.set_lr(0, o.lr * decay);
         adam.set_lr(THETA_GROUP, o.theta_lr.unwrap_or(o.lr) * decay);
         adam.set_lr(POSE_GROUP, o.pose_lr.unwrap_or(o.lr) * decay);
@@ -310,7 +313,7 @@ pub fn train(opts: &TrainOptions) -> Result<TrainSummary, TrainError> {
     let mut step_times: Vec<(f64, f64)> = Vec::new();
     'epochs: while state.step < total_steps && !state.finished {
         let epoch = state.epoch;
-        set_lrs(&mut adam, epoch);
+        set_lrs(&mut adam, epoch, &state);
         let order = epoch_order(train_ds.len(), cfg.train.seed, epoch, true);
         let skip = (state.batch_in_epoch as usize * cfg.train.batch_size).min(order.len());
         let seed = cfg.train.seed;
@@ -381,6 +384,23 @@ pub fn train(opts: &TrainOptions) -> Result<TrainSummary, TrainError> {
                 if let Some(r) = run_val(&model, &mut logger, state.step, epoch)? {
                     say(&pb, format!("step {}: {}", state.step, r.summary_line()));
                     last_val = Some(r);
+                }
+            }
+            // Rates for the steps after this one (the log above shows the rate this step ran with).
+            if let (Some(budget), None) = (opts.time_budget_s, state.budget_decay_step) {
+                let f = cfg.optim.budget_decay_fraction;
+                if f > 0.0 && t_start.elapsed().as_secs_f64() >= f * budget {
+                    state.budget_decay_step = Some(state.step);
+                    set_lrs(&mut adam, epoch, &state);
+                    say(
+                        &pb,
+                        format!(
+                            "learning rates x{} after step {} ({:.0} % of the time budget)",
+                            cfg.optim.gamma,
+                            state.step,
+                            f * 100.0
+                        ),
+                    );
                 }
             }
             let over_budget = opts.time_budget_s.is_some_and(|b| t_start.elapsed().as_secs_f64() >= b);

@@ -321,3 +321,63 @@ fn channels_last_training_is_the_same_network_and_saves_in_the_usual_order() {
         assert!(v.equal(&vars_cl[&name]), "{name} differs after save/load");
     }
 }
+
+fn logged_lrs(run: &Path) -> Vec<(u64, f64)> {
+    std::fs::read_to_string(run.join("log.jsonl"))
+        .unwrap()
+        .lines()
+        .filter_map(|l| serde_json::from_str::<serde_json::Value>(l).ok())
+        .filter(|v| v["type"] == "train")
+        .map(|v| (v["step"].as_u64().unwrap(), v["lr"].as_f64().unwrap()))
+        .collect()
+}
+
+#[test]
+fn budget_decay_lowers_the_rates_once_and_resume_keeps_them() {
+    let _guard = torch_lock();
+    let tmp = tempfile::tempdir().unwrap();
+    let world = tmp.path().join("world");
+    tiny_world(&world);
+    let mut cfg = overfit_config(3);
+    cfg.train.log_every = 1;
+    cfg.train.checkpoint_every = 0;
+    cfg.optim.step_epochs = 0;
+    cfg.optim.gamma = 0.25;
+    cfg.optim.budget_decay_fraction = 1e-9; // passed as soon as the first step is done
+    let lr = cfg.optim.lr;
+    let close = |got: &[(u64, f64)], want: &[(u64, f64)]| {
+        assert_eq!(got.len(), want.len(), "{got:?} vs {want:?}");
+        for (g, w) in got.iter().zip(want) {
+            assert!(g.0 == w.0 && (g.1 - w.1).abs() <= 1e-12 * w.1, "{got:?} vs {want:?}");
+        }
+    };
+
+    // With a time budget: step 1 runs at lr, the later ones at lr * gamma.
+    let run = tmp.path().join("run");
+    let mut o = options(cfg.clone(), &world, &run, false);
+    o.time_budget_s = Some(3600.0);
+    train(&o).unwrap();
+    close(&logged_lrs(&run), &[(1, lr), (2, lr * 0.25), (3, lr * 0.25)]);
+    let latest: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(run.join("latest.json")).unwrap()).unwrap();
+    let state_path = run.join("checkpoints").join(latest["checkpoint"].as_str().unwrap()).join("state.json");
+    let state: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&state_path).unwrap()).unwrap();
+    assert_eq!(state["budget_decay_step"], 1, "{state}");
+
+    // Resumed without a budget: the rates stay lowered (and are not lowered again).
+    let mut cfg5 = cfg.clone();
+    cfg5.train.max_steps = Some(5);
+    train(&options(cfg5, &world, &run, true)).unwrap();
+    let lrs = logged_lrs(&run);
+    close(&lrs[lrs.len() - 2..], &[(4, lr * 0.25), (5, lr * 0.25)]);
+
+    // Without a time budget the fraction does nothing.
+    let run2 = tmp.path().join("run2");
+    train(&options(cfg.clone(), &world, &run2, false)).unwrap();
+    close(&logged_lrs(&run2), &[(1, lr), (2, lr), (3, lr)]);
+
+    // Out-of-range fractions are refused by name.
+    cfg.optim.budget_decay_fraction = 1.0;
+    let err = cfg.validate(Path::new("x.toml")).unwrap_err().to_string();
+    assert!(err.contains("optim.budget_decay_fraction"), "{err}");
+}
