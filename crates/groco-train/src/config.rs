@@ -238,7 +238,8 @@ pub struct TrainConfig {
     /// Validation depth cap (KITTI protocol: 80 m).
     pub val_max_depth_m: f64,
     /// Keep convolution weights and network inputs channels-last (NHWC) on the CPU: the same
-    /// network, ~5 % faster steps with oneDNN. Not applied on CUDA (untested there).
+    /// network to float rounding, steps ~7 % faster with oneDNN at 96×320 (~1 % at 192×640).
+    /// Not applied on CUDA (untested there).
     pub channels_last: bool,
 }
 

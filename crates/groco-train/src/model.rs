@@ -232,9 +232,9 @@ impl Model {
     }
 
     /// Stores every 4-D weight channels-last and feeds the networks channels-last inputs: the same
-    /// network (values to float rounding; checkpoints are written in the usual order), ~5 % faster
-    /// CPU training steps with oneDNN (README, "Speed"). Call before creating the optimiser, so its
-    /// state takes the same layout.
+    /// network (values to float rounding; checkpoints are written in the usual order), CPU training
+    /// steps ~7 % faster with oneDNN at 96×320 (README, "Speed"). Call before creating the
+    /// optimiser, so its state takes the same layout.
     pub fn use_channels_last(&mut self) {
         tch::no_grad(|| {
             for (_, mut v) in self.vs.variables() {
@@ -276,7 +276,7 @@ impl Model {
     /// Stores every 4-D weight channels-last, makes [`Model::predict`] feed channels-last inputs and
     /// folds the encoder's BatchNorms into its convolutions: faster CPU inference (README, "Speed"),
     /// same values to float rounding. Call after the weights are loaded, for evaluation and
-    /// inference only (training keeps the default layout and ignores the folded copies).
+    /// inference only (training ignores the folded copies).
     pub fn prepare_for_inference(&mut self) {
         self.use_channels_last();
         self.depth.fold_batch_norm();
