@@ -63,14 +63,19 @@ fn options(cfg: Config, world: &Path, out: &Path, resume: bool) -> TrainOptions 
     }
 }
 
-fn logged_totals(run: &Path) -> Vec<(u64, f64)> {
+/// The run's `log.jsonl` training records as (step, value picked by `f`).
+fn logged_train(run: &Path, f: impl Fn(&serde_json::Value) -> f64) -> Vec<(u64, f64)> {
     std::fs::read_to_string(run.join("log.jsonl"))
         .unwrap()
         .lines()
         .filter_map(|l| serde_json::from_str::<serde_json::Value>(l).ok())
         .filter(|v| v["type"] == "train")
-        .map(|v| (v["step"].as_u64().unwrap(), v["terms"]["total"].as_f64().unwrap()))
+        .map(|v| (v["step"].as_u64().unwrap(), f(&v)))
         .collect()
+}
+
+fn logged_totals(run: &Path) -> Vec<(u64, f64)> {
+    logged_train(run, |v| v["terms"]["total"].as_f64().unwrap())
 }
 
 #[test]
@@ -323,13 +328,7 @@ fn channels_last_training_is_the_same_network_and_saves_in_the_usual_order() {
 }
 
 fn logged_lrs(run: &Path) -> Vec<(u64, f64)> {
-    std::fs::read_to_string(run.join("log.jsonl"))
-        .unwrap()
-        .lines()
-        .filter_map(|l| serde_json::from_str::<serde_json::Value>(l).ok())
-        .filter(|v| v["type"] == "train")
-        .map(|v| (v["step"].as_u64().unwrap(), v["lr"].as_f64().unwrap()))
-        .collect()
+    logged_train(run, |v| v["lr"].as_f64().unwrap())
 }
 
 #[test]
