@@ -379,4 +379,8 @@ fn budget_decay_lowers_the_rates_once_and_resume_keeps_them() {
     cfg.optim.budget_decay_fraction = 1.0;
     let err = cfg.validate(Path::new("x.toml")).unwrap_err().to_string();
     assert!(err.contains("optim.budget_decay_fraction"), "{err}");
+    cfg.optim.budget_decay_fraction = 0.5;
+    cfg.optim.gamma = 0.0;
+    let err = cfg.validate(Path::new("x.toml")).unwrap_err().to_string();
+    assert!(err.contains("optim.gamma = 0"), "{err}");
 }
