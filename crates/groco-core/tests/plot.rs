@@ -401,3 +401,34 @@ fn preview() {
     let g = grid.render();
     groco_core::io::colormap::write_rgb8_png(&dir.join("grid.png"), g.width, g.height, &g.data).unwrap();
 }
+
+/// Whether colour `c` appears in the rectangle [x0, x1) × [y0, y1) of `img`.
+fn has_colour(img: &Rgb8, (x0, x1): (usize, usize), (y0, y1): (usize, usize), c: [u8; 3]) -> bool {
+    (y0..y1).any(|y| (x0..x1).any(|x| px(img, x, y) == c))
+}
+
+#[test]
+fn legend_moves_to_the_corner_the_curves_leave_free() {
+    // Rising from the bottom left to the top right: the top-left corner is free.
+    let mut chart = LineChart::new("ratio", 300, 200);
+    chart.y_range = Some((0.0, 1.0));
+    chart.series.push(series("rising", (0..=100).map(|i| (i as f64, i as f64 / 100.0)).collect(), BLUE));
+    let ax = chart.axes();
+    let img = chart.render();
+    let top = (ax.top, ax.top + 20);
+    // Legend text (black) near the top-left corner, and none in the top-right corner, where the curve is.
+    assert!(has_colour(&img, (ax.left, ax.left + 60), top, [0, 0, 0]), "no legend at the top left");
+    assert!(!has_colour(&img, (ax.right - 60, ax.right), top, [0, 0, 0]), "legend over the curve");
+    // The curve's end, at the top right, stays visible.
+    assert!(has_colour(&img, (ax.right - 8, ax.right + 1), (ax.top, ax.top + 8), BLUE));
+
+    // A flat low curve leaves the preferred top-right corner free: the legend stays there.
+    let mut flat = LineChart::new("flat", 300, 200);
+    flat.y_range = Some((0.0, 1.0));
+    flat.series.push(series("flat", (0..=100).map(|i| (i as f64, 0.1)).collect(), BLUE));
+    let ax = flat.axes();
+    let img = flat.render();
+    let top = (ax.top, ax.top + 20);
+    assert!(has_colour(&img, (ax.right - 60, ax.right), top, [0, 0, 0]));
+    assert!(!has_colour(&img, (ax.left, ax.left + 60), top, [0, 0, 0]));
+}

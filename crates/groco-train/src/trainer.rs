@@ -408,6 +408,15 @@ pub fn train(opts: &TrainOptions) -> Result<TrainSummary, TrainError> {
                 interrupted = INTERRUPTED.load(Ordering::SeqCst);
                 if over_budget {
                     say(&pb, format!("time budget reached at step {}", state.step));
+                    // The end of a budgeted run is validated too (unless it just was), so the summary
+                    // and the curves show the model the run ends with.
+                    let just_validated = cfg.train.val_every > 0 && state.step % cfg.train.val_every == 0;
+                    if !interrupted && !just_validated {
+                        if let Some(r) = run_val(&model, &mut logger, state.step, epoch)? {
+                            say(&pb, format!("step {}: {}", state.step, r.summary_line()));
+                            last_val = Some(r);
+                        }
+                    }
                 }
                 save_checkpoint(run, cfg, &model, &adam, &state, 2)?;
                 break 'epochs;

@@ -384,3 +384,35 @@ fn budget_decay_lowers_the_rates_once_and_resume_keeps_them() {
     let err = cfg.validate(Path::new("x.toml")).unwrap_err().to_string();
     assert!(err.contains("optim.gamma = 0"), "{err}");
 }
+
+/// Steps of the validation records in a run's `log.jsonl`.
+fn logged_val_steps(run: &Path) -> Vec<u64> {
+    std::fs::read_to_string(run.join("log.jsonl"))
+        .unwrap()
+        .lines()
+        .filter_map(|l| serde_json::from_str::<serde_json::Value>(l).ok())
+        .filter(|v| v["type"] == "val")
+        .map(|v| v["step"].as_u64().unwrap())
+        .collect()
+}
+
+#[test]
+fn a_run_stopped_by_its_time_budget_is_validated_at_its_last_step_once() {
+    let _guard = torch_lock();
+    let tmp = tempfile::tempdir().unwrap();
+    let world = tmp.path().join("world");
+    tiny_world(&world);
+    for (val_every, want) in [(1000, vec![1]), (1, vec![1])] {
+        let mut cfg = overfit_config(50);
+        cfg.train.val_every = val_every;
+        cfg.train.checkpoint_every = 0;
+        let run = tmp.path().join(format!("run{val_every}"));
+        let mut o = options(cfg, &world, &run, false);
+        o.time_budget_s = Some(1e-9); // reached as soon as the first step is done
+        let s = train(&o).unwrap();
+        assert_eq!(s.steps, 1);
+        assert_eq!(logged_val_steps(&run), want, "val_every {val_every}");
+        let val = s.val.expect("the summary carries the final validation");
+        assert!(val.images > 0 && val.ratio_all.is_finite(), "{val:?}");
+    }
+}

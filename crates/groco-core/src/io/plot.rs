@@ -529,7 +529,7 @@ impl LineChart {
         }
         let text_w = items.iter().map(|i| text_width(i.0, 1)).max().unwrap_or(0) as i64;
         let (bw, bh) = (6 + 14 + 5 + text_w + 6, items.len() as i64 * 11 + 5);
-        let (bx, by) = (ax.right as i64 - 4 - bw, ax.top as i64 + 4);
+        let (bx, by) = self.legend_corner(ax, bw, bh);
         fill_rect(img, bx, by, bw, bh, WHITE);
         draw_line_px(img, (bx, by), (bx + bw - 1, by), LEGEND_BORDER);
         draw_line_px(img, (bx, by + bh - 1), (bx + bw - 1, by + bh - 1), LEGEND_BORDER);
@@ -544,6 +544,39 @@ impl LineChart {
             }
             draw_text(img, bx + 6 + 14 + 5, y, name, BLACK, 1);
         }
+    }
+
+    /// Top-left pixel of a `bw`×`bh` legend box: the plot corner (top right, top left, bottom right,
+    /// bottom left, in that order of preference) whose box hides the fewest points of the curves,
+    /// sampled every pixel along each segment, so the legend never sits on the latest values.
+    fn legend_corner(&self, ax: &Axes, bw: i64, bh: i64) -> (i64, i64) {
+        let (l, t, r, b) = (ax.left as i64 + 4, ax.top as i64 + 4, ax.right as i64 - 4 - bw, ax.bottom as i64 - 4 - bh);
+        let corners = [(r, t), (l, t), (r, b), (l, b)];
+        let mut hidden = [0usize; 4];
+        for s in &self.series {
+            let pts: Vec<(f64, f64)> =
+                s.points.iter().filter(|&&p| self.usable(p)).map(|&(x, y)| (ax.x_to_px(x), ax.y_to_px(y))).collect();
+            let mut count = |x: f64, y: f64| {
+                for (k, &(cx, cy)) in corners.iter().enumerate() {
+                    if x >= cx as f64 && x < (cx + bw) as f64 && y >= cy as f64 && y < (cy + bh) as f64 {
+                        hidden[k] += 1;
+                    }
+                }
+            };
+            if pts.len() == 1 {
+                count(pts[0].0, pts[0].1);
+            }
+            for seg in pts.windows(2) {
+                let ((x0, y0), (x1, y1)) = (seg[0], seg[1]);
+                let n = ((x1 - x0).abs().max((y1 - y0).abs()).ceil() as usize).clamp(1, 10_000);
+                for i in 0..=n {
+                    let f = i as f64 / n as f64;
+                    count(x0 + f * (x1 - x0), y0 + f * (y1 - y0));
+                }
+            }
+        }
+        let best = (0..4).min_by_key(|&k| (hidden[k], k)).unwrap_or(0);
+        corners[best]
     }
 
     /// The rendered chart as PNG bytes.
