@@ -92,9 +92,11 @@ pub struct EvalArgs {
     /// DDAD cameras, e.g. 01,05,06,09 (default) or CAMERA_01.
     #[arg(long)]
     pub cameras: Option<String>,
-    /// Network input size for DDAD (default 320x192, the paper's height 192).
+    /// Network input height (px, a multiple of 32). Default: the size the model was trained at;
+    /// DDAD: 192, the paper's.
     #[arg(long)]
     pub height: Option<usize>,
+    /// Network input width (px, a multiple of 32). Default: the training size; DDAD: 320.
     #[arg(long)]
     pub width: Option<usize>,
     /// Evaluate only the first N lines (0 = all).
@@ -200,6 +202,10 @@ pub fn run(a: EvalArgs) -> anyhow::Result<()> {
         bail!("{}: the split lists no frame", split.display());
     }
     let proto = protocol(&a, &a.data, &lines)?;
+    let (width, height) = network_size(&a, &cfg);
+    if width == 0 || height == 0 || width % 32 != 0 || height % 32 != 0 {
+        bail!("--width {width} / --height {height}: the network size must be positive multiples of 32");
+    }
     let configs: Vec<(String, Option<Rotation>)> = if a.rotation_sweep {
         rotation_sweep().into_iter().map(|(l, r)| (l.to_string(), r)).collect()
     } else if let Some(r) = &a.rotations {
@@ -211,7 +217,7 @@ pub fn run(a: EvalArgs) -> anyhow::Result<()> {
     let name = format!("{:?}", cfg.model.kind).to_lowercase();
     let n_eval = if a.max_images > 0 { lines.len().min(a.max_images) } else { lines.len() };
     println!(
-        "groco eval: {name} model {} on {} ({n_eval} of {} lines); GT {}; {}",
+        "groco eval: {name} model {} on {} ({n_eval} of {} lines) at {width}x{height}; GT {}; {}",
         a.weights.display(),
         split.display(),
         lines.len(),
@@ -277,6 +283,12 @@ fn describe(o: &EvalOptions) -> String {
     )
 }
 
+/// The network input size of a KITTI-layout evaluation: `--width`/`--height` where given, else the
+/// size the model was trained at.
+fn network_size(a: &EvalArgs, cfg: &Config) -> (usize, usize) {
+    (a.width.unwrap_or(cfg.data.dataset.width), a.height.unwrap_or(cfg.data.dataset.height))
+}
+
 fn open_dataset(
     a: &EvalArgs,
     cfg: &Config,
@@ -285,6 +297,8 @@ fn open_dataset(
     rotation: Option<Rotation>,
 ) -> anyhow::Result<KittiDataset> {
     let mut o = val_options(&cfg.data.dataset, proto.gt);
+    let (width, height) = network_size(a, cfg);
+    (o.width, o.height) = (width, height);
     o.frame_offsets = vec![0];
     o.cache_images = false;
     o.gt_dir = a.gt_dir.clone();

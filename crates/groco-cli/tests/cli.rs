@@ -472,6 +472,35 @@ fn train_resume_and_eval_through_the_cli() {
         ok(&["eval", "--weights", s(&run), "--data", s(&world), "--rotations", "-5", "0", "0", "--json", s(&json)]);
     let one: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
     assert_eq!(one["runs"][0]["summary"]["mean"], runs[2]["summary"]["mean"], "{printed}");
+    // Another network size than the training one (192x64 here): --width/--height feed the network
+    // at that size (other numbers, same GT); sizes that are not multiples of 32 are refused by name.
+    let printed = ok(&["eval", "--weights", s(&run), "--data", s(&world), "--width", "128", "--height", "64"]);
+    assert!(printed.contains("at 128x64"), "{printed}");
+    let printed = ok(&["eval", "--weights", s(&run), "--data", s(&world), "--json", s(&json)]);
+    assert!(printed.contains("at 192x64"), "the training size by default: {printed}");
+    let ok_small = ok(&[
+        "eval",
+        "--weights",
+        s(&run),
+        "--data",
+        s(&world),
+        "--width",
+        "128",
+        "--height",
+        "64",
+        "--save-pred",
+        s(&preds),
+        "--json",
+        s(&j2),
+    ]);
+    let small: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&j2).unwrap()).unwrap();
+    let trained: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
+    let mean = |v: &serde_json::Value| v["runs"][0]["summary"]["mean"]["abs_rel"].as_f64().unwrap();
+    assert!((mean(&small) - mean(&trained)).abs() > 1e-6, "{ok_small}");
+    let p = read_depth_npy(&preds.join("000000.npy")).unwrap();
+    assert_eq!((p.width, p.height), (320, 96), "predictions still at the GT resolution");
+    let e = fails(&["eval", "--weights", s(&run), "--data", s(&world), "--width", "100"]);
+    assert!(e.contains("--width 100") && e.contains("multiples of 32"), "{e}");
     // Protocol errors: no LiDAR in this world, --gt-dir without improved GT, a bad depth range.
     let e = fails(&["eval", "--weights", s(&run), "--data", s(&world), "--gt", "velodyne"]);
     assert!(e.contains("velodyne_points/data") && e.contains(".bin"), "{e}");
