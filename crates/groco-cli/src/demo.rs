@@ -30,7 +30,7 @@ pub struct DemoArgs {
     #[arg(long)]
     pub data: Option<PathBuf>,
     /// Wall-clock budget of the whole demo in minutes (world + both trainings + evaluation).
-    #[arg(long, default_value_t = 25.0)]
+    #[arg(long, default_value_t = DEFAULT_MINUTES)]
     pub minutes: f64,
     /// Synthetic drives (the last 20% are the held-out test drives) and frames per drive.
     #[arg(long, default_value_t = 10)]
@@ -47,6 +47,9 @@ pub struct DemoArgs {
     #[arg(long)]
     pub force: bool,
 }
+
+/// The demo's default budget (minutes): what its report's checks are set for on 2 cores.
+pub const DEFAULT_MINUTES: f64 = 25.0;
 
 fn data_dir(a: &DemoArgs) -> PathBuf {
     a.data

@@ -16,7 +16,7 @@ use groco_train::validate::{validate, ValOptions, ValReport};
 use groco_train::{train, Config, TrainOptions};
 use indicatif::{ProgressBar, ProgressStyle};
 
-use crate::demo::DemoArgs;
+use crate::demo::{DemoArgs, DEFAULT_MINUTES};
 
 /// The demo's GroCo and baseline configurations, compiled in so the binary runs from any directory.
 pub const DEMO_TOML: &str = include_str!("../../../configs/demo.toml");
@@ -232,6 +232,14 @@ fn write_report(
     s += "## Checks\n\n";
     for (text, ok) in &checks {
         s += &format!("- {}: {text}\n", fmt_check(*ok));
+    }
+    if a.minutes < DEFAULT_MINUTES && checks.iter().any(|(_, ok)| !ok) {
+        s += &format!(
+            "\nThe checks are set for the default budget ({DEFAULT_MINUTES} min on 2 cores, GroCo ~690 steps); \
+             with --minutes {} GroCo trained {}, too short for them to be expected to pass.\n",
+            a.minutes,
+            summary("groco")
+        );
     }
     s += "\n## Pictures\n\n";
     s += "- Learning curves: ![GroCo](groco_curves.png) ![monodepth2](monodepth2_curves.png)\n";

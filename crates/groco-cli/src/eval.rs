@@ -193,6 +193,9 @@ pub fn run(a: EvalArgs) -> anyhow::Result<()> {
     if a.dataset == DatasetKind::Ddad {
         return crate::eval_ddad::run(&a, device);
     }
+    if a.cameras.is_some() {
+        bail!("--cameras chooses DDAD cameras: it needs --dataset ddad (KITTI-layout data have one camera per drive)");
+    }
     let (mut model, cfg) =
         load_model(&a.weights, device).with_context(|| format!("loading {}", a.weights.display()))?;
     model.prepare_for_inference();

@@ -499,6 +499,8 @@ fn train_resume_and_eval_through_the_cli() {
     assert!((mean(&small) - mean(&trained)).abs() > 1e-6, "{ok_small}");
     let p = read_depth_npy(&preds.join("000000.npy")).unwrap();
     assert_eq!((p.width, p.height), (320, 96), "predictions still at the GT resolution");
+    let e = fails(&["eval", "--weights", s(&run), "--data", s(&world), "--cameras", "01"]);
+    assert!(e.contains("--cameras") && e.contains("--dataset ddad"), "{e}");
     let e = fails(&["eval", "--weights", s(&run), "--data", s(&world), "--width", "100"]);
     assert!(e.contains("--width 100") && e.contains("multiples of 32"), "{e}");
     // Protocol errors: no LiDAR in this world, --gt-dir without improved GT, a bad depth range.
@@ -620,6 +622,9 @@ fn demo_runs_end_to_end_within_a_small_budget() {
         assert!(report.contains(row), "missing {row} in\n{report}");
     }
     assert_eq!(report.matches("PASS:").count() + report.matches("FAIL:").count(), 4, "{report}");
+    // A failed check under a small budget comes with the note that the checks need the default one.
+    let note = "The checks are set for the default budget (25 min";
+    assert_eq!(report.contains("FAIL:"), report.contains(note), "{report}");
     for f in [
         "groco_curves.png",
         "monodepth2_curves.png",
