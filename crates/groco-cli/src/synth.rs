@@ -60,12 +60,14 @@ pub struct SynthArgs {
     /// Camera yaw relative to the vehicle in degrees (> 0 right).
     #[arg(long, allow_negative_numbers = true)]
     pub yaw: Option<f64>,
-    /// Draw each drive's camera height uniformly from [A, B].
-    #[arg(long, num_args = 2, value_names = ["A", "B"], allow_negative_numbers = true)]
+    /// Draw each drive's camera height uniformly from [A, B] (instead of one --camera-height).
+    #[arg(long, num_args = 2, value_names = ["A", "B"], allow_negative_numbers = true, conflicts_with = "camera_height")]
     pub camera_height_range: Option<Vec<f64>>,
-    #[arg(long, num_args = 2, value_names = ["A", "B"], allow_negative_numbers = true)]
+    /// Draw each drive's pitch uniformly from [A, B] degrees (instead of one --pitch).
+    #[arg(long, num_args = 2, value_names = ["A", "B"], allow_negative_numbers = true, conflicts_with = "pitch")]
     pub pitch_range: Option<Vec<f64>>,
-    #[arg(long, num_args = 2, value_names = ["A", "B"], allow_negative_numbers = true)]
+    /// Draw each drive's roll uniformly from [A, B] degrees (instead of one --roll).
+    #[arg(long, num_args = 2, value_names = ["A", "B"], allow_negative_numbers = true, conflicts_with = "roll")]
     pub roll_range: Option<Vec<f64>>,
     /// Also simulate a 64-beam spinning LiDAR (velodyne_points/data/*.bin).
     #[arg(long)]

@@ -286,6 +286,15 @@ fn bad_inputs_give_clear_errors() {
     write_depth_npy(&p.join("a.npy"), &DepthMap::from_vec(1, 1, vec![1.0])).unwrap();
     let e = fails(&["eval-depth", "--pred", s(&p), "--gt", s(&g)]);
     assert!(e.contains("1 predictions") && e.contains("0 GT"), "{e}");
+    // One fixed value and a range for the same mount parameter: refused, not one silently dropped.
+    let w = dir.path().join("w");
+    for (one, range) in
+        [("--camera-height", "--camera-height-range"), ("--pitch", "--pitch-range"), ("--roll", "--roll-range")]
+    {
+        let e = fails(&["synth", "--out", s(&w), one, "1", range, "0", "2", "--drives", "1", "--frames", "3"]);
+        assert!(e.contains(one) && e.contains(range) && e.contains("cannot be used with"), "{e}");
+    }
+    assert!(!w.exists());
 }
 
 #[test]
