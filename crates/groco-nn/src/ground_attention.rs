@@ -48,8 +48,20 @@ impl GroundAttention {
         let full = &features[4];
         let (h, w) = (full.size()[2], full.size()[3]);
         let mut z = full.apply(&self.convs[4]);
-        for (x, conv) in features[..4].iter().zip(&self.convs[..4]) {
-            z += x.apply(conv).upsample_bilinear2d([h, w], true, None, None);
+        if z.requires_grad() {
+            // Training: libtorch's ops, in this order (it fixes autograd's order of accumulation).
+            for (x, conv) in features[..4].iter().zip(&self.convs[..4]) {
+                z += x.apply(conv).upsample_bilinear2d([h, w], true, None, None);
+            }
+        } else {
+            // Inference: on channels-last CPU tensors the upsample-and-add runs as one pass.
+            let coarse: Vec<Tensor> =
+                features[..4].iter().zip(&self.convs[..4]).map(|(x, conv)| x.apply(conv)).collect();
+            if !crate::upsample_sum::add_upsampled_bilinear_(&mut z, &coarse) {
+                for y in &coarse {
+                    z += y.upsample_bilinear2d([h, w], true, None, None);
+                }
+            }
         }
         z.apply(&self.convfinal)
     }

@@ -13,6 +13,7 @@ pub mod depth_net;
 pub mod ground_attention;
 pub mod pose_net;
 pub mod resnet;
+pub mod upsample_sum;
 pub mod weights;
 // View synthesis and losses (spec §3).
 pub mod geometry;

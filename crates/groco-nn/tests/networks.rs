@@ -240,6 +240,87 @@ fn scale_zero_forward_equals_the_full_forward_at_scale_zero() {
     assert!(net.f_forward_scales_t(&rgb.narrow(3, 0, 20), Some(&ground), false, 1).is_err());
 }
 
+/// `t` stored channels-last (NHWC memory, NCHW shape), as `Model::use_channels_last` stores weights.
+fn channels_last(t: &Tensor) -> Tensor {
+    t.permute([0, 2, 3, 1]).contiguous().permute([0, 3, 1, 2])
+}
+
+#[test]
+fn fused_upsample_sum_equals_libtorch_upsample_and_add() {
+    use groco_nn::upsample_sum::add_upsampled_bilinear_;
+    tch::manual_seed(3);
+    // (base N, C, H, W; coarse sizes): ordinary levels, a level at full size (identity taps), a
+    // single-pixel level, a single-row output.
+    let cases = [
+        ([2i64, 16, 24, 40], vec![(3i64, 5i64), (6, 10), (12, 20), (24, 40)]),
+        ([1, 5, 9, 13], vec![(1, 1), (4, 7), (9, 13)]),
+        ([1, 3, 1, 7], vec![(1, 2), (1, 7)]),
+    ];
+    for (b, sizes) in cases {
+        let base = channels_last(&Tensor::randn(b, (Kind::Float, Device::Cpu)));
+        let xs: Vec<Tensor> = sizes
+            .iter()
+            .map(|&(h, w)| channels_last(&Tensor::randn([b[0], b[1], h, w], (Kind::Float, Device::Cpu))))
+            .collect();
+        let mut want = base.copy();
+        for x in &xs {
+            want += x.upsample_bilinear2d([b[2], b[3]], true, None, None);
+        }
+        let mut got = base.copy();
+        assert!(add_upsampled_bilinear_(&mut got, &xs), "{b:?}: the fast path declined");
+        let diff = (&got - &want).abs().max().double_value(&[]);
+        assert!(diff <= 1e-5, "{b:?} {sizes:?}: fused vs libtorch differ by {diff}");
+        // A wrong answer would be far off: the sum moves every value by O(1).
+        assert!((&got - &base).abs().mean(Kind::Float).double_value(&[]) > 0.1);
+    }
+    // Declined, `base` untouched: NCHW storage, a channel mismatch, float64, a gradient.
+    let base = channels_last(&Tensor::randn([1, 4, 8, 8], (Kind::Float, Device::Cpu)));
+    let x = channels_last(&Tensor::randn([1, 4, 4, 4], (Kind::Float, Device::Cpu)));
+    let declined = |mut b: Tensor, xs: &[Tensor]| {
+        let before = b.copy();
+        let done = add_upsampled_bilinear_(&mut b, xs);
+        !done && (&b - &before).abs().max().double_value(&[]) == 0.0
+    };
+    assert!(declined(base.contiguous(), &[x.copy()]));
+    assert!(declined(base.copy(), &[x.contiguous()]));
+    assert!(declined(base.copy(), &[channels_last(&Tensor::randn([1, 3, 4, 4], (Kind::Float, Device::Cpu)))]));
+    assert!(!add_upsampled_bilinear_(&mut base.to_kind(Kind::Double), &[x.to_kind(Kind::Double)]));
+    assert!(declined(base.copy(), &[x.copy().set_requires_grad(true)]));
+}
+
+#[test]
+fn channels_last_inference_attention_matches_pytorch() {
+    // Channels-last weights and inputs without gradients take the fused upsample-sum path of the
+    // attention head; the values are still PyTorch's.
+    let fx = Fixture::open("nets_depth.safetensors");
+    let vs = VarStore::new(Device::Cpu);
+    let net = groco_r18(&vs);
+    tch::no_grad(|| {
+        for (_, mut v) in vs.variables() {
+            if v.dim() == 4 {
+                v.set_data(&channels_last(&v));
+            }
+        }
+    });
+    let rgb = channels_last(&input_rgb("input.rgb", &[1, 3, H, W]));
+    let ground = channels_last(&input_ground_m("input.ground", &[1, 1, H, W]));
+    let out = tch::no_grad(|| net.forward_t(&rgb, Some(&ground), false));
+    let att = out.attention.as_ref().unwrap();
+    fx.check("groco_r18.attention", att);
+    // And the same as the libtorch path of a plain (NCHW) network.
+    let vs2 = VarStore::new(Device::Cpu);
+    let plain = groco_r18(&vs2);
+    let ref_att = tch::no_grad(|| {
+        plain.forward_t(
+            &input_rgb("input.rgb", &[1, 3, H, W]),
+            Some(&input_ground_m("input.ground", &[1, 1, H, W])),
+            false,
+        )
+    });
+    let diff = (att - ref_att.attention.as_ref().unwrap()).abs().max().double_value(&[]);
+    assert!(diff <= 1e-5, "channels-last inference attention vs plain: {diff}");
+}
+
 #[test]
 fn folded_batch_norm_gives_the_pytorch_outputs_and_leaves_training_alone() {
     let fx = Fixture::open("nets_depth.safetensors");
