@@ -72,16 +72,26 @@ pub fn add_upsampled_bilinear_(base: &mut Tensor, xs: &[Tensor]) -> bool {
     }
     let Some([n, c, h, w]) = channels_last_dims(base) else { return false };
     let mut dims = Vec::with_capacity(xs.len());
+    let base_range = {
+        let p = base.data_ptr() as usize;
+        p..p + n * c * h * w * 4
+    };
     for x in xs {
         match channels_last_dims(x) {
-            Some([xn, xc, xh, xw]) if xn == n && xc == c => dims.push((xh, xw)),
+            Some([xn, xc, xh, xw]) if xn == n && xc == c => {
+                let p = x.data_ptr() as usize;
+                if p < base_range.end && base_range.start < p + xn * xc * xh * xw * 4 {
+                    return false; // shares memory with `base` (e.g. a shallow clone of it)
+                }
+                dims.push((xh, xw))
+            }
             _ => return false,
         }
     }
-    // SAFETY: every tensor was checked to be CPU float32, gap-free channels-last, so its storage
-    // from `data_ptr` holds exactly N·C·H·W floats; `base` is written only through `out` while the
-    // inputs are read through shared slices of other tensors (the caller's `&mut base` excludes
-    // them being the same tensor as `base`, and libtorch keeps the storages alive while we hold them).
+    // SAFETY: every tensor was checked to be CPU float32, gap-free channels-last, so the memory at
+    // its `data_ptr` holds exactly N·C·H·W floats; no input overlaps `base`, which is written only
+    // through `out` while the inputs are read through shared slices; the tensors (borrowed for the
+    // whole call) keep their storages alive.
     let levels: Vec<Level> = xs
         .iter()
         .zip(&dims)

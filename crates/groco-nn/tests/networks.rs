@@ -286,6 +286,9 @@ fn fused_upsample_sum_equals_libtorch_upsample_and_add() {
     assert!(declined(base.copy(), &[channels_last(&Tensor::randn([1, 3, 4, 4], (Kind::Float, Device::Cpu)))]));
     assert!(!add_upsampled_bilinear_(&mut base.to_kind(Kind::Double), &[x.to_kind(Kind::Double)]));
     assert!(declined(base.copy(), &[x.copy().set_requires_grad(true)]));
+    // An input that shares memory with `base` (a shallow clone) is left to libtorch.
+    let b2 = base.copy();
+    assert!(declined(b2.shallow_clone(), &[b2.shallow_clone()]));
 }
 
 #[test]
