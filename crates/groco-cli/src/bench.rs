@@ -531,9 +531,7 @@ fn parse_net_args(
         "monodepth2" => ModelKind::Monodepth2,
         other => anyhow::bail!("unknown --model '{other}' (expected groco or monodepth2)"),
     };
-    if height == 0 || width == 0 || !height.is_multiple_of(32) || !width.is_multiple_of(32) {
-        anyhow::bail!("--height {height} / --width {width}: both must be positive multiples of 32");
-    }
+    crate::common::check_network_size(width, height)?;
     if batch == 0 || iters == 0 {
         anyhow::bail!("--batch and --iters must be at least 1 (got batch {batch}, iters {iters})");
     }

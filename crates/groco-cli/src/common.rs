@@ -58,10 +58,18 @@ pub fn kitti_intrinsics(
     Ok(calib.intrinsics(cam, size)?)
 }
 
-/// Checks a network size: positive, and (when asked) multiples of 32.
+/// Checks an output size: both positive.
 pub fn check_size(width: usize, height: usize) -> Result<()> {
     if width == 0 || height == 0 {
         bail!("--width and --height must be positive, got {width}x{height}");
+    }
+    Ok(())
+}
+
+/// Checks a network input size: both positive multiples of 32 (the encoder's five halvings).
+pub fn check_network_size(width: usize, height: usize) -> Result<()> {
+    if height == 0 || width == 0 || !height.is_multiple_of(32) || !width.is_multiple_of(32) {
+        bail!("--width {width} / --height {height}: both must be positive multiples of 32");
     }
     Ok(())
 }

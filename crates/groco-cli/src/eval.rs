@@ -206,9 +206,7 @@ pub fn run(a: EvalArgs) -> anyhow::Result<()> {
     }
     let proto = protocol(&a, &a.data, &lines)?;
     let (width, height) = network_size(&a, &cfg);
-    if width == 0 || height == 0 || width % 32 != 0 || height % 32 != 0 {
-        bail!("--width {width} / --height {height}: the network size must be positive multiples of 32");
-    }
+    crate::common::check_network_size(width, height)?;
     let configs: Vec<(String, Option<Rotation>)> = if a.rotation_sweep {
         rotation_sweep().into_iter().map(|(l, r)| (l.to_string(), r)).collect()
     } else if let Some(r) = &a.rotations {

@@ -297,13 +297,20 @@ pub fn train(opts: &TrainOptions) -> Result<TrainSummary, TrainError> {
         max_images: cfg.train.val_max_images,
         ..ValOptions::default()
     };
-    let run_val =
-        |model: &Model, logger: &mut RunLogger, step: u64, epoch: u64| -> Result<Option<ValReport>, TrainError> {
-            let Some(ds) = &val_ds else { return Ok(None) };
-            let r = validate(model, ds, &val_opts, |_, _, _| {})?;
-            logger.val(step, epoch, &r);
-            Ok(Some(r))
-        };
+    // Validates on the val split (when there is one), logs and prints it, and keeps it as the last.
+    let run_val = |model: &Model,
+                   logger: &mut RunLogger,
+                   last_val: &mut Option<ValReport>,
+                   step: u64,
+                   epoch: u64|
+     -> Result<(), TrainError> {
+        let Some(ds) = &val_ds else { return Ok(()) };
+        let r = validate(model, ds, &val_opts, |_, _, _| {})?;
+        logger.val(step, epoch, &r);
+        say(&pb, format!("step {step}: {}", r.summary_line()));
+        *last_val = Some(r);
+        Ok(())
+    };
 
     let mut last_terms = None;
     let mut last_val = None;
@@ -381,10 +388,7 @@ pub fn train(opts: &TrainOptions) -> Result<TrainSummary, TrainError> {
             }
             last_terms = Some(terms);
             if cfg.train.val_every > 0 && state.step % cfg.train.val_every == 0 {
-                if let Some(r) = run_val(&model, &mut logger, state.step, epoch)? {
-                    say(&pb, format!("step {}: {}", state.step, r.summary_line()));
-                    last_val = Some(r);
-                }
+                run_val(&model, &mut logger, &mut last_val, state.step, epoch)?;
             }
             // Rates for the steps after this one (the log above shows the rate this step ran with).
             if let (Some(budget), None) = (opts.time_budget_s, state.budget_decay_step) {
@@ -412,10 +416,7 @@ pub fn train(opts: &TrainOptions) -> Result<TrainSummary, TrainError> {
                     // and the curves show the model the run ends with.
                     let just_validated = cfg.train.val_every > 0 && state.step % cfg.train.val_every == 0;
                     if !interrupted && !just_validated {
-                        if let Some(r) = run_val(&model, &mut logger, state.step, epoch)? {
-                            say(&pb, format!("step {}: {}", state.step, r.summary_line()));
-                            last_val = Some(r);
-                        }
+                        run_val(&model, &mut logger, &mut last_val, state.step, epoch)?;
                     }
                 }
                 save_checkpoint(run, cfg, &model, &adam, &state, 2)?;
@@ -433,10 +434,7 @@ pub fn train(opts: &TrainOptions) -> Result<TrainSummary, TrainError> {
             state.batch_in_epoch = 0;
         }
         if cfg.train.val_every == 0 || state.step >= total_steps {
-            if let Some(r) = run_val(&model, &mut logger, state.step, epoch)? {
-                say(&pb, format!("step {}: {}", state.step, r.summary_line()));
-                last_val = Some(r);
-            }
+            run_val(&model, &mut logger, &mut last_val, state.step, epoch)?;
         }
     }
     pb.finish_and_clear();

@@ -63,15 +63,20 @@ fn options(cfg: Config, world: &Path, out: &Path, resume: bool) -> TrainOptions 
     }
 }
 
-/// The run's `log.jsonl` training records as (step, value picked by `f`).
-fn logged_train(run: &Path, f: impl Fn(&serde_json::Value) -> f64) -> Vec<(u64, f64)> {
+/// The run's `log.jsonl` records of type `kind` ("train", "val") as (step, value picked by `f`).
+fn logged<T>(run: &Path, kind: &str, f: impl Fn(&serde_json::Value) -> T) -> Vec<(u64, T)> {
     std::fs::read_to_string(run.join("log.jsonl"))
         .unwrap()
         .lines()
         .filter_map(|l| serde_json::from_str::<serde_json::Value>(l).ok())
-        .filter(|v| v["type"] == "train")
+        .filter(|v| v["type"] == kind)
         .map(|v| (v["step"].as_u64().unwrap(), f(&v)))
         .collect()
+}
+
+/// The run's `log.jsonl` training records as (step, value picked by `f`).
+fn logged_train(run: &Path, f: impl Fn(&serde_json::Value) -> f64) -> Vec<(u64, f64)> {
+    logged(run, "train", f)
 }
 
 fn logged_totals(run: &Path) -> Vec<(u64, f64)> {
@@ -387,13 +392,7 @@ fn budget_decay_lowers_the_rates_once_and_resume_keeps_them() {
 
 /// Steps of the validation records in a run's `log.jsonl`.
 fn logged_val_steps(run: &Path) -> Vec<u64> {
-    std::fs::read_to_string(run.join("log.jsonl"))
-        .unwrap()
-        .lines()
-        .filter_map(|l| serde_json::from_str::<serde_json::Value>(l).ok())
-        .filter(|v| v["type"] == "val")
-        .map(|v| v["step"].as_u64().unwrap())
-        .collect()
+    logged(run, "val", |_| ()).into_iter().map(|(step, ())| step).collect()
 }
 
 #[test]

@@ -464,8 +464,7 @@ impl LineChart {
         }
         // Series.
         for s in &self.series {
-            let pts: Vec<(f64, f64)> =
-                s.points.iter().filter(|&&p| self.usable(p)).map(|&(x, y)| (ax.x_to_px(x), ax.y_to_px(y))).collect();
+            let pts = self.pixel_points(s, &ax);
             if pts.len() == 1 {
                 let (x, y) = (pts[0].0.round() as i64, pts[0].1.round() as i64);
                 if (l..=r).contains(&x) && (t..=b).contains(&y) {
@@ -546,6 +545,11 @@ impl LineChart {
         }
     }
 
+    /// The drawable points of a series in (fractional) pixel coordinates.
+    fn pixel_points(&self, s: &Series, ax: &Axes) -> Vec<(f64, f64)> {
+        s.points.iter().filter(|&&p| self.usable(p)).map(|&(x, y)| (ax.x_to_px(x), ax.y_to_px(y))).collect()
+    }
+
     /// Top-left pixel of a `bw`×`bh` legend box: the plot corner (top right, top left, bottom right,
     /// bottom left, in that order of preference) whose box hides the fewest points of the curves,
     /// sampled every pixel along each segment, so the legend never sits on the latest values.
@@ -554,8 +558,7 @@ impl LineChart {
         let corners = [(r, t), (l, t), (r, b), (l, b)];
         let mut hidden = [0usize; 4];
         for s in &self.series {
-            let pts: Vec<(f64, f64)> =
-                s.points.iter().filter(|&&p| self.usable(p)).map(|&(x, y)| (ax.x_to_px(x), ax.y_to_px(y))).collect();
+            let pts = self.pixel_points(s, ax);
             let mut count = |x: f64, y: f64| {
                 for (k, &(cx, cy)) in corners.iter().enumerate() {
                     if x >= cx as f64 && x < (cx + bw) as f64 && y >= cy as f64 && y < (cy + bh) as f64 {
