@@ -132,6 +132,10 @@ pub struct BenchTrainStepArgs {
     /// on the CPU (`train.channels_last`).
     #[arg(long)]
     pub no_channels_last: bool,
+    /// Compute the photometric losses with libtorch's ops instead of the fused CPU pass
+    /// `groco train` uses (`train.fused_photometric`).
+    #[arg(long)]
+    pub no_fused_photometric: bool,
 }
 
 #[derive(Args)]
@@ -433,6 +437,7 @@ fn bench_train_step(a: &BenchTrainStepArgs) -> Result<()> {
     if channels_last {
         model.use_channels_last();
     }
+    model.fused_photometric = !a.no_fused_photometric;
     let mut adam = groco_train::adam::Adam::new(&[(&model.vs, "", 0)], 0.9, 0.999, 1e-8);
     let batch = synthetic_batch(a.batch, a.height, a.width, device)?;
 
@@ -480,7 +485,7 @@ fn bench_train_step(a: &BenchTrainStepArgs) -> Result<()> {
     let (median, mean, min) = stats_ms(&total);
     let threads = tch::get_num_threads();
     println!(
-        "train step {} {} width_mult {} batch {} {}x{} on {:?}, threads={threads}, {} parameter tensors, {}",
+        "train step {} {} width_mult {} batch {} {}x{} on {:?}, threads={threads}, {} parameter tensors, {}, {}",
         a.model,
         a.encoder,
         a.width_mult,
@@ -489,7 +494,8 @@ fn bench_train_step(a: &BenchTrainStepArgs) -> Result<()> {
         a.width,
         device,
         adam.num_params(),
-        if channels_last { "channels-last" } else { "NCHW" }
+        if channels_last { "channels-last" } else { "NCHW" },
+        if a.no_fused_photometric { "libtorch photometric ops" } else { "fused photometric loss" },
     );
     if a.breakdown {
         let m: Vec<f64> = phases.iter().map(|v| stats_ms(v).0).collect();
@@ -500,6 +506,7 @@ fn bench_train_step(a: &BenchTrainStepArgs) -> Result<()> {
             "median_ms": median, "mean_ms": mean, "min_ms": min, "iters": a.iters, "batch": a.batch,
             "height": a.height, "width": a.width, "encoder": a.encoder, "threads": threads,
             "device": a.device, "channels_last": channels_last,
+            "fused_photometric": !a.no_fused_photometric,
         });
         std::fs::write(path, serde_json::to_string_pretty(&j)? + "\n")
             .with_context(|| format!("cannot write --json {}", path.display()))?;

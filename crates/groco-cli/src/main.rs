@@ -70,7 +70,7 @@ fn ensure_passive_omp_wait() {
     let args: Vec<String> = std::env::args().skip(1).take(2).collect();
     let runs_networks = match args.first().map(String::as_str) {
         Some("train" | "demo" | "eval" | "infer") => true,
-        Some("bench") => args.get(1).is_some_and(|c| c == "train-step" || c == "infer"),
+        Some("bench") => args.get(1).is_some_and(|c| matches!(c.as_str(), "train" | "train-step" | "infer")),
         _ => false,
     };
     if !runs_networks {

@@ -18,6 +18,7 @@ pub mod weights;
 // View synthesis and losses (spec §3).
 pub mod geometry;
 pub mod losses;
+pub mod photometric_fused;
 pub mod warp;
 
 pub mod tensor_map;

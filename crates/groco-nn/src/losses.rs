@@ -207,19 +207,44 @@ pub fn mean_normalise(disp: &Tensor) -> Result<Tensor, LossError> {
 /// differences, each mean over its own `(W−1)`/`(H−1)`-sized map. `disp: B×1×h×w`,
 /// `image: B×C×h×w` → scalar. See [`edge_aware_smoothness`] for the mean-normalised loss.
 pub fn smoothness(disp: &Tensor, image: &Tensor) -> Result<Tensor, LossError> {
+    smoothness_with(disp, &SmoothnessWeights::new(&image.to_kind(disp.kind()))?)
+}
+
+/// The image half of [`smoothness`], `exp(−mean_c|∂x I|)` and `exp(−mean_c|∂y I|)`: computed once
+/// and shared when several disparities are regularised against the same image (GroCo's four
+/// full-resolution scales, spec §3.4).
+#[derive(Debug)]
+pub struct SmoothnessWeights {
+    wx: Tensor,
+    wy: Tensor,
+    size: Vec<i64>,
+}
+
+impl SmoothnessWeights {
+    /// Weights of `image: B×C×h×w` (h, w ≥ 2), in its own kind.
+    pub fn new(image: &Tensor) -> Result<Self, LossError> {
+        let is = check_4d("smoothness image", image)?;
+        if is[2] < 2 || is[3] < 2 {
+            return Err(mismatch("smoothness", format!("image {is:?} must be at least 2×2")));
+        }
+        let (h, w) = (is[2], is[3]);
+        let wx = (image.narrow(3, 0, w - 1) - image.narrow(3, 1, w - 1)).abs().mean_dim(1, true, None::<Kind>);
+        let wy = (image.narrow(2, 0, h - 1) - image.narrow(2, 1, h - 1)).abs().mean_dim(1, true, None::<Kind>);
+        Ok(SmoothnessWeights { wx: (-wx).exp(), wy: (-wy).exp(), size: is })
+    }
+}
+
+/// [`smoothness`] of `disp: B×1×h×w` against prepared image weights.
+pub fn smoothness_with(disp: &Tensor, weights: &SmoothnessWeights) -> Result<Tensor, LossError> {
     let ds = check_shape("smoothness disp", disp, &[None, Some(1), None, None], "B×1×h×w")?;
-    let is = check_4d("smoothness image", image)?;
+    let is = &weights.size;
     if ds[0] != is[0] || ds[2] != is[2] || ds[3] != is[3] || ds[2] < 2 || ds[3] < 2 {
         return Err(mismatch("smoothness", format!("disp {ds:?} and image {is:?} must share B, h, w (>= 2)")));
     }
     let (h, w) = (ds[2], ds[3]);
-    let dx = |t: &Tensor| t.narrow(3, 0, w - 1) - t.narrow(3, 1, w - 1);
-    let dy = |t: &Tensor| t.narrow(2, 0, h - 1) - t.narrow(2, 1, h - 1);
-    let image = image.to_kind(disp.kind());
-    let grad_img_x = dx(&image).abs().mean_dim(1, true, None::<Kind>);
-    let grad_img_y = dy(&image).abs().mean_dim(1, true, None::<Kind>);
-    let sx = dx(disp).abs() * (-grad_img_x).exp();
-    let sy = dy(disp).abs() * (-grad_img_y).exp();
+    let kind = disp.kind();
+    let sx = (disp.narrow(3, 0, w - 1) - disp.narrow(3, 1, w - 1)).abs() * weights.wx.to_kind(kind);
+    let sy = (disp.narrow(2, 0, h - 1) - disp.narrow(2, 1, h - 1)).abs() * weights.wy.to_kind(kind);
     Ok(sx.mean(None::<Kind>) + sy.mean(None::<Kind>))
 }
 
@@ -227,6 +252,11 @@ pub fn smoothness(disp: &Tensor, image: &Tensor) -> Result<Tensor, LossError> {
 /// native-scale disparity and the image at that scale; the caller weights it by `1/2^s`).
 pub fn edge_aware_smoothness(disp: &Tensor, image: &Tensor) -> Result<Tensor, LossError> {
     smoothness(&mean_normalise(disp)?, image)
+}
+
+/// [`edge_aware_smoothness`] against prepared image weights.
+pub fn edge_aware_smoothness_with(disp: &Tensor, weights: &SmoothnessWeights) -> Result<Tensor, LossError> {
+    smoothness_with(&mean_normalise(disp)?, weights)
 }
 
 /// Attention regularisation (spec §3.5): `L_reg = batch_mean( max(0, τ_b − mean_{HW} α'_b)² / τ_b² )`,

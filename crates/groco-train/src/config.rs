@@ -241,6 +241,11 @@ pub struct TrainConfig {
     /// network to float rounding, steps ~7 % faster with oneDNN at 96×320 (~1 % at 192×640).
     /// Not applied on CUDA (untested there).
     pub channels_last: bool,
+    /// Compute each scale's photometric loss (SSIM + L1, per-pixel minimum, mean) and its gradient
+    /// in one hand-written CPU pass (`groco_nn::photometric_fused`) instead of libtorch's ops: the
+    /// same loss and gradients to float rounding, the step ~7 % faster. CPU float32 only; elsewhere
+    /// the libtorch ops run regardless.
+    pub fused_photometric: bool,
 }
 
 impl Default for TrainConfig {
@@ -261,6 +266,7 @@ impl Default for TrainConfig {
             trivial_constant_m: 20.0,
             val_max_depth_m: 80.0,
             channels_last: true,
+            fused_photometric: true,
         }
     }
 }

@@ -8,9 +8,10 @@
 use groco_nn::depth_net::{DepthNet, DepthNetConfig, DepthOutputKind, DepthOutputs, THETA_GROUP};
 use groco_nn::geometry::{intrinsics_tensor, inv_intrinsics_tensor, transformation_from_parameters};
 use groco_nn::losses::{
-    disp_from_depth, edge_aware_smoothness, identity_noise_like, loss_const, loss_reg, min_reprojection,
-    photometric_error_to, upsample_to, PhotometricTarget,
+    disp_from_depth, edge_aware_smoothness, edge_aware_smoothness_with, identity_noise_like, loss_const, loss_reg,
+    min_reprojection, photometric_error_to, upsample_to, LossError, PhotometricTarget, SmoothnessWeights,
 };
+use groco_nn::photometric_fused::{min_reprojection_loss_fused, photometric_error_fused, FusedTarget};
 use groco_nn::pose_net::{PoseNet, PoseNetConfig};
 use groco_nn::warp::warp_image;
 use tch::{nn, Device, Kind, Tensor};
@@ -153,12 +154,45 @@ pub struct Model {
     /// Convolution weights and the networks' inputs in channels-last (NHWC) memory order, set by
     /// [`Model::use_channels_last`] (training) or [`Model::prepare_for_inference`].
     channels_last: bool,
+    /// Photometric losses through `groco_nn::photometric_fused` where it supports the tensors
+    /// (CPU float32), libtorch's ops otherwise or when false (`train.fused_photometric`).
+    pub fused_photometric: bool,
 }
 
 /// The same tensor (same shape, same values) stored channels-last (NHWC strides), which
 /// libtorch's CPU convolutions (oneDNN) run faster; other ops keep the layout.
 pub fn to_channels_last(t: &Tensor) -> Tensor {
     t.permute([0, 2, 3, 1]).contiguous().permute([0, 3, 1, 2])
+}
+
+/// One scale's photometric loss `Σ_p w_p · min(identity + ε, pe(warped_j, target))` with
+/// `w_p = 1/(B·H·W)` (the mean) or `pixel_weight`, and the fraction of auto-masked pixels: through
+/// the fused CPU pass when `fused_target` is given and supports the tensors, else libtorch's ops.
+fn min_reprojection_loss(
+    warped: &[Tensor],
+    target: &PhotometricTarget,
+    fused_target: Option<&FusedTarget>,
+    lc: &LossConfig,
+    identity: &[Tensor],
+    noise: Option<&Tensor>,
+    pixel_weight: Option<&Tensor>,
+) -> Result<(Tensor, f64), LossError> {
+    let id = if lc.automask { identity } else { &[] };
+    let noise = if id.is_empty() { None } else { noise };
+    if let Some(r) =
+        fused_target.and_then(|ft| min_reprojection_loss_fused(warped, ft, lc.ssim_weight, id, noise, pixel_weight))
+    {
+        return Ok((r.loss, r.identity_fraction));
+    }
+    let reproj: Vec<Tensor> =
+        warped.iter().map(|w| photometric_error_to(w, target, lc.ssim_weight)).collect::<Result<_, _>>()?;
+    let mr = min_reprojection(&reproj, (!id.is_empty()).then_some(id), noise)?;
+    let fraction = mr.identity_selected.to_kind(Kind::Float).mean(Kind::Float).double_value(&[]);
+    let loss = match pixel_weight {
+        Some(w) => (mr.loss_per_pixel * w).sum(Kind::Float),
+        None => mr.loss_per_pixel.mean(Kind::Float),
+    };
+    Ok((loss, fraction))
 }
 
 impl Model {
@@ -193,6 +227,7 @@ impl Model {
             loss_cfg: loss_cfg.clone(),
             max_ground_depth_m,
             channels_last: false,
+            fused_photometric: true,
         })
     }
 
@@ -345,12 +380,19 @@ impl Model {
         let (poses, t_mean) = self.poses(batch, train)?;
         // The target's SSIM statistics, shared by every photometric error of the step.
         let pt = PhotometricTarget::new(target).map_err(op("photometric target"))?;
+        let ft = if self.fused_photometric { FusedTarget::new(target) } else { None };
 
         // Identity reprojection errors (automasking), shared by every scale.
         let identity: Vec<Tensor> = if lc.automask {
             poses
                 .iter()
-                .map(|(i, _)| photometric_error_to(&batch.images[*i], &pt, lc.ssim_weight))
+                .map(|(i, _)| {
+                    let source = &batch.images[*i];
+                    match ft.as_ref().and_then(|ft| photometric_error_fused(source, ft, lc.ssim_weight)) {
+                        Some(e) => Ok(e),
+                        None => photometric_error_to(source, &pt, lc.ssim_weight),
+                    }
+                })
                 .collect::<Result<_, _>>()
                 .map_err(op("identity error"))?
         } else {
@@ -367,25 +409,32 @@ impl Model {
         let mut smooth_sum = Tensor::zeros([], (Kind::Float, self.device()));
         let mut const_sum = Tensor::zeros([], (Kind::Float, self.device()));
         let mut automasked = 0.0;
+        // The target's edge weights, shared by the four full-resolution smoothness terms.
+        let smooth_w = match lc.smooth_on {
+            SmoothOn::Fused => Some(SmoothnessWeights::new(target).map_err(op("smoothness"))?),
+            SmoothOn::Native => None,
+        };
         let mut fused0 = None;
         let mut alpha0 = None;
         for s in 0..lc.scales {
             let (d_s, alpha_m) = self.depth_at_scale(&out, s, &batch.ground_m)?;
             let d_warp = d_s.clamp(lc.warp_min_depth_m, lc.warp_max_depth_m);
-            let mut reproj = Vec::with_capacity(main_poses.len());
+            let mut warped = Vec::with_capacity(main_poses.len());
             for (i, m) in &main_poses {
-                let warped = warp_image(&batch.images[*i], &d_warp, &batch.inv_k, &batch.k, m).map_err(op("warp"))?;
-                reproj.push(photometric_error_to(&warped, &pt, lc.ssim_weight).map_err(op("photometric"))?);
+                warped.push(warp_image(&batch.images[*i], &d_warp, &batch.inv_k, &batch.k, m).map_err(op("warp"))?);
             }
-            let id = if lc.automask { Some(identity.as_slice()) } else { None };
-            let mr = min_reprojection(&reproj, id, noise.as_ref()).map_err(op("min_reprojection"))?;
-            photo_sum = photo_sum + mr.loss_per_pixel.mean(Kind::Float);
+            let (photo_s, automasked_s) =
+                min_reprojection_loss(&warped, &pt, ft.as_ref(), lc, &identity, noise.as_ref(), None)
+                    .map_err(op("photometric"))?;
+            photo_sum = photo_sum + photo_s;
             if s == 0 {
-                automasked = mr.identity_selected.to_kind(Kind::Float).mean(Kind::Float).double_value(&[]);
+                automasked = automasked_s;
             }
             let scale_w = 1.0 / (1u32 << s) as f64;
             let sm = match (lc.smooth_on, self.kind) {
-                (SmoothOn::Fused, _) => edge_aware_smoothness(&disp_from_depth(&d_s), target),
+                (SmoothOn::Fused, _) => {
+                    edge_aware_smoothness_with(&disp_from_depth(&d_s), smooth_w.as_ref().expect("fused weights"))
+                }
                 (SmoothOn::Native, _) => {
                     let disp = if out.disparity.len() > s {
                         out.disparity[s].shallow_clone()
@@ -427,7 +476,7 @@ impl Model {
         }
         let gw_weight = lc.ground_warp_at(step);
         if gw_weight > 0.0 {
-            let gw = self.ground_warp_loss(batch, &pt, &poses, &identity, noise.as_ref())?;
+            let gw = self.ground_warp_loss(batch, &pt, ft.as_ref(), &poses, &identity, noise.as_ref())?;
             terms.ground_warp = gw.double_value(&[]);
             total = total + gw * gw_weight;
         }
@@ -451,6 +500,7 @@ impl Model {
         &self,
         batch: &ModelBatch,
         target: &PhotometricTarget,
+        fused_target: Option<&FusedTarget>,
         poses: &[(usize, Tensor)],
         identity: &[Tensor],
         noise: Option<&Tensor>,
@@ -458,15 +508,15 @@ impl Model {
         let lc = &self.loss_cfg;
         let valid = batch.ground_m.gt(0.0).to_kind(Kind::Float);
         let depth = &batch.ground_m * &valid + (1.0 - &valid) * 10.0;
-        let mut reproj = Vec::new();
+        let mut warped = Vec::new();
         for (i, m) in poses {
-            let warped = warp_image(&batch.images[*i], &depth, &batch.inv_k, &batch.k, m).map_err(op("ground warp"))?;
-            reproj.push(photometric_error_to(&warped, target, lc.ssim_weight).map_err(op("ground warp"))?);
+            warped.push(warp_image(&batch.images[*i], &depth, &batch.inv_k, &batch.k, m).map_err(op("ground warp"))?);
         }
-        let id = if lc.automask { Some(identity) } else { None };
-        let mr = min_reprojection(&reproj, id, noise).map_err(op("ground warp min"))?;
-        let n = valid.sum(Kind::Float).clamp_min(1.0);
-        Ok((mr.loss_per_pixel * &valid).sum(Kind::Float) / n)
+        // The mean over valid ground pixels as per-pixel weights valid/n.
+        let weight = &valid / valid.sum(Kind::Float).clamp_min(1.0);
+        let (loss, _) = min_reprojection_loss(&warped, target, fused_target, lc, identity, noise, Some(&weight))
+            .map_err(op("ground warp"))?;
+        Ok(loss)
     }
 
     /// Sets θ so that the median of the initial scale-0 depth D̂₀ over valid ground pixels equals the

@@ -245,6 +245,7 @@ pub fn train(opts: &TrainOptions) -> Result<TrainSummary, TrainError> {
     if cfg.train.channels_last && opts.device == tch::Device::Cpu {
         model.use_channels_last();
     }
+    model.fused_photometric = cfg.train.fused_photometric;
     let mut adam = Adam::new(&[(&model.vs, "", 0)], cfg.optim.beta1, cfg.optim.beta2, cfg.optim.eps);
     let mut state = TrainState::default();
     let mut logger = RunLogger::open(run, opts.resume).map_err(io(run))?;

@@ -231,6 +231,51 @@ fn adam_matches_the_pytorch_update_closed_form() {
 }
 
 #[test]
+fn fused_adam_matches_libtorch_ops_and_skips_parameters_without_gradient() {
+    let _guard = torch_lock();
+    // A channels-last 4-D weight (dense, permuted strides), a vector, and one left out of the loss.
+    let make = || {
+        tch::manual_seed(5);
+        let vs = nn::VarStore::new(Device::Cpu);
+        let w = vs.root().var("w", &[4, 3, 3, 3], nn::Init::Randn { mean: 0.0, stdev: 1.0 });
+        tch::no_grad(|| {
+            let cl = w.permute([0, 2, 3, 1]).contiguous().permute([0, 3, 1, 2]);
+            w.shallow_clone().set_data(&cl);
+        });
+        let b = vs.root().var("b", &[7], nn::Init::Randn { mean: 0.0, stdev: 1.0 });
+        let unused = vs.root().var("unused", &[3], nn::Init::Const(2.0));
+        (vs, w, b, unused)
+    };
+    let run = |fused: bool| {
+        let (vs, w, b, unused) = make();
+        assert_ne!(w.stride(), vec![27, 9, 3, 1], "w must be channels-last for this test");
+        let mut adam = Adam::new(&[(&vs, "", 0)], 0.9, 0.999, 1e-8);
+        adam.set_lr(0, 0.01);
+        adam.set_fused(fused);
+        for t in 0..4 {
+            adam.zero_grad();
+            let x = Tensor::from_slice(&[0.3f32, -1.2, 0.7]).view([1, 3, 1, 1]) * (t as f64 + 1.0);
+            let loss = (&w * &x).pow_tensor_scalar(2).sum(Kind::Float) + (&b * &b * &b).sum(Kind::Float);
+            loss.backward();
+            adam.step();
+        }
+        assert!(!unused.grad().defined(), "zero_grad must drop gradients (set to none), not zero them");
+        (w.detach().copy(), b.detach().copy(), unused.detach().copy())
+    };
+    let (w_f, b_f, u_f) = run(true);
+    let (w_t, b_t, u_t) = run(false);
+    let (_vs, w0, b0, _) = make();
+    for (name, f, t, start) in [("w", &w_f, &w_t, &w0), ("b", &b_f, &b_t, &b0)] {
+        let moved = (t - start).abs().max().double_value(&[]);
+        assert!(moved > 0.01, "{name} hardly moved ({moved})");
+        let diff = (f - t).abs().max().double_value(&[]);
+        assert!(diff <= 1e-6, "{name}: fused vs libtorch ops differ by {diff}");
+    }
+    // A parameter outside the loss keeps its value (torch.optim skips tensors without gradient).
+    assert!(u_f.equal(&Tensor::full([3], 2.0, (Kind::Float, Device::Cpu))) && u_f.equal(&u_t));
+}
+
+#[test]
 fn every_shipped_config_parses_and_bad_keys_are_named() {
     for entry in std::fs::read_dir(repo().join("configs")).unwrap() {
         let p = entry.unwrap().path();
@@ -246,10 +291,8 @@ fn every_shipped_config_parses_and_bad_keys_are_named() {
     assert!(err.contains("median_ground"), "{err}");
 }
 
-#[test]
-fn channels_last_training_is_the_same_network_and_saves_in_the_usual_order() {
-    let _guard = torch_lock();
-    let cfg = overfit_config(1);
+/// Two 64×192 random triplets with a flat-ground prior (rows below 36) and their intrinsics.
+fn small_batch() -> ModelBatch {
     let (b, h, w) = (2, 64, 192);
     let k = groco_core::Intrinsics::new(100.0, 100.0, 96.0, 32.0, 192, 64).unwrap();
     let mut ground = vec![0f32; b * h * w];
@@ -262,7 +305,7 @@ fn channels_last_training_is_the_same_network_and_saves_in_the_usual_order() {
     tch::manual_seed(3);
     let img = || Tensor::rand([b as i64, 3, h as i64, w as i64], (Kind::Float, Device::Cpu));
     let images = vec![img(), img(), img()];
-    let batch = ModelBatch {
+    ModelBatch {
         frame_offsets: vec![0, -1, 1],
         images_aug: images.iter().map(|t| (t * 0.9 + 0.05).clamp(0.0, 1.0)).collect(),
         images,
@@ -270,7 +313,70 @@ fn channels_last_training_is_the_same_network_and_saves_in_the_usual_order() {
         k: groco_nn::geometry::intrinsics_tensor(&[k; 2], (Kind::Float, Device::Cpu)).unwrap(),
         inv_k: groco_nn::geometry::inv_intrinsics_tensor(&[k; 2], (Kind::Float, Device::Cpu)).unwrap(),
         tau: Tensor::from_slice(&[0.25f32, 0.25]),
-    };
+    }
+}
+
+/// Max |g_a − g_b| ≤ rel·max|g_b| for every parameter gradient of two models; returns how many.
+fn assert_same_gradients(a: &Model, b: &Model, rel: f64) -> usize {
+    let (va, vb) = (a.vs.variables(), b.vs.variables());
+    let mut checked = 0;
+    for (name, pb) in &vb {
+        let (gb, ga) = (pb.grad(), va[name].grad());
+        assert_eq!(gb.defined(), ga.defined(), "gradient of {name} defined in one model only");
+        if !gb.defined() {
+            continue;
+        }
+        let scale = gb.abs().max().double_value(&[]).max(1e-12);
+        let diff = (&ga - &gb).abs().max().double_value(&[]);
+        assert!(diff <= rel * scale, "gradient of {name}: max diff {diff} vs max |g| {scale}");
+        checked += 1;
+    }
+    checked
+}
+
+#[test]
+fn fused_photometric_loss_trains_the_same_network_as_libtorch_ops() {
+    let _guard = torch_lock();
+    let batch = small_batch();
+    // Paper losses (poses trained by the photometric loss), and the demo's (poses detached from
+    // it, trained by the weighted ground-warp loss instead).
+    for (ground_warp, detach) in [(0.0, 0), (1.0, 1_000_000)] {
+        let mut cfg = overfit_config(1);
+        cfg.loss.ground_warp = ground_warp;
+        cfg.loss.detach_pose_steps = detach;
+        let run = |fused: bool| {
+            tch::manual_seed(0);
+            let mut m = Model::new(&cfg.model, &cfg.loss, 100.0, Device::Cpu).unwrap();
+            m.use_channels_last();
+            m.fused_photometric = fused;
+            tch::manual_seed(7);
+            let (loss, terms, _) = m.step_loss(&batch, 10, true).unwrap();
+            loss.backward();
+            (m, loss.double_value(&[]), terms)
+        };
+        let (ref_m, ref_loss, ref_t) = run(false);
+        let (m, loss, t) = run(true);
+        let what = format!("ground_warp {ground_warp}");
+        assert!(ref_loss.is_finite() && ref_loss > 0.0, "{what}");
+        assert!((loss - ref_loss).abs() <= 1e-5 * ref_loss, "{what}: loss {loss} vs {ref_loss}");
+        assert!((t.photometric - ref_t.photometric).abs() <= 1e-5 * ref_t.photometric, "{what}: {t:?} vs {ref_t:?}");
+        assert!((t.ground_warp - ref_t.ground_warp).abs() <= 1e-5 * ref_t.ground_warp.abs(), "{what}");
+        // (libtorch averages the selection mask in float32.)
+        assert!((t.automasked - ref_t.automasked).abs() < 1e-4, "{what}: {} vs {}", t.automasked, ref_t.automasked);
+        assert!(ref_t.automasked > 0.0 && ref_t.automasked < 1.0, "{what}: {}", ref_t.automasked);
+        let checked = assert_same_gradients(&m, &ref_m, 1e-3);
+        assert!(checked > 100, "{what}: only {checked} gradients compared");
+        // The pose network learns from one of the two losses in each setting.
+        let pose_w = &m.vs.variables()["pose_encoder.encoder.conv1.weight"];
+        assert!(pose_w.grad().defined() && pose_w.grad().abs().max().double_value(&[]) > 0.0, "{what}");
+    }
+}
+
+#[test]
+fn channels_last_training_is_the_same_network_and_saves_in_the_usual_order() {
+    let _guard = torch_lock();
+    let cfg = overfit_config(1);
+    let batch = small_batch();
     // The same initial weights in both layouts; the same identity noise (seeded) in both steps.
     let build = |channels_last: bool| {
         tch::manual_seed(0);
@@ -304,19 +410,7 @@ fn channels_last_training_is_the_same_network_and_saves_in_the_usual_order() {
         (terms_cl.photometric - terms_plain.photometric).abs() <= 1e-5 * terms_plain.photometric,
         "{terms_cl:?} vs {terms_plain:?}"
     );
-    let mut checked = 0;
-    for (name, vp) in &vars_plain {
-        let vc = &vars_cl[name];
-        assert_eq!(vp.size(), vc.size(), "{name}");
-        let (gp, gc) = (vp.grad(), vc.grad());
-        if !gp.defined() {
-            continue;
-        }
-        let scale = gp.abs().max().double_value(&[]).max(1e-12);
-        let diff = (&gp - &gc).abs().max().double_value(&[]);
-        assert!(diff <= 1e-3 * scale, "gradient of {name}: max diff {diff} vs max |g| {scale}");
-        checked += 1;
-    }
+    let checked = assert_same_gradients(&cl, &plain, 1e-3);
     assert!(checked > 100, "only {checked} gradients compared");
 
     // A checkpoint of the channels-last model loads into a plain one with the same values.
