@@ -165,13 +165,44 @@ pub fn to_channels_last(t: &Tensor) -> Tensor {
     t.permute([0, 2, 3, 1]).contiguous().permute([0, 3, 1, 2])
 }
 
+/// The target frame prepared for the step's photometric comparisons: for the fused CPU pass (when
+/// enabled and supported) and, only once some comparison falls back to them, for libtorch's ops.
+struct PhotoTargets<'a> {
+    image: &'a Tensor,
+    fused: Option<FusedTarget>,
+    libtorch: std::cell::OnceCell<PhotometricTarget<'a>>,
+}
+
+impl<'a> PhotoTargets<'a> {
+    fn new(image: &'a Tensor, fused: bool) -> Self {
+        let fused = if fused { FusedTarget::new(image) } else { None };
+        PhotoTargets { image, fused, libtorch: std::cell::OnceCell::new() }
+    }
+
+    /// libtorch's target statistics, computed on first use.
+    fn libtorch(&self) -> Result<&PhotometricTarget<'a>, LossError> {
+        if let Some(t) = self.libtorch.get() {
+            return Ok(t);
+        }
+        let t = PhotometricTarget::new(self.image)?;
+        Ok(self.libtorch.get_or_init(|| t))
+    }
+
+    /// `pe(source, target)` without gradient (the identity errors of auto-masking).
+    fn identity_error(&self, source: &Tensor, ssim_weight: f64) -> Result<Tensor, LossError> {
+        match self.fused.as_ref().and_then(|ft| photometric_error_fused(source, ft, ssim_weight)) {
+            Some(e) => Ok(e),
+            None => photometric_error_to(source, self.libtorch()?, ssim_weight),
+        }
+    }
+}
+
 /// One scale's photometric loss `Σ_p w_p · min(identity + ε, pe(warped_j, target))` with
 /// `w_p = 1/(B·H·W)` (the mean) or `pixel_weight`, and the fraction of auto-masked pixels: through
-/// the fused CPU pass when `fused_target` is given and supports the tensors, else libtorch's ops.
+/// the fused CPU pass where it supports the tensors, else libtorch's ops.
 fn min_reprojection_loss(
     warped: &[Tensor],
-    target: &PhotometricTarget,
-    fused_target: Option<&FusedTarget>,
+    targets: &PhotoTargets,
     lc: &LossConfig,
     identity: &[Tensor],
     noise: Option<&Tensor>,
@@ -179,13 +210,17 @@ fn min_reprojection_loss(
 ) -> Result<(Tensor, f64), LossError> {
     let id = if lc.automask { identity } else { &[] };
     let noise = if id.is_empty() { None } else { noise };
-    if let Some(r) =
-        fused_target.and_then(|ft| min_reprojection_loss_fused(warped, ft, lc.ssim_weight, id, noise, pixel_weight))
+    if let Some(r) = targets
+        .fused
+        .as_ref()
+        .and_then(|ft| min_reprojection_loss_fused(warped, ft, lc.ssim_weight, id, noise, pixel_weight))
     {
         return Ok((r.loss, r.identity_fraction));
     }
-    let reproj: Vec<Tensor> =
-        warped.iter().map(|w| photometric_error_to(w, target, lc.ssim_weight)).collect::<Result<_, _>>()?;
+    let reproj: Vec<Tensor> = warped
+        .iter()
+        .map(|w| photometric_error_to(w, targets.libtorch()?, lc.ssim_weight))
+        .collect::<Result<_, _>>()?;
     let mr = min_reprojection(&reproj, (!id.is_empty()).then_some(id), noise)?;
     let fraction = mr.identity_selected.to_kind(Kind::Float).mean(Kind::Float).double_value(&[]);
     let loss = match pixel_weight {
@@ -379,20 +414,13 @@ impl Model {
         }
         let (poses, t_mean) = self.poses(batch, train)?;
         // The target's SSIM statistics, shared by every photometric error of the step.
-        let pt = PhotometricTarget::new(target).map_err(op("photometric target"))?;
-        let ft = if self.fused_photometric { FusedTarget::new(target) } else { None };
+        let targets = PhotoTargets::new(target, self.fused_photometric);
 
         // Identity reprojection errors (automasking), shared by every scale.
         let identity: Vec<Tensor> = if lc.automask {
             poses
                 .iter()
-                .map(|(i, _)| {
-                    let source = &batch.images[*i];
-                    match ft.as_ref().and_then(|ft| photometric_error_fused(source, ft, lc.ssim_weight)) {
-                        Some(e) => Ok(e),
-                        None => photometric_error_to(source, &pt, lc.ssim_weight),
-                    }
-                })
+                .map(|(i, _)| targets.identity_error(&batch.images[*i], lc.ssim_weight))
                 .collect::<Result<_, _>>()
                 .map_err(op("identity error"))?
         } else {
@@ -423,9 +451,8 @@ impl Model {
             for (i, m) in &main_poses {
                 warped.push(warp_image(&batch.images[*i], &d_warp, &batch.inv_k, &batch.k, m).map_err(op("warp"))?);
             }
-            let (photo_s, automasked_s) =
-                min_reprojection_loss(&warped, &pt, ft.as_ref(), lc, &identity, noise.as_ref(), None)
-                    .map_err(op("photometric"))?;
+            let (photo_s, automasked_s) = min_reprojection_loss(&warped, &targets, lc, &identity, noise.as_ref(), None)
+                .map_err(op("photometric"))?;
             photo_sum = photo_sum + photo_s;
             if s == 0 {
                 automasked = automasked_s;
@@ -476,7 +503,7 @@ impl Model {
         }
         let gw_weight = lc.ground_warp_at(step);
         if gw_weight > 0.0 {
-            let gw = self.ground_warp_loss(batch, &pt, ft.as_ref(), &poses, &identity, noise.as_ref())?;
+            let gw = self.ground_warp_loss(batch, &targets, &poses, &identity, noise.as_ref())?;
             terms.ground_warp = gw.double_value(&[]);
             total = total + gw * gw_weight;
         }
@@ -499,8 +526,7 @@ impl Model {
     fn ground_warp_loss(
         &self,
         batch: &ModelBatch,
-        target: &PhotometricTarget,
-        fused_target: Option<&FusedTarget>,
+        targets: &PhotoTargets,
         poses: &[(usize, Tensor)],
         identity: &[Tensor],
         noise: Option<&Tensor>,
@@ -514,8 +540,8 @@ impl Model {
         }
         // The mean over valid ground pixels as per-pixel weights valid/n.
         let weight = &valid / valid.sum(Kind::Float).clamp_min(1.0);
-        let (loss, _) = min_reprojection_loss(&warped, target, fused_target, lc, identity, noise, Some(&weight))
-            .map_err(op("ground warp"))?;
+        let (loss, _) =
+            min_reprojection_loss(&warped, targets, lc, identity, noise, Some(&weight)).map_err(op("ground warp"))?;
         Ok(loss)
     }
 
