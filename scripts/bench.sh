@@ -67,11 +67,12 @@ printf '| same, groco decoding every frame (--no-cache) | %s | %s | %s | %s | %s
 # vs the same network in PyTorch (tools/ref/infer_ref.py, inference_mode), 2 threads.
 echo
 echo "inference, GroCo depth network, 192x640, $T threads"
-printf '| inference | PyTorch ms | groco ms | speed-up |\n|---|---|---|---|\n'
+printf '| inference | PyTorch ms | groco ms | speed-up | groco without packed convolutions (--no-prepack) |\n|---|---|---|---|---|\n'
 for cfg in "resnet18 1 20" "resnet18 8 8" "resnet50 1 20" "resnet50 8 6"; do
   read -r e b n <<<"$cfg"
   iargs=(--encoder "$e" --batch "$b" --height 192 --width 640 --iters "$n" --warmup 2 --threads "$T")
   py=$($PY tools/ref/infer_ref.py "${iargs[@]}" | last)
   rs=$($G bench infer "${iargs[@]}" | last)
-  printf '| %s, batch %s | %s | %s | %s |\n' "$e" "$b" "$py" "$rs" "$(ratio "$py" "$rs")"
+  np=$($G bench infer "${iargs[@]}" --no-prepack | last)
+  printf '| %s, batch %s | %s | %s | %s | %s (%s) |\n' "$e" "$b" "$py" "$rs" "$(ratio "$py" "$rs")" "$np" "$(ratio "$py" "$np")"
 done

@@ -1,36 +1,35 @@
-//! Adds an rpath to libtorch's lib dir so this crate's test/bench/example binaries run without
-//! LD_LIBRARY_PATH, and records the libtorch version found next to that dir.
-//!
-//! torch-sys has `links = "tch"`, so its `cargo:libtorch_lib=DIR` arrives here as
-//! DEP_TCH_LIBTORCH_LIB (only because torch-sys is a *direct* dependency of this crate).
+//! groco-nn's build script: the rpath and libtorch version of `build_common.rs` (shared with
+//! groco-train), and the small C++ shim `csrc/prepacked_conv.cpp` (oneDNN convolutions with
+//! pre-packed weights, see `src/prepacked_conv.rs`) compiled against libtorch's headers, as
+//! torch-sys compiles its own wrapper.
 use std::path::Path;
 
-pub fn main() {
-    println!("cargo:rerun-if-changed=build.rs");
-    let lib = std::env::var("DEP_TCH_LIBTORCH_LIB").or_else(|_| std::env::var("DEP_TORCH_SYS_LIBTORCH_LIB"));
-    let Ok(lib) = lib else {
-        println!("cargo:rustc-env=GROCO_LIBTORCH_VERSION=unknown");
-        println!("cargo:rustc-env=GROCO_LIBTORCH_LIB=");
-        return;
-    };
-    println!("cargo:rustc-link-arg=-Wl,-rpath,{lib}");
-    println!("cargo:rustc-env=GROCO_LIBTORCH_LIB={lib}");
+#[path = "build_common.rs"]
+mod common;
 
-    // Official libtorch zips ship `build-version`; a Python wheel's torch/ has `version.py`.
-    let root = Path::new(&lib).parent().unwrap_or(Path::new(&lib));
-    let mut version = None;
-    let build_version = root.join("build-version");
-    let version_py = root.join("version.py");
-    if let Ok(s) = std::fs::read_to_string(&build_version) {
-        println!("cargo:rerun-if-changed={}", build_version.display());
-        version = s.lines().next().map(|l| l.trim().to_owned());
-    } else if let Ok(s) = std::fs::read_to_string(&version_py) {
-        println!("cargo:rerun-if-changed={}", version_py.display());
-        version = s.lines().find_map(|l| {
-            let rest = l.trim().strip_prefix("__version__")?.trim_start().strip_prefix('=')?;
-            Some(rest.trim().trim_matches(|c| c == '\'' || c == '"').to_owned())
-        });
-    }
-    let version = version.filter(|v| !v.is_empty()).unwrap_or_else(|| "unknown".to_owned());
-    println!("cargo:rustc-env=GROCO_LIBTORCH_VERSION={version}");
+fn main() {
+    let root = common::main();
+    compile_shim(&root);
+}
+
+/// Compiles `csrc/prepacked_conv.cpp` with libtorch's headers (`<root>/include`) and the C++ ABI
+/// libtorch was built with (`LIBTORCH_CXX11_ABI`, as torch-sys reads it; 1 by default, as for
+/// PyPI's torch 2.13 wheels).
+fn compile_shim(root: &Path) {
+    let src = "csrc/prepacked_conv.cpp";
+    println!("cargo:rerun-if-changed={src}");
+    println!("cargo:rerun-if-env-changed=LIBTORCH_CXX11_ABI");
+    let include = root.join("include");
+    let abi = std::env::var("LIBTORCH_CXX11_ABI").unwrap_or_else(|_| "1".to_owned());
+    cc::Build::new()
+        .cpp(true)
+        .file(src)
+        .include(&include)
+        .flag("-std=c++17")
+        .flag(format!("-D_GLIBCXX_USE_CXX11_ABI={abi}"))
+        .flag("-DGLOG_USE_GLOG_EXPORT")
+        .flag_if_supported("-Wno-unused-parameter")
+        .flag_if_supported("-Wno-deprecated-declarations")
+        .warnings(false)
+        .compile("groco_prepacked_conv");
 }

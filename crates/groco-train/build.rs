@@ -1,5 +1,5 @@
-//! Same rpath / libtorch-version build script as groco-nn (its file, shared).
-#[path = "../groco-nn/build.rs"]
+//! Same rpath / libtorch-version build script as groco-nn (its build_common.rs, shared).
+#[path = "../groco-nn/build_common.rs"]
 mod shared;
 
 fn main() {

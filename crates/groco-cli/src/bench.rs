@@ -65,9 +65,14 @@ pub struct BenchInferArgs {
     /// cpu, cuda or cuda:N.
     #[arg(long, default_value = "cpu")]
     pub device: String,
-    /// Keep the default (NCHW) memory layout instead of the channels-last one eval/infer use.
+    /// Keep the default (NCHW) memory layout instead of the channels-last one eval/infer use
+    /// (and no folding or packing either: the plain network).
     #[arg(long)]
     pub no_channels_last: bool,
+    /// Channels-last and folded as eval/infer run it, but convolutions through libtorch's conv2d
+    /// instead of oneDNN with pre-packed weights and fused ReLU / residual add (A/B).
+    #[arg(long)]
+    pub no_prepack: bool,
 }
 
 #[derive(Args)]
@@ -151,6 +156,9 @@ pub struct BenchSynthArgs {
     pub lidar: bool,
     #[arg(long)]
     pub threads: Option<usize>,
+    /// Seed of the timed drive (its road, buildings and cars), as `groco synth --seed`.
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
 }
 
 #[derive(Args)]
@@ -228,6 +236,7 @@ pub fn run(cmd: BenchCommand) -> Result<()> {
             let mut rig = groco_synth::rig::Preset::Kitti.rig();
             rig.intrinsics = rig.intrinsics.scaled_to(a.width, a.height);
             let drive = groco_synth::world::Drive::generate(&groco_synth::world::DriveParams {
+                seed: a.seed,
                 frames: 64,
                 ..Default::default()
             });
@@ -247,9 +256,10 @@ pub fn run(cmd: BenchCommand) -> Result<()> {
                 println!("lidar scan: {lms:.2} ms");
             }
             println!(
-                "synthetic frame {}x{} (image + dense depth + classes), threads={}",
+                "synthetic frame {}x{} (image + dense depth + classes), seed={}, threads={}",
                 a.width,
                 a.height,
+                a.seed,
                 rayon::current_num_threads()
             );
             println!("median_ms={ms:.3}");
@@ -574,7 +584,7 @@ fn bench_infer(a: &BenchInferArgs) -> Result<()> {
     let ground_m = flat_ground_m(a.batch, a.height, a.width, device)?;
     // As `groco eval` / `groco infer` run it (channels-last weights and inputs), unless asked not to.
     if !a.no_channels_last {
-        model.prepare_for_inference();
+        model.prepare_for_inference_with(!a.no_prepack);
     }
 
     // One forward as eval/infer run it, completed on the device; returns its milliseconds.
@@ -611,6 +621,7 @@ fn bench_infer(a: &BenchInferArgs) -> Result<()> {
             "iters": a.iters, "warmup": a.warmup, "batch": a.batch, "height": a.height, "width": a.width,
             "encoder": a.encoder, "model": a.model, "width_mult": a.width_mult, "threads": threads,
             "device": a.device, "parameters": parameters, "channels_last": !a.no_channels_last,
+            "prepacked": !a.no_channels_last && !a.no_prepack,
         });
         std::fs::write(path, serde_json::to_string_pretty(&j)? + "\n")
             .with_context(|| format!("cannot write --json {}", path.display()))?;

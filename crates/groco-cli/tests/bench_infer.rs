@@ -69,6 +69,8 @@ fn bench_infer_prints_median_last_and_writes_json() {
     assert_eq!(j["model"], "groco");
     assert_eq!(j["device"], "cpu");
     assert_eq!(j["width_mult"], 0.25);
+    assert_eq!(j["channels_last"], true);
+    assert_eq!(j["prepacked"], true);
     let jm = j["median_ms"].as_f64().unwrap();
     assert!((jm - median).abs() < 1e-3, "json {jm} vs printed {median}");
     let (mean, min) = (j["mean_ms"].as_f64().unwrap(), j["min_ms"].as_f64().unwrap());
@@ -87,6 +89,7 @@ fn bench_infer_prints_median_last_and_writes_json() {
 fn bench_infer_monodepth2_runs() {
     let mut args = SMALL.to_vec();
     args.extend(["--warmup", "0", "--model", "monodepth2"]);
+    args.push("--no-prepack");
     let out = ok(&args);
     last_median_ms(&out);
     let expected = depth_net_parameters(&DepthNetConfig::monodepth2(ResnetDepth::R18, 0.25));

@@ -8,6 +8,8 @@
 use tch::nn;
 use tch::Tensor;
 
+use crate::prepacked_conv::{self, PrepackedConv};
+
 /// Decoder widths `num_ch_dec` (monodepth2), feat_0..feat_4.
 pub const NUM_CH_DEC: [i64; 5] = [16, 32, 64, 128, 256];
 
@@ -32,17 +34,25 @@ pub(crate) fn torch_default_conv2d(p: nn::Path, cin: i64, cout: i64, k: i64, pad
 #[derive(Debug)]
 pub struct Conv3x3 {
     conv: nn::Conv2D,
+    /// The conv packed for oneDNN CPU inference ([`Conv3x3::prepack_for_inference`]).
+    packed: Option<PrepackedConv>,
 }
 
 impl Conv3x3 {
     /// Builds the conv at `p/"conv"` (PyTorch default init).
     pub fn new(p: &nn::Path, cin: i64, cout: i64) -> Self {
-        Conv3x3 { conv: torch_default_conv2d(p / "conv", cin, cout, 3, 0) }
+        Conv3x3 { conv: torch_default_conv2d(p / "conv", cin, cout, 3, 0), packed: None }
     }
 
     /// Reflection pad by 1, then the 3×3 conv.
     pub fn forward(&self, x: &Tensor) -> Tensor {
-        x.reflection_pad2d([1, 1, 1, 1]).apply(&self.conv)
+        prepacked_conv::apply(&x.reflection_pad2d([1, 1, 1, 1]), &self.conv, self.packed.as_ref())
+    }
+
+    /// Packs the conv's current weight for forwards without gradient on the CPU
+    /// ([`crate::prepacked_conv`]); later weight changes are not seen by them.
+    pub fn prepack_for_inference(&mut self) {
+        self.packed = PrepackedConv::from_conv(&self.conv, 1, 0);
     }
 }
 
@@ -80,6 +90,11 @@ impl DepthDecoder {
         }
         let outconvs = (0..NUM_SCALES).map(|s| Conv3x3::new(&(&d / (10 + s)), NUM_CH_DEC[s], 1)).collect();
         DepthDecoder { upconvs, outconvs }
+    }
+
+    /// Packs every conv for CPU inference ([`Conv3x3::prepack_for_inference`]).
+    pub fn prepack_for_inference(&mut self) {
+        self.upconvs.iter_mut().chain(&mut self.outconvs).for_each(Conv3x3::prepack_for_inference);
     }
 
     /// Decodes the encoder features f0..f4 (spec §2.2 loop i = 4..0), all [`NUM_SCALES`] outputs.

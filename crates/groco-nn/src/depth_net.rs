@@ -210,6 +210,18 @@ impl DepthNet {
         self.encoder.fold_batch_norm();
     }
 
+    /// Folds the encoder's BatchNorms and packs every convolution's weight for oneDNN
+    /// ([`crate::prepacked_conv`]; CPU float32 only, otherwise a no-op beyond the fold): forwards without
+    /// gradient then skip the per-call weight reorder and fuse ReLUs and residual adds. Call once the
+    /// weights are final (inference only).
+    pub fn prepack_for_inference(&mut self) {
+        self.encoder.prepack_for_inference();
+        self.decoder.prepack_for_inference();
+        if let Some(a) = &mut self.attention {
+            a.prepack_for_inference();
+        }
+    }
+
     /// The encoder (e.g. for [`crate::weights::load_imagenet_encoder`]).
     pub fn encoder(&self) -> &ResnetEncoder {
         &self.encoder

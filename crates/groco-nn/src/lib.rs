@@ -12,6 +12,7 @@ pub mod depth_decoder;
 pub mod depth_net;
 pub mod ground_attention;
 pub mod pose_net;
+pub mod prepacked_conv;
 pub mod resnet;
 pub mod upsample_sum;
 pub mod weights;

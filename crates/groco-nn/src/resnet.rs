@@ -10,6 +10,8 @@
 use tch::nn;
 use tch::Tensor;
 
+use crate::prepacked_conv::{PostOp, PrepackedConv};
+
 /// ResNet depth (number of layers).
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, serde::Serialize, serde::Deserialize)]
 pub enum ResnetDepth {
@@ -139,6 +141,9 @@ struct ConvBn {
     /// The pair folded into one convolution for evaluation-mode forwards (weight, bias), set by
     /// [`ResnetEncoder::fold_batch_norm`].
     folded: Option<(Tensor, Tensor)>,
+    /// The folded convolution with its weight packed for oneDNN (CPU inference), set by
+    /// [`ResnetEncoder::prepack_for_inference`].
+    packed: Option<PrepackedConv>,
 }
 
 impl ConvBn {
@@ -158,7 +163,7 @@ impl ConvBn {
         let bn = batch_norm(p / bn_name, cout);
         record_conv(named, &format!("{prefix}.{conv_name}"), &conv);
         record_bn(named, &format!("{prefix}.{bn_name}"), &bn);
-        ConvBn { conv, bn, stride, padding: k / 2, folded: None }
+        ConvBn { conv, bn, stride, padding: k / 2, folded: None, packed: None }
     }
 
     fn forward_t(&self, x: &Tensor, train: bool) -> Tensor {
@@ -166,6 +171,29 @@ impl ConvBn {
             (Some((w, b)), false) => x.conv2d(w, Some(b), [self.stride; 2], [self.padding; 2], [1, 1], 1),
             _ => x.apply(&self.conv).apply_t(&self.bn, train),
         }
+    }
+
+    /// `post(conv_bn(x) [+ other])`: one fused oneDNN call when packed (evaluation mode), else
+    /// [`ConvBn::forward_t`], the add and an in-place ReLU.
+    fn forward_post(&self, x: &Tensor, train: bool, other: Option<&Tensor>, post: PostOp) -> Tensor {
+        if let (Some(p), false) = (&self.packed, train) {
+            if let Some(y) = p.try_forward(x, other, post) {
+                return y;
+            }
+        }
+        let mut y = self.forward_t(x, train);
+        if let Some(o) = other {
+            y += o;
+        }
+        match post {
+            PostOp::None => y,
+            PostOp::Relu => y.relu_(),
+        }
+    }
+
+    /// Packs the folded convolution (no-op when not folded or not a CPU float32 weight).
+    fn prepack(&mut self) {
+        self.packed = self.folded.as_ref().and_then(|(w, b)| PrepackedConv::new(w, Some(b), self.stride, self.padding));
     }
 
     /// Eval-mode BN after a bias-free conv is the conv with weight `W·γ/√(var+ε)` (per output
@@ -179,6 +207,8 @@ impl ConvBn {
         let w = &self.conv.ws * scale.view([-1, 1, 1, 1]);
         let b = beta - &bn.running_mean * &scale;
         self.folded = Some((w.detach(), b.detach()));
+        // A packed copy of an earlier fold would be stale.
+        self.packed = None;
     }
 }
 
@@ -221,21 +251,27 @@ impl Block {
         Block { convs, downsample }
     }
 
+    /// `relu(convs(x) + identity)`; the last conv, the residual add and the ReLU are one oneDNN call
+    /// when packed.
     fn forward_t(&self, x: &Tensor, train: bool) -> Tensor {
+        let identity = match &self.downsample {
+            Some(d) => d.forward_post(x, train, None, PostOp::None),
+            None => x.shallow_clone(),
+        };
         let mut out = x.shallow_clone();
         let last = self.convs.len() - 1;
         for (i, c) in self.convs.iter().enumerate() {
-            out = c.forward_t(&out, train);
-            if i != last {
-                out = out.relu_();
-            }
+            out = if i != last {
+                c.forward_post(&out, train, None, PostOp::Relu)
+            } else {
+                c.forward_post(&out, train, Some(&identity), PostOp::Relu)
+            };
         }
-        let identity = match &self.downsample {
-            Some(d) => d.forward_t(x, train),
-            None => x.shallow_clone(),
-        };
-        out += identity;
-        out.relu_()
+        out
+    }
+
+    fn convs_mut(&mut self) -> impl Iterator<Item = &mut ConvBn> {
+        self.convs.iter_mut().chain(self.downsample.as_mut())
     }
 }
 
@@ -267,7 +303,7 @@ impl ResnetEncoder {
         let bn1 = batch_norm(&e / "bn1", stem_ch);
         record_conv(&mut named, "conv1", &conv1);
         record_bn(&mut named, "bn1", &bn1);
-        let stem = ConvBn { conv: conv1, bn: bn1, stride: 2, padding: 3, folded: None };
+        let stem = ConvBn { conv: conv1, bn: bn1, stride: 2, padding: 3, folded: None, packed: None };
         let bottleneck = cfg.depth.bottleneck();
         let expansion = if bottleneck { 4 } else { 1 };
         let mut inplanes = stem_ch;
@@ -295,7 +331,7 @@ impl ResnetEncoder {
     /// input `x` (B×in_channels×H×W, H and W multiples of 32). `train`: BN uses batch statistics and updates
     /// its running stats (momentum 0.1).
     pub fn forward_t(&self, x: &Tensor, train: bool) -> Vec<Tensor> {
-        let f0 = self.stem.forward_t(x, train).relu_();
+        let f0 = self.stem.forward_post(x, train, None, PostOp::Relu);
         let mut feats = Vec::with_capacity(5);
         let mut y = f0.max_pool2d([3, 3], [2, 2], [1, 1], [1, 1], false);
         feats.push(f0);
@@ -314,13 +350,18 @@ impl ResnetEncoder {
     pub fn fold_batch_norm(&mut self) {
         tch::no_grad(|| {
             self.stem.fold();
-            for b in self.layers.iter_mut().flatten() {
-                b.convs.iter_mut().for_each(ConvBn::fold);
-                if let Some(d) = &mut b.downsample {
-                    d.fold();
-                }
-            }
+            self.layers.iter_mut().flatten().flat_map(Block::convs_mut).for_each(ConvBn::fold);
         });
+    }
+
+    /// Folds the BatchNorms ([`ResnetEncoder::fold_batch_norm`]) and packs every folded convolution
+    /// for oneDNN ([`crate::prepacked_conv`]): evaluation forwards without gradient on the CPU then
+    /// run each convolution with its ReLU, and each block's last one with the residual add and ReLU,
+    /// as one call on a weight reordered once. Same values to float rounding.
+    pub fn prepack_for_inference(&mut self) {
+        self.fold_batch_norm();
+        self.stem.prepack();
+        self.layers.iter_mut().flatten().flat_map(Block::convs_mut).for_each(ConvBn::prepack);
     }
 
     /// Channels of f0..f4: `[64, 64, 128, 256, 512]` (R18/34), `[64, 256, 512, 1024, 2048]` (R50), scaled by

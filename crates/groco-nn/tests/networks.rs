@@ -186,6 +186,18 @@ fn resnet_encoders_match_pytorch() {
             assert_eq!(f.size(), [1, ch[i], H / s, W / s], "{name} f{i}");
             fx.check(&format!("{name}.f{i}"), f);
         }
+        // Folded and packed for oneDNN (fused ReLU / residual add), on NCHW and channels-last inputs.
+        let mut enc = enc;
+        enc.prepack_for_inference();
+        for x in [x.shallow_clone(), channels_last(&x)] {
+            let packed = tch::no_grad(|| enc.forward_t(&x, false));
+            for (i, f) in packed.iter().enumerate() {
+                fx.check(&format!("{name}.f{i}"), f);
+                let diff = (f - &feats[i]).abs().max().double_value(&[]);
+                let scale = feats[i].abs().max().double_value(&[]);
+                assert!(diff <= 1e-4 * scale, "{name} f{i}: packed vs plain differ by {diff} (max {scale})");
+            }
+        }
     }
 }
 
@@ -347,6 +359,47 @@ fn folded_batch_norm_gives_the_pytorch_outputs_and_leaves_training_alone() {
     let a = tch::no_grad(|| net.forward_t(&rgb, Some(&ground), true));
     let b = tch::no_grad(|| plain.forward_t(&rgb, Some(&ground), true));
     assert_eq!((&a.depth_m[0] - &b.depth_m[0]).abs().max().double_value(&[]), 0.0);
+}
+
+#[test]
+fn prepacked_network_gives_the_pytorch_outputs_and_only_without_gradient() {
+    let fx = Fixture::open("nets_depth.safetensors");
+    let vs = VarStore::new(Device::Cpu);
+    let mut net = groco_r18(&vs);
+    tch::no_grad(|| {
+        for (_, mut v) in vs.variables() {
+            if v.dim() == 4 {
+                v.set_data(&channels_last(&v));
+            }
+        }
+    });
+    let rgb = channels_last(&input_rgb("input.rgb", &[1, 3, H, W]));
+    let ground = channels_last(&input_ground_m("input.ground", &[1, 1, H, W]));
+    net.fold_batch_norm();
+    let folded = tch::no_grad(|| net.forward_t(&rgb, Some(&ground), false));
+    net.prepack_for_inference();
+    let packed = tch::no_grad(|| net.forward_t(&rgb, Some(&ground), false));
+    for (s, d) in packed.depth_m.iter().enumerate() {
+        fx.check(&format!("groco_r18.depth{s}"), d);
+        let diff = (d - &folded.depth_m[s]).abs().max().double_value(&[]);
+        assert!(diff <= 1e-4 * folded.depth_m[s].abs().max().double_value(&[]), "scale {s}: {diff}");
+    }
+    fx.check("groco_r18.attention", packed.attention.as_ref().unwrap());
+    // With autograd recording, the packed (constant) weights are not used: the output has a graph
+    // back to the parameters, and training forwards are those of a plain network.
+    let with_grad = net.forward_t(&rgb, Some(&ground), false);
+    assert!(with_grad.depth_m[0].requires_grad());
+    with_grad.depth_m[0].mean(Kind::Float).backward();
+    let g = vs.variables()["decoder.0.conv.conv.weight"].grad();
+    assert!(g.defined() && g.abs().max().double_value(&[]) > 0.0, "no gradient reached the decoder");
+    let diff = (&with_grad.depth_m[0] - &packed.depth_m[0]).abs().max().double_value(&[]);
+    assert!(diff <= 1e-4 * packed.depth_m[0].abs().max().double_value(&[]));
+    let vs2 = VarStore::new(Device::Cpu);
+    let plain = groco_r18(&vs2);
+    let a = tch::no_grad(|| net.forward_t(&rgb, Some(&ground), true));
+    let b = tch::no_grad(|| plain.forward_t(&rgb, Some(&ground), true));
+    let diff = (&a.depth_m[0] - &b.depth_m[0]).abs().max().double_value(&[]);
+    assert!(diff <= 1e-5 * b.depth_m[0].abs().max().double_value(&[]), "training forward: {diff}");
 }
 
 #[test]

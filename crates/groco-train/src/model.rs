@@ -343,13 +343,23 @@ impl Model {
         }
     }
 
-    /// Stores every 4-D weight channels-last, makes [`Model::predict`] feed channels-last inputs and
-    /// folds the encoder's BatchNorms into its convolutions: faster CPU inference (README, "Speed"),
-    /// same values to float rounding. Call after the weights are loaded, for evaluation and
-    /// inference only (training ignores the folded copies).
+    /// Stores every 4-D weight channels-last, makes [`Model::predict`] feed channels-last inputs,
+    /// folds the encoder's BatchNorms into its convolutions and packs every depth-network convolution
+    /// for oneDNN (CPU; fused ReLUs and residual adds): faster CPU inference (README, "Speed"), same
+    /// values to float rounding. Call after the weights are loaded, for evaluation and inference only
+    /// (training ignores the folded and packed copies).
     pub fn prepare_for_inference(&mut self) {
+        self.prepare_for_inference_with(true);
+    }
+
+    /// [`Model::prepare_for_inference`], packing the convolutions only if `prepack` (A/B benchmarks).
+    pub fn prepare_for_inference_with(&mut self, prepack: bool) {
         self.use_channels_last();
-        self.depth.fold_batch_norm();
+        if prepack {
+            self.depth.prepack_for_inference();
+        } else {
+            self.depth.fold_batch_norm();
+        }
     }
 
     /// Metric depth for evaluation and inference: the fused scale-0 depth clipped to
