@@ -9,6 +9,8 @@
 #
 # Environment:
 #   GROCO_LIBTORCH=/path/to/libtorch   use an existing libtorch 2.13.0 instead of pip's torch
+#   GROCO_CUDA=1                       also install torch's CUDA libraries (cuBLAS, cuDNN, NCCL, ...;
+#                                      several GB) so that --device cuda works on an NVIDIA machine
 #   PYTHON=python3                     interpreter used to create .venv (default: python3)
 #
 # A second run, when everything is in place, only checks versions and takes a second or two.
@@ -29,7 +31,7 @@ PYTHON_REF=0
 for arg in "$@"; do
     case "$arg" in
         --python-ref) PYTHON_REF=1 ;;
-        -h|--help) sed -n '2,14p' "${BASH_SOURCE[0]}" | sed 's/^# \{0,1\}//'; exit 0 ;;
+        -h|--help) sed -n '2,16p' "${BASH_SOURCE[0]}" | sed 's/^# \{0,1\}//'; exit 0 ;;
         *) die "unknown argument '$arg' (known: --python-ref)" ;;
     esac
 done
@@ -123,6 +125,17 @@ else
         fi
         log "installing torch ${TORCH_VERSION} (about 1.2 GB, no dependencies) into .venv"
         pip_install --no-deps "${TORCH_PKGS[@]}"
+    fi
+    if [[ "${GROCO_CUDA:-0}" == 1 ]]; then
+        # libtorch_cuda.so's own libraries, which `groco --device cuda` loads it with: torch's
+        # declared dependencies (the nvidia-* wheels and friends), installed beside it.
+        if [[ -n "$(venv_dist_version nvidia-cudnn-cu13)" && -n "$(venv_dist_version nvidia-cublas)" \
+              && -n "$(venv_dist_version nvidia-nccl-cu13)" ]]; then
+            log "torch's CUDA libraries already in .venv (GROCO_CUDA=1)"
+        else
+            log "GROCO_CUDA=1: installing torch ${TORCH_VERSION}'s CUDA libraries (several GB) into .venv"
+            pip_install "torch==${TORCH_VERSION}"
+        fi
     fi
     site="$("$VPY" -c 'import sysconfig; print(sysconfig.get_paths()["purelib"])')"
     [[ -d "$site/torch" ]] || die "torch not found in $site after install"

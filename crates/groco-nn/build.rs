@@ -32,4 +32,6 @@ fn compile_shim(root: &Path) {
         .flag_if_supported("-Wno-deprecated-declarations")
         .warnings(false)
         .compile("groco_prepacked_conv");
+    // dlopen (in libc itself since glibc 2.34, in libdl before).
+    println!("cargo:rustc-link-lib=dl");
 }

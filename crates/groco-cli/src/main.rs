@@ -124,6 +124,9 @@ fn info() -> anyhow::Result<()> {
     println!("groco {}", env!("CARGO_PKG_VERSION"));
     println!("libtorch {}", t.version);
     println!("cuda available: {} ({} devices)", t.cuda_available, t.cuda_device_count);
+    if let Some(e) = &t.cuda_backend_error {
+        println!("cuda backend: {e}");
+    }
     println!("threads: {}", t.num_threads);
     Ok(())
 }

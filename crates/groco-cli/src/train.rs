@@ -68,11 +68,17 @@ pub fn parse_device(s: &str) -> anyhow::Result<tch::Device> {
         _ if s == "cuda" || s.starts_with("cuda:") => {
             let index: usize =
                 if s == "cuda" { 0 } else { s[5..].parse().with_context(|| format!("bad device '{s}'"))? };
+            // Before anything asks libtorch about CUDA: it caches its first answer.
+            groco_nn::cuda::load_cuda_backend().with_context(|| format!("--device {s}"))?;
             if !tch::Cuda::is_available() {
                 bail!(
-                    "--device {s}: CUDA is not available to this libtorch (CPU-only install, no GPU, or the \
-                     CUDA libraries are missing; see the README's GPU section)"
+                    "--device {s}: libtorch's CUDA backend is loaded but sees no CUDA device (no NVIDIA GPU \
+                     or driver on this machine; README, \"GPU\")"
                 );
+            }
+            let n = tch::Cuda::device_count();
+            if index as i64 >= n {
+                bail!("--device {s}: this machine has {n} CUDA device(s), cuda:0 to cuda:{}", n - 1);
             }
             Ok(tch::Device::Cuda(index))
         }

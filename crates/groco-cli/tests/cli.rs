@@ -603,6 +603,30 @@ fn train_resume_and_eval_through_the_cli() {
         "gpu",
     ]);
     assert!(e.contains("unknown device 'gpu'"), "{e}");
+    // `--device cuda` on a machine without a usable GPU says why (backend not loadable, or no device).
+    if !ok(&["info"]).contains("cuda available: true") {
+        let e = fails(&[
+            "bench",
+            "infer",
+            "--encoder",
+            "resnet18",
+            "--batch",
+            "1",
+            "--height",
+            "64",
+            "--width",
+            "128",
+            "--iters",
+            "1",
+            "--device",
+            "cuda",
+        ]);
+        assert!(
+            e.contains("--device cuda: libtorch's CUDA backend")
+                && (e.contains("sees no CUDA device") || e.contains("could not be loaded")),
+            "{e}"
+        );
+    }
     let e = fails(&[
         "train",
         "--config",

@@ -1,4 +1,5 @@
-// oneDNN convolutions with pre-packed weights and fused post-ops, for CPU inference.
+// oneDNN convolutions with pre-packed weights and fused post-ops, for CPU inference; and the dlopen
+// of libtorch's CUDA backend.
 //
 // libtorch's `aten::convolution` on a CPU float32 tensor reorders the weight into oneDNN's blocked
 // layout on every call; `mkldnn::_convolution_pointwise` (the op PyTorch's inductor emits for frozen
@@ -11,6 +12,8 @@
 #include <ATen/ATen.h>
 #include <ATen/core/dispatch/Dispatcher.h>
 #include <ATen/core/stack.h>
+
+#include <dlfcn.h>
 
 #include <cstdlib>
 #include <cstring>
@@ -55,6 +58,15 @@ int groco_prepacked_conv_available() {
   } catch (...) {
     return 0;
   }
+}
+
+// dlopen(path, RTLD_NOW | RTLD_GLOBAL): loads libtorch_cuda.so, whose static initialisers register
+// libtorch's CUDA backend (see src/cuda.rs). 1 on success, else 0 and dlerror() in *err.
+int groco_dlopen_global(const char* path, char** err) {
+  if (dlopen(path, RTLD_NOW | RTLD_GLOBAL) != nullptr) return 1;
+  const char* e = dlerror();
+  *err = copy_message(e != nullptr ? e : "dlopen failed");
+  return 0;
 }
 
 // 1 while autograd records (outside no_grad / inference mode).

@@ -24,6 +24,9 @@ pub mod warp;
 
 pub mod tensor_map;
 
+// libtorch's CUDA backend, loaded on demand.
+pub mod cuda;
+
 pub use tensor_map::{depth_map_to_tensor, tensor_to_depth_map, TensorMapError};
 /// libtorch version as found at build time next to the linked lib dir
 /// (`build-version` or `version.py`), e.g. `2.13.0+cu130`; `"unknown"` if it could not be read.
@@ -39,8 +42,10 @@ pub struct LibtorchInfo {
     pub version: String,
     /// Build-time libtorch lib dir, see [`LIBTORCH_LIB_DIR`].
     pub lib_dir: String,
-    /// `torch::cuda::is_available()`: false on a CPU-only machine, or when libtorch_cuda's own
-    /// dependencies (cuBLAS, cuDNN, ...) are not installed.
+    /// Why libtorch's CUDA backend could not be loaded ([`cuda::load_cuda_backend`]); None when loaded.
+    pub cuda_backend_error: Option<String>,
+    /// `torch::cuda::is_available()` once the backend is loaded: false on a machine without an
+    /// NVIDIA GPU and driver, or when the backend could not be loaded.
     pub cuda_available: bool,
     pub cuda_device_count: i64,
     /// Intra-op CPU threads (`at::get_num_threads()`).
@@ -57,11 +62,13 @@ impl std::fmt::Display for LibtorchInfo {
     }
 }
 
-/// Queries the linked libtorch.
+/// Queries the linked libtorch (loading its CUDA backend first, see [`cuda`]).
 pub fn libtorch_info() -> LibtorchInfo {
+    let cuda_backend_error = cuda::load_cuda_backend().err().map(|e| e.to_string());
     LibtorchInfo {
         version: LIBTORCH_VERSION.to_owned(),
         lib_dir: LIBTORCH_LIB_DIR.to_owned(),
+        cuda_backend_error,
         cuda_available: tch::Cuda::is_available(),
         cuda_device_count: tch::Cuda::device_count(),
         num_threads: tch::get_num_threads(),

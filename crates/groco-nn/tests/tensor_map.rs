@@ -81,3 +81,24 @@ fn libtorch_info_reports_2_13() {
     assert!(info.cuda_device_count >= 0);
     assert_eq!(info.cuda_available, info.cuda_device_count > 0);
 }
+
+#[test]
+fn cuda_backend_loads_or_says_what_is_missing() {
+    use groco_nn::cuda::{cuda_backend_path, load_cuda_backend, CudaBackendError};
+    let first = load_cuda_backend();
+    // Once per process: the same answer again.
+    assert_eq!(load_cuda_backend(), first);
+    match &first {
+        // Loaded (this libtorch's CUDA libraries are installed): libtorch now answers about devices.
+        Ok(()) => assert_eq!(tch::Cuda::is_available(), tch::Cuda::device_count() > 0),
+        // The pinned PyPI build ships libtorch_cuda.so; a missing library of its is named by the loader.
+        Err(CudaBackendError::Load { path, message }) => {
+            assert_eq!(path, &cuda_backend_path());
+            assert!(message.contains(".so"), "{message}");
+            assert!(!tch::Cuda::is_available());
+        }
+        Err(CudaBackendError::CpuOnlyBuild(path)) => panic!("the pinned libtorch has {}", path.display()),
+    }
+    let info = libtorch_info();
+    assert_eq!(info.cuda_backend_error, first.err().map(|e| e.to_string()));
+}
