@@ -124,8 +124,8 @@ pub struct PrepackedConv {
 impl PrepackedConv {
     /// Wraps a conv weight (O×I×kH×kW) and bias for packed CPU forwards (weights are packed on first
     /// use per input shape). `None` when oneDNN's op is missing or the weight is not a CPU float32
-    /// 4-D tensor. The tensors are detached copies' shallow clones: later in-place changes to them
-    /// are not seen by weights packed before.
+    /// 4-D tensor. Keeps detached views of the tensors: a later in-place change of the weights is
+    /// not seen by the copies packed before it (prepare for inference once the weights are final).
     pub fn new(weight: &Tensor, bias: Option<&Tensor>, stride: i64, padding: i64) -> Option<Self> {
         if !available() || weight.device() != Device::Cpu || weight.kind() != Kind::Float || weight.dim() != 4 {
             return None;
