@@ -201,7 +201,10 @@ fn write_report(
         secs / 60.0
     );
     s += &format!(
-        "Evaluated on {} held-out frames, dense GT, 1e-3..80 m, prediction resized to the GT size.\n\n",
+        "Evaluated on {} held-out frames, dense GT, 1e-3..80 m, prediction resized to the GT size. The held-out \
+         drives are few: drives differ a lot (close moving cars above all), so the ratios move by several % with \
+         the drives held out and from run to run (README, \"How much these numbers owe to the two held-out \
+         drives\").\n\n",
         rg.images
     );
     let rows = vec![
@@ -235,7 +238,7 @@ fn write_report(
     }
     if a.minutes < DEFAULT_MINUTES && checks.iter().any(|(_, ok)| !ok) {
         s += &format!(
-            "\nThe checks are set for the default budget ({DEFAULT_MINUTES} min on 2 cores, GroCo ~690 steps); \
+            "\nThe checks are set for the default budget ({DEFAULT_MINUTES} min on 2 cores, GroCo ~850 steps); \
              with --minutes {} GroCo trained {}, too short for them to be expected to pass.\n",
             a.minutes,
             summary("groco")
