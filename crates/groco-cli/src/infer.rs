@@ -71,6 +71,19 @@ fn images_of(input: &Path) -> anyhow::Result<Vec<PathBuf>> {
     if v.is_empty() {
         bail!("--input {}: no PNG or JPEG images in it", input.display());
     }
+    // Outputs are named after the file stem: two images with one stem would overwrite each other.
+    let mut by_stem = std::collections::BTreeMap::new();
+    for p in &v {
+        let stem = p.file_stem().map(|s| s.to_string_lossy().into_owned()).unwrap_or_default();
+        if let Some(first) = by_stem.insert(stem.clone(), p) {
+            bail!(
+                "--input {}: {} and {} would both write the outputs {stem}.*; rename one of them",
+                input.display(),
+                first.display(),
+                p.display()
+            );
+        }
+    }
     Ok(v)
 }
 
@@ -78,7 +91,8 @@ fn images_of(input: &Path) -> anyhow::Result<Vec<PathBuf>> {
 /// it differs) and the ground prior at the network size. The prior uses the intrinsics of the
 /// pixel-area resize that makes the network input ([`Intrinsics::resized_pixel_area`]), so that the
 /// depth, resized back with the same alignment, puts ground pixels exactly on the plane (GroCo's
-/// plain scaling, kept for training and the KITTI protocols, is 0.4 network pixels off).
+/// plain scaling, the training default, is 0.4 network pixels off: `PixelAlignment`). An image
+/// of another size than the description's is taken as a pixel-area resize of it.
 struct Camera {
     k_native: Intrinsics,
     ground_net: DepthMap,
@@ -92,7 +106,7 @@ fn camera_for(a: &InferArgs, width: usize, height: usize, net: (usize, usize), m
         let cam = CameraFile::read(p)?;
         let k0 = cam.intrinsics;
         let scaled_from = ((k0.width, k0.height) != (width, height)).then_some((k0.width, k0.height));
-        let k_native = k0.scaled_to(width, height);
+        let k_native = k0.resized_pixel_area(width, height);
         let k_net = k_native.resized_pixel_area(net.0, net.1);
         let plane = cam.ground_plane();
         let g = ground_prior(&plane_ground_form(&plane, &k_net, &Matrix3::identity()), &k_net, &opts);
@@ -103,7 +117,7 @@ fn camera_for(a: &InferArgs, width: usize, height: usize, net: (usize, usize), m
         let size = calib.image_size(2, Some((width, height)))?;
         let k0 = calib.intrinsics(2, size)?;
         let scaled_from = (size != (width, height)).then_some(size);
-        let k_native = k0.scaled_to(width, height);
+        let k_native = k0.resized_pixel_area(width, height);
         let k_net = k_native.resized_pixel_area(net.0, net.1);
         let a0 = calib.image_to_velo(2)?;
         let form = groco_ground_form(&a0, &k0, &k_net, &Matrix3::identity(), GROCO_GROUND_OFFSET_BELOW_LIDAR_M);
@@ -209,10 +223,15 @@ fn write_outputs(
     let out = |ext: &str| a.out.join(format!("{stem}.{ext}"));
     let mut warnings = Vec::new();
     if let Some((w, h)) = cam.scaled_from {
-        warnings.push(format!(
-            "the camera describes a {w}x{h} image, this one is {}x{}: intrinsics scaled",
-            img.width, img.height
-        ));
+        let (sx, sy) = (img.width as f64 / w as f64, img.height as f64 / h as f64);
+        warnings.push(if (sx / sy - 1.0).abs() > 0.01 {
+            format!(
+                "the camera describes a {w}x{h} image, this one is {}x{}: its aspect ratio differs (x{sx:.3}                  horizontally, x{sy:.3} vertically), so it is not a resized copy of the camera's image (a crop                  needs a camera.toml of its own); intrinsics stretched anyway, the depth scale cannot be trusted",
+                img.width, img.height
+            )
+        } else {
+            format!("the camera describes a {w}x{h} image, this one is {}x{}: intrinsics scaled", img.width, img.height)
+        });
     }
     let valid_ground = cam.ground_net.count_valid() as f64 / (net.0 * net.1) as f64;
     let tau = tau_rule(PATHWAY_WIDTH_M, cam.height_m, net.1, net.0);

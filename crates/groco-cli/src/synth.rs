@@ -147,8 +147,14 @@ pub fn run(a: SynthArgs) -> Result<()> {
     );
     for (name, d) in &ext.drives {
         println!(
-            "  {name}: {} split, camera {:.3} m, pitch {:.2}°, roll {:.2}°, {} moving cars",
-            d.split, d.camera_height_m, d.pitch_deg, d.roll_deg, d.moving_cars
+            "  {name}: {} split, camera {:.3} m, pitch {:.2}°, roll {:.2}°, yaw {:.2}°, {} moving car{}",
+            d.split,
+            d.camera_height_m,
+            d.pitch_deg,
+            d.roll_deg,
+            d.yaw_deg,
+            d.moving_cars,
+            if d.moving_cars == 1 { "" } else { "s" }
         );
     }
     println!("splits in {}/splits, per-drive camera.toml, extrinsics.json, contact_sheet.png", a.out.display());

@@ -586,6 +586,24 @@ fn train_resume_and_eval_through_the_cli() {
     std::fs::write(&junk, b"junk").unwrap();
     let e = fails(&["infer", "--weights", s(&run), "--input", s(&junk), "--camera", s(&cam), "--out", s(&inf)]);
     assert!(e.contains("junk.png") && e.contains("not a PNG or JPEG"), "{e}");
+    // Two images with one stem would overwrite each other's outputs: refused before anything is written.
+    let dup = dir.path().join("dup");
+    std::fs::create_dir_all(&dup).unwrap();
+    std::fs::copy(&image, dup.join("x.png")).unwrap();
+    std::fs::copy(&image, dup.join("x.jpg")).unwrap();
+    let dup_out = dir.path().join("dup_out");
+    let e = fails(&["infer", "--weights", s(&run), "--input", s(&dup), "--camera", s(&cam), "--out", s(&dup_out)]);
+    assert!(e.contains("x.jpg") && e.contains("x.png") && e.contains("rename"), "{e}");
+    assert!(!dup_out.join("x.depth.npy").exists());
+    // An image of another aspect ratio than the camera's is stretched with a stronger warning.
+    let rgb = groco_core::io::image::read_image_rgb8(&image).unwrap();
+    let tall = groco_core::io::image::resize_rgb8_bilinear(&rgb, rgb.width, rgb.height * 2);
+    let tall_png = dir.path().join("tall.png");
+    groco_core::io::colormap::write_rgb8_png(&tall_png, tall.width, tall.height, &tall.data).unwrap();
+    let o = groco(&["infer", "--weights", s(&run), "--input", s(&tall_png), "--camera", s(&cam), "--out", s(&dup_out)]);
+    assert!(o.status.success());
+    let warned = String::from_utf8_lossy(&o.stderr);
+    assert!(warned.contains("aspect ratio differs") && warned.contains("x2.000 vertically"), "{warned}");
     let bad_cam = dir.path().join("bad_camera.toml");
     std::fs::write(&bad_cam, "[intrinsics]\nfx = -1.0\n").unwrap();
     let e = fails(&["infer", "--weights", s(&run), "--input", s(&image), "--camera", s(&bad_cam), "--out", s(&inf)]);

@@ -102,6 +102,28 @@ impl Intrinsics {
         Self { cx: self.width as f64 - self.cx, ..*self }
     }
 
+    /// Intrinsics after a horizontal image flip `out(u, v) = in(W − 1 − u, v)`, exactly:
+    /// `c_x ← W − 1 − c_x` (pixel centres at integer coordinates).
+    pub fn flipped_horizontally_exact(&self) -> Self {
+        Self { cx: self.width as f64 - 1.0 - self.cx, ..*self }
+    }
+
+    /// Network-size intrinsics of an image resized to `width`×`height` (see [`PixelAlignment`]).
+    pub fn resized(&self, width: usize, height: usize, alignment: PixelAlignment) -> Self {
+        match alignment {
+            PixelAlignment::Groco => self.scaled_to(width, height),
+            PixelAlignment::Exact => self.resized_pixel_area(width, height),
+        }
+    }
+
+    /// Intrinsics of the mirrored image (see [`PixelAlignment`]).
+    pub fn flipped(&self, alignment: PixelAlignment) -> Self {
+        match alignment {
+            PixelAlignment::Groco => self.flipped_horizontally(),
+            PixelAlignment::Exact => self.flipped_horizontally_exact(),
+        }
+    }
+
     /// Unit-depth viewing ray `K⁻¹·[u, v, 1]ᵀ` (z = 1) of pixel `(u, v)`.
     #[inline]
     pub fn ray(&self, u: f64, v: f64) -> Vector3<f64> {
@@ -113,6 +135,25 @@ impl Intrinsics {
     pub fn project(&self, p: &Vector3<f64>) -> (f64, f64) {
         (self.fx * p.x / p.z + self.cx, self.fy * p.y / p.z + self.cy)
     }
+}
+
+/// How the network-size intrinsics follow the antialiased (pixel-area) resize and the mirror
+/// that make the network's images.
+///
+/// `Groco` is GroCo's / Monodepth2's convention: rows of K scaled by `W'/W`, `H'/H` and a flip
+/// `c_x ← W − c_x`. Against the resize actually applied it is off by `0.5·(1 − H'/H)` rows
+/// (0.24 px at KITTI's 375 → 192), which puts the ground prior's horizon that much too low: the
+/// prior is too far on the road by 0.4 % for the median road pixel, 0.8 % at 20 m, 1.6 % at 40 m
+/// (1.2 % for the median pixel at 375 → 96 rows; test `pixel_alignment.rs`). `Exact` uses the resize's own counterpart
+/// ([`Intrinsics::resized_pixel_area`]) and `c_x ← W − 1 − c_x`.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum PixelAlignment {
+    /// GroCo's released code (parity with its priors and numbers).
+    #[default]
+    Groco,
+    /// The exact counterpart of the image resize and flip.
+    Exact,
 }
 
 /// A camera rotation given as GroCo's `--rotations PITCH YAW ROLL`, in degrees.

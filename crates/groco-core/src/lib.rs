@@ -19,7 +19,7 @@ pub mod metrics;
 pub mod pointcloud;
 pub mod rotation;
 
-pub use camera::{CameraMount, Intrinsics};
+pub use camera::{CameraMount, Intrinsics, PixelAlignment};
 pub use depth_map::DepthMap;
 
 /// Locating the project's shared reference data (`../shared/data` beside the repository) for

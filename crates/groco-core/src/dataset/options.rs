@@ -15,13 +15,14 @@
 //! gt = "none"                  # "dense" (proj_depth/groundtruth) or "velodyne"
 //! cache_images = true
 //! side_uses_own_calib = false
+//! pixel_alignment = "groco"    # or "exact": K follows the image resize / flip exactly (PixelAlignment)
 //! ```
 
 use std::path::PathBuf;
 
 use serde::{Deserialize, Serialize};
 
-use crate::camera::Rotation;
+use crate::camera::{PixelAlignment, Rotation};
 use crate::ground::{GROCO_GROUND_OFFSET_BELOW_LIDAR_M, GROCO_MAX_DEPTH_M, PATHWAY_WIDTH_M};
 use crate::rotation::RotationSampler;
 
@@ -66,6 +67,9 @@ pub struct DatasetOptions {
     /// Right-camera (`r`) lines use camera 3's calibration; `false` = camera 2 for both, as GroCo
     /// does (the two rectified cameras share K and orientation, spec §1.2).
     pub side_uses_own_calib: bool,
+    /// How the network-size intrinsics (ground prior, view synthesis) follow the image resize and
+    /// flip: GroCo's convention (default, parity) or the exact one (no ~1 % ground bias).
+    pub pixel_alignment: PixelAlignment,
 }
 
 impl Default for DatasetOptions {
@@ -88,6 +92,7 @@ impl Default for DatasetOptions {
             cache_images: true,
             cache_max_mib: 4096,
             side_uses_own_calib: false,
+            pixel_alignment: PixelAlignment::Groco,
         }
     }
 }

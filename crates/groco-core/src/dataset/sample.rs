@@ -45,7 +45,7 @@ pub struct Sample {
     /// Ground prior G, H×W metres, 0 = no ground, zeroed beyond `max_ground_depth_m`; computed in
     /// the unflipped geometry and mirrored when `flipped`.
     pub ground_m: Vec<f32>,
-    /// Network-size intrinsics of `images` (after rotation crop/resize, and `c_x ← W − c_x` when flipped).
+    /// Network-size intrinsics of `images` (after rotation crop/resize and flip, per `pixel_alignment`).
     pub intrinsics: Intrinsics,
     pub tau: f64,
     /// Height of the camera centre above the ground plane, metres.
@@ -195,7 +195,7 @@ impl KittiDataset {
                             offset_below_lidar_m: GROCO_GROUND_OFFSET_BELOW_LIDAR_M,
                         },
                     };
-                    let k_net = k_native.scaled_to(opts.width, opts.height);
+                    let k_net = k_native.resized(opts.width, opts.height, opts.pixel_alignment);
                     let ground_plain =
                         ground.prior(&k_native, &k_net, &Matrix3::identity(), opts.max_ground_depth_m, false).data_m;
                     cameras.push(CameraInfo { calib, cam, k_native, ground, ground_plain });
@@ -315,7 +315,7 @@ impl KittiDataset {
                 (warp.k_out, g.data_m)
             }
             None => {
-                let k_net = cam.k_native.scaled_to(w, h);
+                let k_net = cam.k_native.resized(w, h, opts.pixel_alignment);
                 let g = if flipped {
                     DepthMap::from_vec(w, h, cam.ground_plain.clone()).flipped_horizontally().data_m
                 } else {
@@ -324,7 +324,7 @@ impl KittiDataset {
                 (k_net, g)
             }
         };
-        let intrinsics = if flipped { k_unflipped.flipped_horizontally() } else { k_unflipped };
+        let intrinsics = if flipped { k_unflipped.flipped(opts.pixel_alignment) } else { k_unflipped };
         let camera_height_m = cam.ground.camera_height_m();
         let tau = match opts.tau {
             TauSetting::Rule { pathway_width_m } => tau_rule(pathway_width_m, camera_height_m, h, w),
