@@ -51,6 +51,11 @@ pub struct InferArgs {
     pub device: String,
 }
 
+/// The name the outputs of an input image are written under (`<stem>.depth.npy`, ...).
+fn output_stem(path: &Path) -> String {
+    path.file_stem().and_then(|s| s.to_str()).unwrap_or("image").to_owned()
+}
+
 fn images_of(input: &Path) -> anyhow::Result<Vec<PathBuf>> {
     if input.is_file() {
         return Ok(vec![input.to_owned()]);
@@ -74,7 +79,7 @@ fn images_of(input: &Path) -> anyhow::Result<Vec<PathBuf>> {
     // Outputs are named after the file stem: two images with one stem would overwrite each other.
     let mut by_stem = std::collections::BTreeMap::new();
     for p in &v {
-        let stem = p.file_stem().map(|s| s.to_string_lossy().into_owned()).unwrap_or_default();
+        let stem = output_stem(p);
         if let Some(first) = by_stem.insert(stem.clone(), p) {
             bail!(
                 "--input {}: {} and {} would both write the outputs {stem}.*; rename one of them",
@@ -219,7 +224,7 @@ fn write_outputs(
     let (path, img) = (&input.path, &input.img);
     let pred_net = groco_nn::tensor_to_depth_map(pred)?;
     let depth = pred_net.resized_bilinear(img.width, img.height);
-    let stem = path.file_stem().and_then(|s| s.to_str()).unwrap_or("image").to_owned();
+    let stem = output_stem(path);
     let out = |ext: &str| a.out.join(format!("{stem}.{ext}"));
     let mut warnings = Vec::new();
     if let Some((w, h)) = cam.scaled_from {
