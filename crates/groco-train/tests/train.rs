@@ -289,6 +289,11 @@ fn every_shipped_config_parses_and_bad_keys_are_named() {
     assert!(err.contains("multiples of 32"), "{err}");
     let err = Config::parse("[model]\ntheta_init = \"median\"\n", Path::new("z.toml")).unwrap_err().to_string();
     assert!(err.contains("median_ground"), "{err}");
+    let cfg = Config::parse("[data.dataset]\npixel_alignment = \"exact\"\n", Path::new("a.toml")).unwrap();
+    assert_eq!(cfg.data.dataset.pixel_alignment, groco_core::PixelAlignment::Exact);
+    let err =
+        Config::parse("[data.dataset]\npixel_alignment = \"pil\"\n", Path::new("b.toml")).unwrap_err().to_string();
+    assert!(err.contains("b.toml") && err.contains("pil") && err.contains("exact"), "{err}");
 }
 
 /// Two 64×192 random triplets with a flat-ground prior (rows below 36) and their intrinsics.
