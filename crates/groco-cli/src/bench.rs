@@ -6,9 +6,9 @@ use std::time::Instant;
 
 use anyhow::{Context, Result};
 use clap::{Args, Subcommand};
-use groco_core::calib::KittiCalib;
-use groco_core::ground::*;
-use groco_core::gt::{velodyne_depth_map, DepthSource, GtMode};
+use groco_core::kitti::calib::KittiCalib;
+use groco_core::geometry::ground::*;
+use groco_core::kitti::gt::{velodyne_depth_map, DepthSource, GtMode};
 use groco_core::kitti::read_velodyne;
 use nalgebra::Matrix3;
 
@@ -304,7 +304,7 @@ fn kitti_like_intrinsics(width: usize, height: usize) -> Result<groco_core::Intr
 /// The ground prior `B×1×H×W` (metres) of a level camera 1.65 m above a flat road with KITTI-like
 /// intrinsics: 0 above the horizon and beyond 100 m (GroCo's maximum), the same for every sample.
 fn flat_ground_m(b: usize, h: usize, w: usize, device: tch::Device) -> Result<tch::Tensor> {
-    use groco_core::camera::GroundPlane;
+    use groco_core::geometry::GroundPlane;
     let k = kitti_like_intrinsics(w, h)?;
     let plane = GroundPlane::new(nalgebra::Vector3::new(0.0, 1.0, 0.0), GROCO_GROUND_OFFSET_BELOW_LIDAR_M)?;
     let form = plane_ground_form(&plane, &k, &Matrix3::identity());
@@ -409,8 +409,9 @@ fn bench_train(a: &BenchTrainArgs) -> Result<()> {
         out_dir: tmp.path().join("run"),
         resume: false,
         device,
-        progress: false,
+        observer: Some(Box::new(crate::train::TrainProgress::new(false))),
         time_budget_s: None,
+        stop: Some(crate::train::interrupt_flag()),
     };
     let s = groco_train::train(&opts)?;
     let t = s.timing.context("no timed steps")?;

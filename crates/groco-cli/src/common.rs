@@ -3,8 +3,8 @@
 use std::path::{Path, PathBuf};
 
 use anyhow::{bail, Context, Result};
-use groco_core::calib::KittiCalib;
-use groco_core::camera::Intrinsics;
+use groco_core::kitti::calib::KittiCalib;
+use groco_core::geometry::Intrinsics;
 
 /// Native (full-resolution) image size of camera `cam`: the explicit value, else `S_rect_0cam`, else
 /// the size of the image next to an object-benchmark calibration file (`<id>_calib.txt` →
@@ -23,7 +23,7 @@ pub fn native_size(
     }
     for candidate in sibling_images(path, cam) {
         if candidate.is_file() {
-            return groco_core::io::rgb_png::png_size(&candidate)
+            return groco_core::io::png::png_size(&candidate)
                 .with_context(|| format!("reading the image size of {}", candidate.display()));
         }
     }

@@ -6,7 +6,7 @@ use std::path::PathBuf;
 
 use anyhow::{bail, Context};
 use clap::Args;
-use groco_core::ddad_export::{export_kitti_layout, DdadExportOptions};
+use groco_core::ddad::export::{export_kitti_layout, DdadExportOptions};
 use groco_train::ddad_eval::parse_camera_list;
 use indicatif::{ProgressBar, ProgressStyle};
 

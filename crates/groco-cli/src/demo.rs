@@ -6,16 +6,17 @@ use std::path::{Path, PathBuf};
 
 use anyhow::{Context, Result};
 use clap::Args;
-use groco_core::calib::KittiCalib;
-use groco_core::ground::*;
-use groco_core::gt::{velodyne_depth_map, DepthSource, GtMode};
-use groco_core::io::colormap::{depth_to_magma_rgb, write_rgb8_png};
-use groco_core::io::depth_png::{read_grey8_png, write_depth_png, write_grey8_png};
+use groco_core::kitti::calib::KittiCalib;
+use groco_core::geometry::ground::*;
+use groco_core::kitti::gt::{velodyne_depth_map, DepthSource, GtMode};
+use groco_core::io::colormap::depth_to_magma_rgb;
+use groco_core::io::png::write_rgb8_png;
+use groco_core::io::png::{read_grey8_png, write_depth_png, write_grey8_png};
 use groco_core::io::image::read_image_rgb8;
 use groco_core::io::npy::write_depth_npy;
 use groco_core::kitti::read_velodyne;
-use groco_core::metrics::{compute_depth_metrics, DepthMetrics};
-use groco_core::DepthMap;
+use groco_core::eval::metrics::{compute_depth_metrics, DepthMetrics};
+use groco_core::{DepthMap, PixelAlignment};
 use nalgebra::Matrix3;
 
 use crate::demo_train::train_and_report;
@@ -25,8 +26,8 @@ pub struct DemoArgs {
     /// Output directory.
     #[arg(long, default_value = "out/demo")]
     pub out: PathBuf,
-    /// The shared reference data (default: $GROCO_SHARED_DATA or ../shared/data); part 1 is
-    /// skipped when it is absent.
+    /// The real reference samples (default: $GROCO_SHARED_DATA, else the repository's data/
+    /// folder); part 1 is skipped when they are absent.
     #[arg(long)]
     pub data: Option<PathBuf>,
     /// Wall-clock budget of the whole demo in minutes (world + both trainings + evaluation).
@@ -55,7 +56,17 @@ fn data_dir(a: &DemoArgs) -> PathBuf {
     a.data
         .clone()
         .or_else(|| std::env::var_os("GROCO_SHARED_DATA").map(PathBuf::from))
-        .unwrap_or_else(|| PathBuf::from("../shared/data"))
+        .unwrap_or_else(repository_data)
+}
+
+/// The repository's `data/` folder: where this binary was built from, else `./data`.
+fn repository_data() -> PathBuf {
+    let built = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../data");
+    if built.join("kitti_raw").is_dir() {
+        built
+    } else {
+        PathBuf::from("data")
+    }
 }
 
 /// Grows each valid LiDAR pixel into a (2r+1)² square so sparse GT is visible in a preview.
@@ -96,25 +107,16 @@ fn kitti_sample(data: &Path, out: &Path) -> Result<()> {
     std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
     let calib = KittiCalib::load(&calib_dir).with_context(|| "the demo needs the shared KITTI sample (--data)")?;
     let native = calib.image_size(2, None)?;
-    let k_native = calib.intrinsics(2, native)?;
-    let a0 = calib.image_to_velo(2)?;
+    let camera = calib.camera(2, native, GROCO_GROUND_OFFSET_BELOW_LIDAR_M)?;
 
     // 1. The GroCo prior at the network resolution, compared with GroCo's released one.
-    let k_net = k_native.scaled_to(640, 192);
-    let g = ground_prior(
-        &groco_ground_form(&a0, &k_native, &k_net, &Matrix3::identity(), GROCO_GROUND_OFFSET_BELOW_LIDAR_M),
-        &k_net,
-        &GroundOptions::default(),
-    );
+    let g = camera.ground_prior_at(640, 192, PixelAlignment::Groco, None);
     write_depth_npy(&out.join("ground_640x192.npy"), &g)?;
     let enc = ground_to_u8(&g, GROCO_MAX_DEPTH_M);
     write_grey8_png(&out.join("ground_640x192.png"), 640, 192, &enc)?;
     println!("== GroCo ground prior, KITTI 2011_09_26 camera 2, 640x192");
     println!("{}", crate::common::describe("prior", &g));
-    println!(
-        "camera height above the plane (h_c): {:.4} m",
-        groco_camera_height(&a0, GROCO_GROUND_OFFSET_BELOW_LIDAR_M)
-    );
+    println!("camera height above the plane (h_c): {:.4} m", camera.height_m());
     match horizon_row(&g) {
         Some(v) => println!("first row with ground: {v}; bottom-centre depth: {:.3} m", g.get(320, 191)),
         None => println!("the prior is empty"),
@@ -134,9 +136,9 @@ fn kitti_sample(data: &Path, out: &Path) -> Result<()> {
     println!("{}", crate::common::describe("gt", &gt));
 
     // 3. The prior alone as a metric depth predictor, at native resolution, where it is valid.
-    let g_native = ground_prior(
-        &groco_ground_form(&a0, &k_native, &k_native, &Matrix3::identity(), GROCO_GROUND_OFFSET_BELOW_LIDAR_M),
-        &k_native,
+    let g_native = camera.ground_prior(
+        &camera.intrinsics,
+        &Matrix3::identity(),
         &GroundOptions { max_depth_m: Some(80.0), flip: false },
     );
     let (mut gv, mut pv) = (vec![], vec![]);
@@ -203,7 +205,7 @@ pub fn run(a: DemoArgs) -> Result<()> {
     if data.join("kitti_raw").is_dir() {
         kitti_sample(&data, &out.join("kitti_sample"))?;
     } else {
-        println!("(shared KITTI sample not found at {}: part 1 skipped)", data.display());
+        println!("(KITTI reference sample not found at {}: part 1 skipped)", data.display());
     }
     train_and_report(&a)
 }

@@ -17,6 +17,7 @@ use groco_train::{train, Config, TrainOptions};
 use indicatif::{ProgressBar, ProgressStyle};
 
 use crate::demo::{DemoArgs, DEFAULT_MINUTES};
+use crate::train::{interrupt_flag, TrainProgress};
 
 /// The demo's GroCo and baseline configurations, compiled in so the binary runs from any directory.
 pub const DEMO_TOML: &str = include_str!("../../../configs/demo.toml");
@@ -70,8 +71,9 @@ fn train_one(name: &str, cfg: Config, world: &Path, run: &Path, budget_s: f64, t
         out_dir: run.to_owned(),
         resume: false,
         device: tch::Device::Cpu,
-        progress: true,
+        observer: Some(Box::new(TrainProgress::new(true))),
         time_budget_s: Some(budget_s.max(30.0)),
+        stop: Some(interrupt_flag()),
     };
     let s = train(&opts).with_context(|| format!("training {name}"))?;
     println!("{name}: {} steps in {:.1} min", s.steps, s.seconds / 60.0);

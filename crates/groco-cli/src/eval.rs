@@ -8,11 +8,11 @@ use std::sync::Arc;
 
 use anyhow::{bail, Context};
 use clap::{Args, ValueEnum};
-use groco_core::camera::Rotation;
+use groco_core::geometry::Rotation;
 use groco_core::dataset::{GroundSource, GtSource, KittiDataset};
 use groco_core::io::npy::write_depth_npy;
 use groco_core::kitti::read_split;
-use groco_core::metrics::{markdown_table, EvalOptions, EvalSummary, Evaluator, GtMask, MetricsError};
+use groco_core::eval::metrics::{markdown_table, EvalOptions, EvalSummary, Evaluator, GtMask, MetricsError};
 use groco_train::checkpoint::load_model;
 use groco_train::config::Config;
 use groco_train::model::Model;
@@ -385,7 +385,7 @@ fn print_run(name: &str, run: &EvalRun) {
 
 /// The paper's Table 2 layout: one row per rotation, the protocol's metrics, plus the ratio.
 pub fn sweep_table(runs: &[EvalRun]) -> String {
-    let rows: Vec<(&str, &groco_core::metrics::DepthMetrics)> =
+    let rows: Vec<(&str, &groco_core::eval::metrics::DepthMetrics)> =
         runs.iter().map(|r| (r.label.as_str(), &r.summary.mean)).collect();
     let mut s = markdown_table("rotation", &rows);
     s.push_str("\nscale ratio median(gt)/median(pred) per rotation: ");

@@ -4,7 +4,7 @@
 
 use anyhow::{bail, Context};
 use groco_core::ddad::DDAD_EVAL_SIZE;
-use groco_core::metrics::EvalOptions;
+use groco_core::eval::metrics::EvalOptions;
 use groco_train::checkpoint::load_model;
 use groco_train::ddad_eval::{camera_details, model_predictor, parse_camera_list, plan_ddad, table5, DdadEvalOptions};
 use indicatif::{ProgressBar, ProgressStyle};

@@ -4,9 +4,9 @@ use std::path::{Path, PathBuf};
 
 use anyhow::{bail, Context, Result};
 use clap::Args;
-use groco_core::io::depth_png::read_depth_png;
+use groco_core::io::png::read_depth_png;
 use groco_core::io::npy::read_depth_npy;
-use groco_core::metrics::*;
+use groco_core::eval::metrics::*;
 use groco_core::DepthMap;
 
 #[derive(Args, Debug)]

@@ -4,13 +4,13 @@ use std::path::PathBuf;
 
 use anyhow::{bail, Context, Result};
 use clap::Args;
-use groco_core::calib::KittiCalib;
-use groco_core::camera::{Intrinsics, Rotation};
-use groco_core::camera_file::CameraFile;
-use groco_core::ground::*;
-use groco_core::io::depth_png::write_grey8_png;
+use groco_core::kitti::calib::KittiCalib;
+use groco_core::geometry::{Intrinsics, Rotation};
+use groco_core::geometry::camera_file::CameraFile;
+use groco_core::geometry::ground::*;
+use groco_core::io::png::write_grey8_png;
 use groco_core::io::npy::write_depth_npy;
-use groco_core::rotation::RotationWarp;
+use groco_core::geometry::rotation::RotationWarp;
 use groco_core::DepthMap;
 use nalgebra::Matrix3;
 

@@ -5,8 +5,8 @@ use std::path::PathBuf;
 
 use anyhow::{bail, Context, Result};
 use clap::{Args, ValueEnum};
-use groco_core::calib::KittiCalib;
-use groco_core::gt::{velodyne_depth_map, DepthSource, GtMode};
+use groco_core::kitti::calib::KittiCalib;
+use groco_core::kitti::gt::{velodyne_depth_map, DepthSource, GtMode};
 use groco_core::io::npy::write_depth_npy;
 use groco_core::kitti::{read_split, read_velodyne, velodyne_path, CalibCache};
 use indicatif::{ProgressBar, ProgressStyle};

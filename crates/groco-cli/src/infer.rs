@@ -5,14 +5,14 @@ use std::path::{Path, PathBuf};
 
 use anyhow::{bail, Context};
 use clap::Args;
-use groco_core::calib::KittiCalib;
-use groco_core::camera_file::CameraFile;
-use groco_core::ground::{
+use groco_core::kitti::calib::KittiCalib;
+use groco_core::geometry::camera_file::CameraFile;
+use groco_core::geometry::ground::{
     groco_ground_form, ground_prior, ground_to_u8, plane_ground_form, tau_rule, GroundOptions,
     GROCO_GROUND_OFFSET_BELOW_LIDAR_M, PATHWAY_WIDTH_M,
 };
-use groco_core::io::colormap::write_rgb8_png;
-use groco_core::io::depth_png::{write_depth_png, write_grey8_png};
+use groco_core::io::png::write_rgb8_png;
+use groco_core::io::png::{write_depth_png, write_grey8_png};
 use groco_core::io::image::{read_image_rgb8, resize_rgb8_antialiased};
 use groco_core::io::npy::write_depth_npy;
 use groco_core::io::ply::write_ply;
@@ -127,7 +127,7 @@ fn camera_for(a: &InferArgs, width: usize, height: usize, net: (usize, usize), m
         let a0 = calib.image_to_velo(2)?;
         let form = groco_ground_form(&a0, &k0, &k_net, &Matrix3::identity(), GROCO_GROUND_OFFSET_BELOW_LIDAR_M);
         let g = ground_prior(&form, &k_net, &opts);
-        let h = groco_core::ground::groco_camera_height(&a0, GROCO_GROUND_OFFSET_BELOW_LIDAR_M);
+        let h = groco_core::geometry::ground::groco_camera_height(&a0, GROCO_GROUND_OFFSET_BELOW_LIDAR_M);
         return Ok(Camera { k_native, ground_net: g, height_m: h, scaled_from });
     }
     bail!("give the camera: --camera camera.toml (see README) or --calib KITTI_CALIB_DIR")
@@ -136,7 +136,7 @@ fn camera_for(a: &InferArgs, width: usize, height: usize, net: (usize, usize), m
 /// One decoded input image.
 struct Input {
     path: PathBuf,
-    img: groco_core::io::rgb_png::Rgb8,
+    img: groco_core::geometry::Rgb8,
 }
 
 pub fn run(a: InferArgs) -> anyhow::Result<()> {
@@ -281,7 +281,7 @@ fn write_outputs(
         write_grey8_png(&out("ground.png"), net.0, net.1, &ground_to_u8(&cam.ground_net, max_m))?;
     }
     if save.contains(&"ply") {
-        let (pts, cols) = groco_core::pointcloud::depth_to_points(&depth, &cam.k_native, Some(img))?;
+        let (pts, cols) = groco_core::geometry::pointcloud::depth_to_points(&depth, &cam.k_native, Some(img))?;
         write_ply(&out("ply"), &pts, &cols)?;
     }
     let json = serde_json::json!({

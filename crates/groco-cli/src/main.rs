@@ -12,6 +12,7 @@ mod eval_depth;
 mod ground;
 mod gt;
 mod infer;
+mod logger;
 mod synth;
 mod train;
 
@@ -84,6 +85,7 @@ fn ensure_passive_omp_wait() {
 
 fn main() {
     ensure_passive_omp_wait();
+    logger::init();
     let cli = Cli::parse();
     let result = match cli.command {
         Command::Ground(a) => ground::run(a),

@@ -1,10 +1,14 @@
 //! `groco train`: self-supervised training from a TOML config (see configs/).
 
+use std::cell::OnceCell;
 use std::path::PathBuf;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::{Arc, OnceLock};
 
 use anyhow::{bail, Context};
 use clap::Args;
-use groco_train::{train, Config, TrainOptions};
+use groco_train::{train, Config, StepReport, TrainObserver, TrainOptions};
+use indicatif::{ProgressBar, ProgressStyle};
 
 /// The configuration and data of a training run (shared by `groco train` and `groco bench train`).
 #[derive(Args)]
@@ -119,8 +123,9 @@ pub fn run(a: TrainArgs) -> anyhow::Result<()> {
         out_dir: a.out.clone(),
         resume: a.resume,
         device,
-        progress: !a.no_progress,
+        observer: Some(Box::new(TrainProgress::new(!a.no_progress))),
         time_budget_s: a.minutes.map(|m| m * 60.0),
+        stop: Some(interrupt_flag()),
     };
     let s = train(&opts)?;
     println!(
@@ -140,4 +145,95 @@ pub fn run(a: TrainArgs) -> anyhow::Result<()> {
         println!("{}", v.summary_line());
     }
     Ok(())
+}
+
+/// Training progress on the terminal: a progress bar on stderr, with the trainer's messages printed
+/// above it, or (without the bar) one line per logged step.
+pub struct TrainProgress {
+    show_bar: bool,
+    bar: OnceCell<ProgressBar>,
+}
+
+impl TrainProgress {
+    pub fn new(show_bar: bool) -> Self {
+        TrainProgress { show_bar, bar: OnceCell::new() }
+    }
+}
+
+impl TrainObserver for TrainProgress {
+    fn started(&self, step: u64, total_steps: u64) {
+        if !self.show_bar {
+            return;
+        }
+        let pb = ProgressBar::new(total_steps);
+        pb.set_style(
+            ProgressStyle::with_template("{elapsed_precise} [{bar:30}] {pos}/{len} steps ETA {eta} {msg}")
+                .expect("template")
+                .progress_chars("=> "),
+        );
+        pb.set_position(step);
+        crate::logger::show_above(Some(pb.clone()));
+        let _ = self.bar.set(pb);
+    }
+
+    fn step(&self, r: &StepReport<'_>) {
+        let t = r.terms;
+        if let Some(pb) = self.bar.get() {
+            pb.set_position(r.step);
+            pb.set_message(format!(
+                "loss {:.4} photo {:.4} |t| {:.2} m θ {:.3} α {:.3}",
+                t.total, t.photometric, t.pose_translation_m, t.theta, t.mean_attention
+            ));
+        } else if let (false, Some(mean)) = (self.show_bar, r.logged_mean_loss) {
+            eprintln!(
+                "step {}/{} epoch {} loss {:.4} (mean {:.4}) photo {:.4} |t| {:.3} m θ {:.3} α' {:.3}",
+                r.step,
+                r.total_steps,
+                r.epoch,
+                t.total,
+                mean,
+                t.photometric,
+                t.pose_translation_m,
+                t.theta,
+                t.mean_attention
+            );
+        }
+    }
+
+    fn finished(&self) {
+        if let Some(pb) = self.bar.get() {
+            pb.finish_and_clear();
+            crate::logger::show_above(None);
+        }
+    }
+}
+
+impl Drop for TrainProgress {
+    /// Training failed (or finished): messages are no longer printed above this bar.
+    fn drop(&mut self) {
+        if self.bar.get().is_some() {
+            crate::logger::show_above(None);
+        }
+    }
+}
+
+/// The stop flag for a training run, set by Ctrl-C: the trainer finishes its step, writes a
+/// checkpoint and returns; a second Ctrl-C exits at once. Installs the handler on the first call;
+/// every call clears the flag for the new run.
+pub fn interrupt_flag() -> Arc<AtomicBool> {
+    static FLAG: OnceLock<Arc<AtomicBool>> = OnceLock::new();
+    let flag = FLAG.get_or_init(|| {
+        let flag = Arc::new(AtomicBool::new(false));
+        let seen = Arc::clone(&flag);
+        let _ = ctrlc::set_handler(move || {
+            if seen.swap(true, Ordering::SeqCst) {
+                eprintln!("\nsecond Ctrl-C: exiting without a final checkpoint");
+                std::process::exit(130);
+            }
+            eprintln!("\nCtrl-C: finishing the current step and writing a checkpoint ...");
+        });
+        flag
+    });
+    flag.store(false, Ordering::SeqCst);
+    Arc::clone(flag)
 }

@@ -3,7 +3,7 @@
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
 
-use groco_core::io::depth_png::read_grey8_png;
+use groco_core::io::png::read_grey8_png;
 use groco_core::io::npy::{read_depth_npy, write_depth_npy};
 use groco_core::testing::shared_data;
 use groco_core::DepthMap;
@@ -85,7 +85,7 @@ fn ground_reproduces_groco_png_through_the_cli() {
 #[test]
 fn ground_camera_mode_matches_kitti_mode_and_rotations_change_the_prior() {
     let dir = tempfile::tempdir().unwrap();
-    let calib = groco_core::calib::KittiCalib::load(&calib_dir()).unwrap();
+    let calib = groco_core::kitti::calib::KittiCalib::load(&calib_dir()).unwrap();
     let plane = calib.ground_plane(2, 1.65).unwrap();
     let n = plane.normal_cam;
     let toml = format!(
@@ -330,7 +330,7 @@ fn synth_world_runs_through_ground_gt_and_eval_depth() {
     assert!(printed.contains("camera height above the plane: 2.2000 m"), "{printed}");
     // The dense GT of ground pixels equals that prior (up to the PNG's 1/256 m quantisation).
     let prior = read_depth_npy(&g).unwrap();
-    let gt = groco_core::io::depth_png::read_depth_png(&drive.join("proj_depth/groundtruth/image_02/0000000001.png"))
+    let gt = groco_core::io::png::read_depth_png(&drive.join("proj_depth/groundtruth/image_02/0000000001.png"))
         .unwrap();
     let (_, _, class) = read_grey8_png(&drive.join("class/image_02/0000000001.png")).unwrap();
     let mut n = 0;
@@ -356,7 +356,7 @@ fn synth_world_runs_through_ground_gt_and_eval_depth() {
     ]);
     let dense = dir.path().join("dense");
     std::fs::create_dir_all(&dense).unwrap();
-    let m = groco_core::io::depth_png::read_depth_png(&drive.join("proj_depth/groundtruth/image_02/0000000001.png"))
+    let m = groco_core::io::png::read_depth_png(&drive.join("proj_depth/groundtruth/image_02/0000000001.png"))
         .unwrap();
     write_depth_npy(&dense.join("0000000000.npy"), &m).unwrap();
     let json = dir.path().join("m.json");
@@ -538,7 +538,7 @@ fn train_resume_and_eval_through_the_cli() {
     let depth = read_depth_npy(&inf.join("0000000002.depth.npy")).unwrap();
     assert_eq!((depth.width, depth.height), (320, 96));
     assert!(depth.data_m.iter().all(|d| (0.1..=100.0).contains(d)));
-    let png = groco_core::io::depth_png::read_depth_png(&inf.join("0000000002.depth.png")).unwrap();
+    let png = groco_core::io::png::read_depth_png(&inf.join("0000000002.depth.png")).unwrap();
     for (a, b) in png.data_m.iter().zip(&depth.data_m) {
         assert!((a - b).abs() <= 0.5 / 256.0 + 1e-6, "{a} vs {b}");
     }
@@ -553,17 +553,17 @@ fn train_resume_and_eval_through_the_cli() {
     // The ground output is the prior of the drive's camera.toml at the network size (64x192 here),
     // with the intrinsics of the pixel-area resize; `groco ground` (GroCo's plain scaling) differs
     // from it by that half-pixel convention only.
-    let cam_file = groco_core::camera_file::CameraFile::read(&drive.join("camera.toml")).unwrap();
+    let cam_file = groco_core::geometry::camera_file::CameraFile::read(&drive.join("camera.toml")).unwrap();
     let k_net = cam_file.intrinsics.resized_pixel_area(192, 64);
-    let form = groco_core::ground::plane_ground_form(&cam_file.ground_plane(), &k_net, &nalgebra::Matrix3::identity());
-    let opts = groco_core::ground::GroundOptions { max_depth_m: Some(100.0), flip: false };
-    let expect = groco_core::ground::ground_prior(&form, &k_net, &opts);
+    let form = groco_core::geometry::ground::plane_ground_form(&cam_file.ground_plane(), &k_net, &nalgebra::Matrix3::identity());
+    let opts = groco_core::geometry::ground::GroundOptions { max_depth_m: Some(100.0), flip: false };
+    let expect = groco_core::geometry::ground::ground_prior(&form, &k_net, &opts);
     let (_, _, g8) = read_grey8_png(&inf.join("0000000002.ground.png")).unwrap();
-    assert_eq!(g8, groco_core::ground::ground_to_u8(&expect, 100.0));
+    assert_eq!(g8, groco_core::geometry::ground::ground_to_u8(&expect, 100.0));
     let g = dir.path().join("g.npy");
     ok(&["ground", "--camera", s(&drive.join("camera.toml")), "--width", "192", "--height", "64", "--out", s(&g)]);
     let plain = read_depth_npy(&g).unwrap();
-    let differ = groco_core::ground::ground_to_u8(&plain, 100.0).iter().zip(&g8).filter(|(a, b)| a != b).count();
+    let differ = groco_core::geometry::ground::ground_to_u8(&plain, 100.0).iter().zip(&g8).filter(|(a, b)| a != b).count();
     assert!(differ > 0, "the two conventions give different 8-bit priors");
     let e = fails(&["infer", "--weights", s(&run), "--input", s(&image), "--out", s(&inf)]);
     assert!(e.contains("--camera"), "{e}");
@@ -599,7 +599,7 @@ fn train_resume_and_eval_through_the_cli() {
     let rgb = groco_core::io::image::read_image_rgb8(&image).unwrap();
     let tall = groco_core::io::image::resize_rgb8_bilinear(&rgb, rgb.width, rgb.height * 2);
     let tall_png = dir.path().join("tall.png");
-    groco_core::io::colormap::write_rgb8_png(&tall_png, tall.width, tall.height, &tall.data).unwrap();
+    groco_core::io::png::write_rgb8_png(&tall_png, tall.width, tall.height, &tall.data).unwrap();
     let o = groco(&["infer", "--weights", s(&run), "--input", s(&tall_png), "--camera", s(&cam), "--out", s(&dup_out)]);
     assert!(o.status.success());
     let warned = String::from_utf8_lossy(&o.stderr);

@@ -10,7 +10,7 @@
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
 
-use groco_core::calib::KittiCalib;
+use groco_core::kitti::calib::KittiCalib;
 use groco_core::io::npy::read_depth_npy;
 use groco_core::testing::shared_data;
 use groco_train::checkpoint::weights_metadata;
@@ -140,7 +140,7 @@ fn infer_on_the_shared_samples_puts_ground_pixels_on_the_ground_plane() {
     assert_all_outputs(&out2, "img");
     let verts = ply_vertices(&out2.join("img.ply"));
     assert_eq!(verts.len(), 640 * 192);
-    let plane = groco_core::camera_file::CameraFile::read(&cam).unwrap().ground_plane();
+    let plane = groco_core::geometry::camera_file::CameraFile::read(&cam).unwrap().ground_plane();
     // docs/conventions.md: n = (sin r, cos r·cos p, −cos r·sin p); pitch −2° (looking down) tilts the
     // downward normal towards the camera's +z.
     let a = 2f64.to_radians();
@@ -315,11 +315,11 @@ fn ddad_export_trains_and_evaluates_like_the_dgp_reader() {
     let scene = groco_core::ddad::DdadScene::load(&scene_file).unwrap();
     let cam = scene.camera("CAMERA_01").unwrap();
     let plane = groco_core::ddad::ground_plane(cam).unwrap();
-    let cf = groco_core::camera_file::CameraFile::read(&out.join(drive).join("camera.toml")).unwrap();
+    let cf = groco_core::geometry::camera_file::CameraFile::read(&out.join(drive).join("camera.toml")).unwrap();
     assert!((cf.ground_plane().normal_cam - plane.normal_cam).norm() < 1e-12);
     assert!((cf.ground_plane().height_m - plane.height_m).abs() < 1e-12);
     // The GT PNG holds the projected LiDAR (to the PNG's 1/256 m).
-    let gt = groco_core::io::depth_png::read_depth_png(
+    let gt = groco_core::io::png::read_depth_png(
         &out.join(drive).join("proj_depth/groundtruth/image_02/0000000001.png"),
     )
     .unwrap();

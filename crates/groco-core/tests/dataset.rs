@@ -6,15 +6,16 @@ use std::path::{Path, PathBuf};
 use std::sync::Arc;
 use std::time::{Duration, Instant};
 
-use groco_core::calib::{raw_calib_texts, KittiCalib};
-use groco_core::camera::Intrinsics;
-use groco_core::camera_file::CameraFile;
 use groco_core::dataset::*;
-use groco_core::ground::*;
-use groco_core::io::colormap::write_rgb8_png;
-use groco_core::io::depth_png::{read_grey8_png, write_depth_png};
+use groco_core::geometry::camera_file::CameraFile;
+use groco_core::geometry::ground::*;
+use groco_core::geometry::rotation::RotationWarp;
+use groco_core::geometry::ImageF32;
+use groco_core::geometry::Intrinsics;
+use groco_core::io::png::write_rgb8_png;
+use groco_core::io::png::{read_grey8_png, write_depth_png};
+use groco_core::kitti::calib::{raw_calib_texts, KittiCalib};
 use groco_core::kitti::{parse_split, SplitLine};
-use groco_core::rotation::RotationWarp;
 use groco_core::testing::shared_data;
 use groco_core::DepthMap;
 use nalgebra::{Matrix3, Matrix3x4, Matrix4};
@@ -107,7 +108,7 @@ fn k_native() -> Intrinsics {
     Intrinsics::new(100.0, 100.0, 79.5, 23.0, NATIVE_W, NATIVE_H).unwrap()
 }
 
-fn camera_b_plane() -> groco_core::camera::GroundPlane {
+fn camera_b_plane() -> groco_core::geometry::GroundPlane {
     CameraFile::parse(CAMERA_B, Path::new("camera.toml")).unwrap().ground_plane()
 }
 
@@ -322,11 +323,11 @@ fn rotation_uses_k_out_and_the_analytic_rotated_prior() {
             // Images: the warp of the native frame.
             let native = pattern(NATIVE_W, NATIVE_H, ds.line(i).unwrap().frame);
             let warped = warp.warp_image_rgb(&native, NATIVE_W, NATIVE_H).unwrap();
-            let img = ImageF32::from_rgb8(&groco_core::io::rgb_png::Rgb8 { width: 64, height: 24, data: warped });
+            let img = ImageF32::from_rgb8(&groco_core::geometry::Rgb8 { width: 64, height: 24, data: warped });
             assert_eq!(s.images[0], if s.flipped { img.flipped_horizontally() } else { img });
             if i < 2 {
                 let g = with_gt.get(i, seed).unwrap().gt_depth_m.unwrap();
-                let raw = groco_core::io::depth_png::read_depth_png(
+                let raw = groco_core::io::png::read_depth_png(
                     &dir.path().join(DRIVE_B).join(format!("proj_depth/groundtruth/image_02/{:010}.png", i + 1)),
                 )
                 .unwrap();
@@ -343,7 +344,7 @@ fn rotation_uses_k_out_and_the_analytic_rotated_prior() {
 #[test]
 fn eval_rotation_is_fixed_and_gt_dir_finds_a_separate_benchmark_tree() {
     let dir = small_tree();
-    let rot = groco_core::camera::Rotation::new(-5.0, 0.0, 3.0);
+    let rot = groco_core::geometry::Rotation::new(-5.0, 0.0, 3.0);
     let o = DatasetOptions { train: false, eval_rotation: Some(rot), gt: GtSource::Dense, ..opts(24, 64) };
     let split = lines(&format!("{DRIVE_B} 1 l\n{DRIVE_B} 2 l\n"));
     let ds = open(dir.path(), split.clone(), o.clone());
@@ -362,7 +363,7 @@ fn eval_rotation_is_fixed_and_gt_dir_finds_a_separate_benchmark_tree() {
             let worst =
                 s.ground_m.iter().zip(&expect.data_m).map(|(a, b)| (a - b).abs() / b.max(1.0)).fold(0f32, f32::max);
             assert!(worst < 1e-5, "{worst}");
-            let raw = groco_core::io::depth_png::read_depth_png(
+            let raw = groco_core::io::png::read_depth_png(
                 &dir.path().join(DRIVE_B).join(format!("proj_depth/groundtruth/image_02/{:010}.png", i + 1)),
             )
             .unwrap();
@@ -374,7 +375,7 @@ fn eval_rotation_is_fixed_and_gt_dir_finds_a_separate_benchmark_tree() {
     let t = open(dir.path(), split.clone(), DatasetOptions { train: true, rotation: Some(aug), ..o.clone() });
     assert!((0..8).any(|seed| t.get(0, seed).unwrap().rotation != rot));
     // Out-of-range fixed rotations are refused, naming the field.
-    let bad = DatasetOptions { eval_rotation: Some(groco_core::camera::Rotation::new(0.0, f64::NAN, 0.0)), ..o };
+    let bad = DatasetOptions { eval_rotation: Some(groco_core::geometry::Rotation::new(0.0, f64::NAN, 0.0)), ..o };
     let e = KittiDataset::open(dir.path(), split.clone(), bad).unwrap_err().to_string();
     assert!(e.contains("eval_rotation.yaw_deg"), "{e}");
 
@@ -386,7 +387,7 @@ fn eval_rotation_is_fixed_and_gt_dir_finds_a_separate_benchmark_tree() {
     std::fs::create_dir_all(&dst).unwrap();
     for f in 0..5u32 {
         let from = src.join(format!("groundtruth/image_02/{f:010}.png"));
-        let mut m = groco_core::io::depth_png::read_depth_png(&from).unwrap();
+        let mut m = groco_core::io::png::read_depth_png(&from).unwrap();
         m.data_m.iter_mut().for_each(|d| *d *= 2.0);
         write_depth_png(&dst.join(format!("{f:010}.png")), &m).unwrap();
     }

@@ -6,8 +6,9 @@
 use std::path::{Path, PathBuf};
 
 use groco_core::ddad::*;
-use groco_core::ground::{horizon_row, GroundOptions};
+use groco_core::geometry::ground::{horizon_row, GroundOptions};
 use groco_core::io::npy::encode_npy_f32;
+use groco_core::io::npy::read_npz;
 use groco_core::testing::shared_data;
 use nalgebra::{Isometry3, Point3, Vector3};
 use serde_json::Value;
@@ -218,7 +219,7 @@ fn ground_prior_agrees_with_lidar_road() {
     let cv = cam.camera_from_vehicle();
     let mut rel = Vec::new();
     let mut rel_native = Vec::new();
-    let form = groco_core::ground::plane_ground_form(
+    let form = groco_core::geometry::ground::plane_ground_form(
         &ground_plane(cam).unwrap(),
         &cam.intrinsics,
         &nalgebra::Matrix3::identity(),

@@ -3,7 +3,7 @@
 
 use std::path::Path;
 
-use groco_core::calib::{KeyValues, KittiCalib};
+use groco_core::kitti::calib::{KeyValues, KittiCalib};
 use groco_core::kitti::{parse_split, parse_velodyne, Side};
 use proptest::prelude::*;
 

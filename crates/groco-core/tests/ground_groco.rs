@@ -1,10 +1,10 @@
 //! The GroCo/KITTI ground prior reproduces GroCo's released `example/ground.png`, and the camera
 //! mode agrees with it when given the same plane.
 
-use groco_core::calib::KittiCalib;
-use groco_core::camera::Rotation;
-use groco_core::ground::*;
-use groco_core::io::depth_png::read_grey8_png;
+use groco_core::geometry::ground::*;
+use groco_core::geometry::Rotation;
+use groco_core::io::png::read_grey8_png;
+use groco_core::kitti::calib::KittiCalib;
 use groco_core::testing::shared_data;
 use nalgebra::Matrix3;
 

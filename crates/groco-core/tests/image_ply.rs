@@ -3,12 +3,12 @@
 
 use std::path::{Path, PathBuf};
 
-use groco_core::camera::{CameraMount, Intrinsics};
-use groco_core::ground::{ground_prior, plane_ground_form, GroundOptions};
+use groco_core::geometry::ground::{ground_prior, plane_ground_form, GroundOptions};
+use groco_core::geometry::pointcloud::{depth_to_points, PointCloudError, DEFAULT_GREY};
+use groco_core::geometry::Rgb8;
+use groco_core::geometry::{CameraMount, Intrinsics};
 use groco_core::io::image::{read_image_rgb8, resize_rgb8_antialiased, resize_rgb8_bilinear, ImageError};
 use groco_core::io::ply::{ply_header, read_ply, write_ply, PlyError};
-use groco_core::io::rgb_png::Rgb8;
-use groco_core::pointcloud::{depth_to_points, PointCloudError, DEFAULT_GREY};
 use groco_core::DepthMap;
 use nalgebra::{Matrix3, Vector3};
 
@@ -656,7 +656,7 @@ fn image_to_point_cloud_to_ply() {
 
 #[test]
 fn real_kitti_png_and_ddad_jpeg() {
-    use groco_core::io::rgb_png::read_rgb8_png;
+    use groco_core::io::image::read_image_rgb8;
     let data = groco_core::testing::shared_data();
     // PNG: identical to the PNG-only reader, RGB and RGBA files alike.
     for rel in ["kitti_object_000114/000114_image.png", "groco_example/img.png"] {
@@ -676,4 +676,25 @@ fn real_kitti_png_and_ddad_jpeg() {
         let mean = ddad.data.iter().skip(c).step_by(3).map(|&x| x as f64).sum::<f64>() / n;
         assert!((mean - pil).abs() < 0.5, "channel {c}: mean {mean} vs PIL {pil}");
     }
+}
+
+/// The `png` crate's own RGB8 decoding (grey replicated, alpha dropped, 16-bit to the high byte):
+/// the independent reference for `read_image_rgb8` on PNG files.
+fn read_rgb8_png(path: &Path) -> Result<Rgb8, String> {
+    let file = std::fs::File::open(path).map_err(|e| e.to_string())?;
+    let mut dec = png::Decoder::new(std::io::BufReader::new(file));
+    dec.set_transformations(png::Transformations::EXPAND | png::Transformations::STRIP_16);
+    let mut reader = dec.read_info().map_err(|e| e.to_string())?;
+    let mut buf = vec![0; reader.output_buffer_size()];
+    let info = reader.next_frame(&mut buf).map_err(|e| e.to_string())?;
+    let (w, h) = (info.width as usize, info.height as usize);
+    let ch = info.color_type.samples();
+    let mut data = Vec::with_capacity(w * h * 3);
+    for px in buf[..w * h * ch].chunks_exact(ch) {
+        match ch {
+            1 | 2 => data.extend_from_slice(&[px[0], px[0], px[0]]),
+            _ => data.extend_from_slice(&px[..3]),
+        }
+    }
+    Ok(Rgb8 { width: w, height: h, data })
 }

@@ -4,9 +4,9 @@
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
 
-use groco_core::calib::KittiCalib;
-use groco_core::gt::*;
 use groco_core::io::npy::read_depth_npy;
+use groco_core::kitti::calib::KittiCalib;
+use groco_core::kitti::gt::*;
 use groco_core::kitti::*;
 use groco_core::testing::shared_data;
 use groco_core::DepthMap;

@@ -2,7 +2,7 @@
 //! Expected numbers are hand arithmetic (shown in comments); `tools/ref/metrics_ref.py` recomputes
 //! them with NumPy / Monodepth2's `compute_errors` (all agree to the digits written here).
 
-use groco_core::metrics::*;
+use groco_core::eval::metrics::*;
 use groco_core::DepthMap;
 use proptest::prelude::*;
 

@@ -1,8 +1,8 @@
 //! GroCo's rotation augmentation: crop sizes (spec §4.5), homography/intrinsics consistency,
 //! GT depth warp (spec §5.4), RGB warp and the training-rotation draw.
 
-use groco_core::camera::{Intrinsics, Rotation};
-use groco_core::rotation::{RotationError, RotationSampler, RotationWarp};
+use groco_core::geometry::rotation::{RotationError, RotationSampler, RotationWarp};
+use groco_core::geometry::{Intrinsics, Rotation};
 use groco_core::DepthMap;
 use nalgebra::{Matrix3, Vector3};
 

@@ -1,4 +1,4 @@
-//! monodepth2 `DepthDecoder` (spec §2.2): reflection-padded 3×3 convs with bias, ELU, nearest ×2
+//! monodepth2 `DepthDecoder` (paper §4.1): reflection-padded 3×3 convs with bias, ELU, nearest ×2
 //! upsampling, encoder skips; per-scale outputs s = 0..3.
 //!
 //! Module paths equal monodepth2/GroCo `depth.pth` keys: the ConvBlocks and output convs live in the
@@ -97,7 +97,7 @@ impl DepthDecoder {
         self.upconvs.iter_mut().chain(&mut self.outconvs).for_each(Conv3x3::prepack_for_inference);
     }
 
-    /// Decodes the encoder features f0..f4 (spec §2.2 loop i = 4..0), all [`NUM_SCALES`] outputs.
+    /// Decodes the encoder features f0..f4 (monodepth2's `forward` loop i = 4..0), all [`NUM_SCALES`] outputs.
     pub fn forward(&self, feats: &[Tensor]) -> DecoderOutputs {
         self.forward_scales(feats, NUM_SCALES)
     }

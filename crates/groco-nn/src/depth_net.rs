@@ -1,6 +1,7 @@
-//! The depth network (spec §2): ResNet encoder + monodepth2 decoder + GroCo's output activation
+//! The depth network (paper §3.1, §4.1): ResNet encoder + monodepth2 decoder + GroCo's output activation
 //! (softplus·exp(θ)) and ground-attention head, or the monodepth2 sigmoid-disparity baseline; the input
-//! normalisation (spec §1.3) and the prediction/ground fusion (spec §2.5).
+//! normalisation (docs/conventions.md, "Tensors, poses and view synthesis") and the prediction/ground
+//! fusion (paper eq. (3)).
 //!
 //! Built at a path `p` (the trainer uses the VarStore root), the keys are GroCo's `encoder.pth` ∪
 //! `depth.pth` keys: `encoder.*` ([`ResnetEncoder`]), `decoder.*` ([`DepthDecoder`]), `ground_attn.*`
@@ -21,11 +22,11 @@ pub const INPUT_MEAN: f64 = 0.45;
 /// See [`INPUT_MEAN`].
 pub const INPUT_STD: f64 = 0.225;
 
-/// The ground prior is divided by this (metres) before normalisation in [`DepthNet::forward_t`] (spec §1.3,
+/// The ground prior is divided by this (metres) before normalisation in [`DepthNet::forward_t`] (docs/conventions.md,
 /// GroCo's `max_depth` = 100 m). Use [`DepthNet::forward_encoded_t`] with [`encoder_input`] for another value.
 pub const GROUND_NORM_M: f64 = 100.0;
 
-/// Default inference clip range of [`predict_metric_depth`] (spec §2.5).
+/// Default inference clip range of [`predict_metric_depth`] (GroCo's evaluation clips to [0.1, 100] m).
 pub const DEFAULT_MIN_DEPTH_M: f64 = 0.1;
 /// See [`DEFAULT_MIN_DEPTH_M`].
 pub const DEFAULT_MAX_DEPTH_M: f64 = 100.0;
@@ -107,7 +108,7 @@ pub struct DepthOutputs {
     pub attention: Option<Tensor>,
 }
 
-/// Encoder input (spec §1.3): `concat(rgb, ground_m / max_ground_depth_m)` (or rgb alone), then
+/// Encoder input (docs/conventions.md): `concat(rgb, ground_m / max_ground_depth_m)` (or rgb alone), then
 /// `(x − 0.45)/0.225` on every channel. `ground_m` must already be zeroed beyond the max (0 = invalid,
 /// see [`clip_ground_prior`]), so an invalid pixel enters as −2.
 pub fn encoder_input(rgb: &Tensor, ground_m: Option<&Tensor>, max_ground_depth_m: f64) -> Tensor {
@@ -118,12 +119,12 @@ pub fn encoder_input(rgb: &Tensor, ground_m: Option<&Tensor>, max_ground_depth_m
     (x - INPUT_MEAN) / INPUT_STD
 }
 
-/// Spec §1.3: ground values beyond `max_m` set to 0 (invalid) — zeroed, not clamped.
+/// Ground values beyond `max_m` set to 0 (invalid) — zeroed, not clamped, as GroCo does (docs/conventions.md).
 pub fn clip_ground_prior(ground_m: &Tensor, max_m: f64) -> Tensor {
     ground_m.where_self(&ground_m.le(max_m), &ground_m.zeros_like())
 }
 
-/// Spec §2.5 fusion: `α' = α·[G>0]`, `D = (1−α')·D̂ + α'·G`. `depth_m` (B×1×h×w) may be lower-res: it is
+/// Paper eq. (3) fusion: `α' = α·[G>0]`, `D = (1−α')·D̂ + α'·G`. `depth_m` (B×1×h×w) may be lower-res: it is
 /// first upsampled bilinearly (align_corners=False) to G's size. Returns `(D, α')`. Panics on
 /// incompatible shapes; see [`f_fuse_with_ground`].
 pub fn fuse_with_ground(depth_m: &Tensor, attention: &Tensor, ground_m: &Tensor) -> (Tensor, Tensor) {
@@ -334,7 +335,7 @@ pub fn disp_to_depth_m(disp: &Tensor, min_depth_m: f64, max_depth_m: f64) -> Ten
 }
 
 /// Inference (eval mode, no grad): D̂₀ fused with the ground prior where the net has an attention head and
-/// `ground_m` is given (spec §2.5), clipped to `[min_depth_m, max_depth_m]`. B×1×H×W metres.
+/// `ground_m` is given (paper eq. (3)), clipped to `[min_depth_m, max_depth_m]`. B×1×H×W metres.
 pub fn predict_metric_depth(
     net: &DepthNet,
     rgb: &Tensor,

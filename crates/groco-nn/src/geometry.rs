@@ -1,4 +1,4 @@
-//! Batched camera geometry for view synthesis (spec §2.6, §3.1), kornia-style small pure functions.
+//! Batched camera geometry for view synthesis (monodepth2's `layers.py`), kornia-style small pure functions.
 //!
 //! Conventions (docs/conventions.md): tensors are `B×C×H×W`; pixel centres at integer coordinates
 //! `u = 0..W−1` (column), `v = 0..H−1` (row), pixel `(u, v)` sees the ray `K⁻¹·[u, v, 1]ᵀ`; camera
@@ -75,7 +75,7 @@ pub fn pixel_grid(height: i64, width: i64, options: (Kind, Device)) -> Tensor {
     Tensor::cat(&[u, v, ones], 0)
 }
 
-/// Back-projection `X = D(u, v)·K⁻¹·[u, v, 1]ᵀ` (spec §3.1) of every pixel:
+/// Back-projection `X = D(u, v)·K⁻¹·[u, v, 1]ᵀ` (monodepth2's `BackprojectDepth`) of every pixel:
 /// `depth_m: B×1×H×W`, `inv_k: B×3×3` → camera points `B×3×(H·W)` (index `v·W + u`).
 pub fn backproject(depth_m: &Tensor, inv_k: &Tensor) -> Result<Tensor, GeometryError> {
     let size = check_shape("backproject depth_m", depth_m, &[None, Some(1), None, None], "B×1×H×W")?;
@@ -87,7 +87,7 @@ pub fn backproject(depth_m: &Tensor, inv_k: &Tensor) -> Result<Tensor, GeometryE
     Ok(depth_m.reshape([b, 1, h * w]) * rays)
 }
 
-/// Projection of camera points after the rigid motion `cam_from_cam` (spec §3.1):
+/// Projection of camera points after the rigid motion `cam_from_cam`:
 /// `p = K·(R·X + t)`, `u' = p₀/(p₂ + 1e-7)`, `v' = p₁/(p₂ + 1e-7)` (monodepth2's `Project3D`,
 /// without its normalisation). `points_cam: B×3×(H·W)` (target pixel order), `k: B×3×3`,
 /// `cam_from_cam: B×4×4` → pixel coordinates `B×H×W×2`, last axis `(u', v')`.
@@ -111,7 +111,7 @@ pub fn project(
     Ok(uv.view([ps[0], 2, height, width]).permute([0, 2, 3, 1]))
 }
 
-/// Pixel coordinates → `grid_sample` grid with `align_corners=True` (spec §3.1):
+/// Pixel coordinates → `grid_sample` grid with `align_corners=True` (docs/conventions.md):
 /// `gx = 2·u/(W−1) − 1`, `gy = 2·v/(H−1) − 1`; `uv: B×H'×W'×2` → `B×H'×W'×2`.
 pub fn pixels_to_grid(uv: &Tensor, height: i64, width: i64) -> Result<Tensor, GeometryError> {
     check_shape("pixels_to_grid uv", uv, &[None, None, None, Some(2)], "B×H×W×2")?;
@@ -124,7 +124,7 @@ pub fn pixels_to_grid(uv: &Tensor, height: i64, width: i64) -> Result<Tensor, Ge
     Ok(uv * scale - 1.0)
 }
 
-/// Rodrigues' formula (spec §2.6): `θ = ‖v‖`, `a = v/(θ + 1e-7)`,
+/// Rodrigues' formula (monodepth2's `rot_from_axisangle`): `θ = ‖v‖`, `a = v/(θ + 1e-7)`,
 /// `R = cos θ·I + (1 − cos θ)·a aᵀ + sin θ·[a]ₓ`; `v: B×3` → `B×3×3`.
 pub fn axis_angle_to_matrix(axisangle: &Tensor) -> Result<Tensor, GeometryError> {
     let size = check_shape("axis_angle_to_matrix axisangle", axisangle, &[None, Some(3)], "B×3")?;
@@ -188,7 +188,7 @@ fn rotation_matrix_4x4(r: &Tensor) -> Tensor {
     Tensor::cat(&[Tensor::cat(&[r.shallow_clone(), right], 2), bottom.expand([b, 1, 4], false)], 1)
 }
 
-/// Pose-network output → `cam_T_cam(0→f)` (spec §2.6, monodepth2's
+/// Pose-network output → `cam_T_cam(0→f)` (monodepth2's
 /// `transformation_from_parameters`): `M = Trans(t)·Rot(R)` (`invert = false`, sources `f > 0`)
 /// or `M = Rot(Rᵀ)·Trans(−t)` (`invert = true`, sources `f < 0`, whose pose is predicted for the
 /// pair in temporal order and so must be inverted). `axisangle, translation: B×3` → `B×4×4`;
@@ -211,8 +211,9 @@ pub fn transformation_from_parameters(
 }
 
 /// A source frame's pose as the pose network predicts it: `axisangle, translation: B×3`, already
-/// multiplied by 0.01 (spec §2.6), for the frame pair in temporal order. [`Self::cam_from_cam`]
-/// gives the matrix mapping **frame-0 (target) camera points into the source frame-f camera**.
+/// multiplied by its output scales (monodepth2's `PoseDecoder`: 0.01), for the frame pair in
+/// temporal order. [`Self::cam_from_cam`] gives the matrix mapping **frame-0 (target) camera points
+/// into the source frame-f camera**.
 #[derive(Debug)]
 pub struct PoseParameters {
     /// Axis-angle rotation `B×3` (radians, direction = axis).

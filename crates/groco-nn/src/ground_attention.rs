@@ -1,4 +1,4 @@
-//! GroCo's ground-attention head ("LightNeck", spec §2.4): one full-resolution attention map α from all
+//! GroCo's ground-attention head ("LightNeck", paper §4.1): one full-resolution attention map α from all
 //! five decoder features.
 //!
 //! Keys as GroCo's `depth.pth`: `ground_attn.conv0..conv4.{weight,bias}`, `ground_attn.convfinal.*`

@@ -7,7 +7,7 @@
 //! libtorch comes from `scripts/setup.sh` (`<repo>/.libtorch`, LIBTORCH set by
 //! `.cargo/config.toml`); `build.rs` adds an rpath so test binaries need no LD_LIBRARY_PATH.
 
-// Networks (spec §2).
+// Networks (paper §3.1, §4.1).
 pub mod depth_decoder;
 pub mod depth_net;
 pub mod ground_attention;
@@ -16,7 +16,7 @@ pub mod prepacked_conv;
 pub mod resnet;
 pub mod upsample_sum;
 pub mod weights;
-// View synthesis and losses (spec §3).
+// View synthesis and losses (paper §3.2).
 pub mod geometry;
 pub mod losses;
 pub mod photometric_fused;

@@ -1,4 +1,4 @@
-//! The training losses (spec §3.2–§3.5), one function per equation: Monodepth2's photometric
+//! The training losses (paper §3.2, eqs. (4), (6), (7)), one function per equation: Monodepth2's photometric
 //! error, per-pixel minimum with auto-masking and edge-aware smoothness, and GroCo's attention
 //! regularisation and ground constraint. All work in f32 and f64 and keep the autograd graph.
 
@@ -43,8 +43,8 @@ fn check_same(name: &'static str, a: &Tensor, b: &Tensor) -> Result<Vec<i64>, Lo
 }
 
 /// 3×3 mean of every channel, stride 1, no padding (`avg_pool2d(3, 1)` on a pre-padded input),
-/// as a depthwise convolution: the same sums, and on CPU ~3× faster than libtorch's NCHW
-/// `avg_pool2d` forward and backward.
+/// as a depthwise convolution: the same sums, faster on the CPU than libtorch's NCHW `avg_pool2d`
+/// forward and backward (docs/speed.md, "groco-nn kernels").
 fn box3(t: &Tensor) -> Tensor {
     let c = t.size()[1];
     let k = Tensor::full([c, 1, 3, 3], 1.0 / 9.0, (t.kind(), t.device()));
@@ -78,7 +78,7 @@ impl SsimTarget {
     }
 }
 
-/// Structural dissimilarity (spec §3.2), per pixel and channel, `B×C×H×W`:
+/// Structural dissimilarity (monodepth2's `SSIM`), per pixel and channel, `B×C×H×W`:
 /// reflection-pad `x, y` by 1, `μ, σ², σ_xy` by 3×3 mean pooling (stride 1),
 /// `ssim = ((2μxμy + C1)(2σxy + C2)) / ((μx² + μy² + C1)(σx² + σy² + C2))`,
 /// `ssim_loss = clamp((1 − ssim)/2, 0, 1)`. H, W ≥ 2.
@@ -118,7 +118,7 @@ impl<'a> PhotometricTarget<'a> {
     }
 }
 
-/// Photometric error (spec §3.2), `B×1×H×W`:
+/// Photometric error (monodepth2's `compute_reprojection_loss`), `B×1×H×W`:
 /// `pe(a, b) = w·mean_c ssim_loss(a, b) + (1 − w)·mean_c |a − b|`, `w` = [`SSIM_WEIGHT`] (0.85).
 pub fn photometric_error(pred: &Tensor, target: &Tensor, ssim_weight: f64) -> Result<Tensor, LossError> {
     photometric_error_to(pred, &PhotometricTarget::new(target)?, ssim_weight)
@@ -153,7 +153,7 @@ pub fn identity_noise_like(identity: &[Tensor]) -> Result<Tensor, LossError> {
     Ok(Tensor::randn([s[0], identity.len() as i64, s[2], s[3]], (first.kind(), first.device())))
 }
 
-/// Per-pixel minimum with auto-masking (spec §3.3):
+/// Per-pixel minimum with auto-masking (monodepth2's `compute_losses`):
 /// `L = min(identity_−1 + ε, identity_+1 + ε, reproj_−1, reproj_+1)` per pixel, with
 /// `identity_f = pe(I_f, I₀)` (unwarped source), `ε = 1e-5·N(0,1)` (`identity_noise`: standard
 /// normal samples `B×n_identity×H×W`, scaled here by [`IDENTITY_NOISE_STD`]; `None` = no noise).
@@ -194,7 +194,7 @@ pub fn min_reprojection(
     Ok(MinReprojection { loss_per_pixel, identity_selected, selected_index })
 }
 
-/// Per-image mean normalisation of a disparity (spec §3.4): `nd = d / (mean_{H,W}(d) + 1e-7)`,
+/// Per-image mean normalisation of a disparity (monodepth2's `compute_losses`): `nd = d / (mean_{H,W}(d) + 1e-7)`,
 /// `disp: B×1×H×W` → same shape.
 pub fn mean_normalise(disp: &Tensor) -> Result<Tensor, LossError> {
     check_4d("mean_normalise disp", disp)?;
@@ -202,8 +202,8 @@ pub fn mean_normalise(disp: &Tensor) -> Result<Tensor, LossError> {
     Ok(disp / (mean + MEAN_NORMALISE_EPS))
 }
 
-/// Edge-aware smoothness of a disparity as given (monodepth2's `get_smooth_loss`; spec §3.4 with
-/// `nd` = `disp`): `mean(|∂x d|·exp(−mean_c|∂x I|)) + mean(|∂y d|·exp(−mean_c|∂y I|))`, forward
+/// Edge-aware smoothness of a disparity as given (monodepth2's `get_smooth_loss`, no mean
+/// normalisation): `mean(|∂x d|·exp(−mean_c|∂x I|)) + mean(|∂y d|·exp(−mean_c|∂y I|))`, forward
 /// differences, each mean over its own `(W−1)`/`(H−1)`-sized map. `disp: B×1×h×w`,
 /// `image: B×C×h×w` → scalar. See [`edge_aware_smoothness`] for the mean-normalised loss.
 pub fn smoothness(disp: &Tensor, image: &Tensor) -> Result<Tensor, LossError> {
@@ -211,8 +211,8 @@ pub fn smoothness(disp: &Tensor, image: &Tensor) -> Result<Tensor, LossError> {
 }
 
 /// The image half of [`smoothness`], `exp(−mean_c|∂x I|)` and `exp(−mean_c|∂y I|)`: computed once
-/// and shared when several disparities are regularised against the same image (GroCo's four
-/// full-resolution scales, spec §3.4).
+/// and shared when several disparities are regularised against the same image (the four
+/// scales' fused full-resolution depths, groco-train's `SmoothOn::Fused`).
 #[derive(Debug)]
 pub struct SmoothnessWeights {
     wx: Tensor,
@@ -248,7 +248,7 @@ pub fn smoothness_with(disp: &Tensor, weights: &SmoothnessWeights) -> Result<Ten
     Ok(sx.mean(None::<Kind>) + sy.mean(None::<Kind>))
 }
 
-/// `L_sm` of spec §3.4: [`smoothness`] of [`mean_normalise`]`(disp)` (Monodepth2 applies it to the
+/// `L_smooth` of paper eq. (7): [`smoothness`] of [`mean_normalise`]`(disp)` (Monodepth2 applies it to the
 /// native-scale disparity and the image at that scale; the caller weights it by `1/2^s`).
 pub fn edge_aware_smoothness(disp: &Tensor, image: &Tensor) -> Result<Tensor, LossError> {
     smoothness(&mean_normalise(disp)?, image)
@@ -259,7 +259,7 @@ pub fn edge_aware_smoothness_with(disp: &Tensor, weights: &SmoothnessWeights) ->
     smoothness_with(&mean_normalise(disp)?, weights)
 }
 
-/// Attention regularisation (spec §3.5): `L_reg = batch_mean( max(0, τ_b − mean_{HW} α'_b)² / τ_b² )`,
+/// Attention regularisation (paper eq. (4)): `L_reg = batch_mean( max(0, τ_b − mean_{HW} α'_b)² / τ_b² )`,
 /// `attention_masked: B×1×H×W` (the masked `α' = α·[G > 0]`), `tau: B` per sample (> 0) → scalar.
 pub fn loss_reg(attention_masked: &Tensor, tau: &Tensor) -> Result<Tensor, LossError> {
     let s = check_shape("loss_reg attention_masked", attention_masked, &[None, Some(1), None, None], "B×1×H×W")?;
@@ -270,7 +270,7 @@ pub fn loss_reg(attention_masked: &Tensor, tau: &Tensor) -> Result<Tensor, LossE
     Ok((&hinge * &hinge / (&tau * &tau)).mean(None::<Kind>))
 }
 
-/// Ground constraint (spec §3.5): `L_const = (1/N) Σ_i α'_i²·|D̂_i − G_i|` over all `B·H·W` pixels,
+/// Ground constraint (paper eq. (6)): `L_const = (1/N) Σ_i α'_i²·|D̂_i − G_i|` over all `B·H·W` pixels,
 /// gradients to both α' and D̂ (no stop-gradient), G constant (detached). `attention_masked,
 /// ground_m: B×1×H×W`; `depth_raw_m: B×1×h×w` is first upsampled to H×W ([`upsample_to`]) if smaller.
 pub fn loss_const(attention_masked: &Tensor, depth_raw_m: &Tensor, ground_m: &Tensor) -> Result<Tensor, LossError> {
@@ -288,7 +288,7 @@ pub fn loss_const(attention_masked: &Tensor, depth_raw_m: &Tensor, ground_m: &Te
     Ok((attention_masked * attention_masked * (depth - ground).abs()).mean(None::<Kind>))
 }
 
-/// Disparity of a depth map, `1/D` (GroCo predicts metric depth directly, spec §2.3).
+/// Disparity of a depth map, `1/D` (GroCo predicts metric depth directly, paper §4.1).
 pub fn disp_from_depth(depth_m: &Tensor) -> Tensor {
     depth_m.reciprocal()
 }

@@ -3,11 +3,12 @@
 //! written out by hand, instead of ~40 libtorch ops per source and their autograd backward.
 //!
 //! Same equations as [`crate::losses::photometric_error_to`] and [`crate::losses::min_reprojection`]
-//! (spec §3.2–§3.3), the same values and gradients to float rounding (tests compare both against
-//! libtorch's autograd). tch has no custom autograd functions, so the hand-written gradient `∂L/∂x_j`
-//! enters the graph as `L + Σ_j (⟨x_j, ∂L/∂x_j⟩ − ⟨x_j, ∂L/∂x_j⟩.detach())`: the value is `L`, and
-//! backward hands each warped image exactly `∂L/∂x_j` (the per-pixel minimum's selection and the
-//! mean's weights are known in the forward pass, so the upstream gradient of every pixel is too).
+//! (monodepth2's `compute_reprojection_loss` and the per-pixel minimum of its `compute_losses`), the
+//! same values and gradients to float rounding (tests compare both against libtorch's autograd). tch
+//! has no custom autograd functions, so the hand-written gradient `∂L/∂x_j` enters the graph as
+//! `L + Σ_j (⟨x_j, ∂L/∂x_j⟩ − ⟨x_j, ∂L/∂x_j⟩.detach())`: the value is `L`, and backward hands each
+//! warped image exactly `∂L/∂x_j` (the per-pixel minimum's selection and the mean's weights are known
+//! in the forward pass, so the upstream gradient of every pixel is too).
 //!
 //! Everything here works on contiguous CPU float32 tensors; each entry point returns `None` for any
 //! other input and the caller keeps the libtorch path (CUDA, f64, odd layouts).

@@ -1,4 +1,4 @@
-//! monodepth2 pose network (spec §2.6): a "separate_resnet" encoder on two frames concatenated on channels
+//! monodepth2 pose network (GroCo's is unreleased): a "separate_resnet" encoder on two frames concatenated on channels
 //! + the `PoseDecoder` (squeeze 1×1+ReLU, 3×3+ReLU, 3×3+ReLU, 1×1 to 12, spatial mean, ×scale, pose 0).
 //!
 //! Keys as monodepth2's `pose_encoder.pth` (`encoder.conv1.weight`, ...) under `encoder_path` and

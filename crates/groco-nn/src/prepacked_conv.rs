@@ -1,11 +1,12 @@
 //! Convolutions with their weight packed once into oneDNN's layout, for CPU float32 inference.
 //!
-//! libtorch's `conv2d` on the CPU reorders the weight into oneDNN's blocked layout on every call (for
-//! a batch-1 ResNet-50 forward that is ~130 MB read and written per image). [`PrepackedConv`] keeps
-//! the reordered weight (one copy per input shape, since oneDNN's preferred layout can depend on it)
-//! and runs `mkldnn::_convolution_pointwise`, the op PyTorch's inductor emits for frozen CPU graphs,
-//! which also fuses a ReLU, or the residual add followed by a ReLU, into the convolution. tch binds
-//! only ATen's native functions, so the op is called through the C++ shim `csrc/prepacked_conv.cpp`.
+//! libtorch's `conv2d` on the CPU reorders the weight into oneDNN's blocked layout on every call, so a
+//! batch-1 forward reads and writes all its weights again per image (docs/speed.md, "groco-nn kernels").
+//! [`PrepackedConv`] keeps the reordered weight (one copy per input shape, since oneDNN's preferred
+//! layout can depend on it) and runs `mkldnn::_convolution_pointwise`, the op PyTorch's inductor emits
+//! for frozen CPU graphs, which also fuses a ReLU, or the residual add followed by a ReLU, into the
+//! convolution. tch binds only ATen's native functions, so the op is called through the C++ shim
+//! `csrc/prepacked_conv.cpp`.
 //!
 //! The packed path runs only with autograd off, on CPU float32 inputs; anywhere else (training,
 //! CUDA, float64), or after a failure of the op (reported once on stderr), the caller's own layer

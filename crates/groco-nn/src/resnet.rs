@@ -1,4 +1,4 @@
-//! torchvision ResNet-18/34/50 encoder (spec §2.1), as GroCo's / monodepth2's `ResnetEncoder`.
+//! torchvision ResNet-18/34/50 encoder (paper §4.1), as GroCo's / monodepth2's `ResnetEncoder`.
 //!
 //! Module paths equal the PyTorch checkpoint keys: an encoder built at path `p` holds its torchvision
 //! ResNet at `p/"encoder"` (`encoder.conv1.weight`, `encoder.bn1.running_mean`,
@@ -275,7 +275,7 @@ impl Block {
     }
 }
 
-/// The ResNet encoder: `forward_t` returns the five features f0..f4 (spec §2.1).
+/// The ResNet encoder: `forward_t` returns the five features f0..f4 (as monodepth2's `ResnetEncoder.forward`).
 #[derive(Debug)]
 pub struct ResnetEncoder {
     config: ResnetEncoderConfig,

@@ -1,8 +1,7 @@
-//! Inference fast path of the ground-attention head's sum (spec §2.4): `base + Σ_k up(x_k)`, the
-//! coarse maps upsampled bilinearly (align_corners = true) to the full resolution, in one pass over
-//! the full-resolution map instead of an upsample and an add per level (each of which reads and
-//! writes a full-resolution map; at 192×640 they were ~6 % of a batch-1 forward in PyTorch's
-//! profile).
+//! Inference fast path of the ground-attention head's sum ([`crate::ground_attention`]):
+//! `base + Σ_k up(x_k)`, the coarse maps upsampled bilinearly (align_corners = true) to the full
+//! resolution, in one pass over the full-resolution map instead of an upsample and an add per level,
+//! each of which reads and writes a full-resolution map (timings: docs/speed.md, "groco-nn kernels").
 //!
 //! Only for channels-last CPU float32 tensors that need no gradient (what `Model::predict` runs);
 //! anything else is left to libtorch's ops, which define the values: a test checks the two agree.

@@ -1,6 +1,7 @@
-//! Differentiable view synthesis (spec §3.1): back-project the target pixels with the target
-//! depth, move them into the source camera, project, and bilinearly sample the source image at
-//! exactly those pixel coordinates (align-corners semantics, border padding).
+//! Differentiable view synthesis (monodepth2's `generate_images_pred`): back-project the target
+//! pixels with the target depth, move them into the source camera, project, and bilinearly sample
+//! the source image at exactly those pixel coordinates (align-corners semantics, border padding;
+//! docs/conventions.md).
 
 use crate::geometry::{backproject, check_shape, pixels_to_grid, project, GeometryError};
 use tch::Tensor;
@@ -71,7 +72,7 @@ pub fn warp_image_with_coords(
     Ok(Warped { image, source_uv })
 }
 
-/// View synthesis `I_{f→0} = source⟨proj(K · cam_T_cam · D · K⁻¹ p)⟩` (spec §3.1); see
+/// View synthesis `I_{f→0} = source⟨proj(K · cam_T_cam · D · K⁻¹ p)⟩`; see
 /// [`warp_image_with_coords`] for the arguments.
 pub fn warp_image(
     source: &Tensor,

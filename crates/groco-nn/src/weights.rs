@@ -350,7 +350,8 @@ pub fn load_var_store_prefixed(
     load(path, &TensorSet::subtree(vs, var_prefix), opts)
 }
 
-/// Trainable parameter count of `vs` (what the spec's "32.6 M" counts; BN running stats excluded).
+/// Trainable parameter count of `vs` (BN running stats excluded): 32,596,918 for the ResNet-50 GroCo depth
+/// net (docs/verification.md); paper Table 4's "35M" also counts the unused ResNet `fc` layer.
 pub fn count_parameters(vs: &VarStore) -> i64 {
     vs.trainable_variables().iter().map(|t| t.numel() as i64).sum()
 }

@@ -604,7 +604,7 @@ fn outputs_at_default_init_have_expected_magnitudes() {
     let rgb = input_rgb("init.rgb", &[1, 3, H, W]);
     let ground = input_ground_m("init.ground", &[1, 1, H, W]);
     let out = tch::no_grad(|| net.forward_t(&rgb, Some(&ground), false));
-    // softplus(≈0)·exp(3.5) ≈ 23 m (spec §2.3), strictly positive.
+    // softplus(≈0)·exp(3.5) ≈ 23 m (θ₀ = 3.5, GroCo's `scale_param` init), strictly positive.
     let d = &out.depth_m[0];
     assert!(d.min().double_value(&[]) > 0.0);
     let mean = d.mean(Kind::Float).double_value(&[]);

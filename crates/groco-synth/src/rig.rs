@@ -3,9 +3,9 @@
 //! ground plane and `camera.toml`. Frames: `docs/conventions.md` (vehicle: x forward, y left,
 //! z up, origin on the ground; cameras: x right, y down, z forward).
 
-use groco_core::calib::KittiCalib;
-use groco_core::camera::{rot_x, rot_y, rot_z, CameraMount, GroundPlane, Intrinsics};
-use groco_core::camera_file::CameraFile;
+use groco_core::kitti::calib::KittiCalib;
+use groco_core::geometry::{rot_x, rot_y, rot_z, CameraMount, GroundPlane, Intrinsics};
+use groco_core::geometry::camera_file::CameraFile;
 use nalgebra::{Isometry3, Matrix3, Matrix3x4, Matrix4, Rotation3, Translation3, UnitQuaternion, Vector3};
 
 /// Camera 2 sits this far ahead of the LiDAR (KITTI: 0.27 m).

@@ -5,9 +5,10 @@
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 
-use groco_core::calib::raw_calib_texts;
-use groco_core::io::colormap::{depth_to_magma_rgb, encode_rgb8_png};
-use groco_core::io::depth_png::{encode_depth_png, encode_grey8_png};
+use groco_core::kitti::calib::raw_calib_texts;
+use groco_core::io::colormap::depth_to_magma_rgb;
+use groco_core::io::png::encode_rgb8_png;
+use groco_core::io::png::{encode_depth_png, encode_grey8_png};
 use nalgebra::Isometry3;
 use rayon::prelude::*;
 
@@ -24,7 +25,7 @@ pub enum SynthError {
     #[error("invalid configuration: {0}")]
     Config(String),
     #[error(transparent)]
-    Png(#[from] groco_core::io::depth_png::PngError),
+    Png(#[from] groco_core::io::png::PngError),
 }
 
 fn io_err(path: &Path) -> impl FnOnce(std::io::Error) -> SynthError + '_ {

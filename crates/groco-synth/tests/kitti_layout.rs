@@ -5,11 +5,11 @@
 
 use std::path::{Path, PathBuf};
 
-use groco_core::calib::KittiCalib;
-use groco_core::camera_file::CameraFile;
-use groco_core::ground::{ground_prior, plane_ground_form, GroundOptions};
-use groco_core::gt::{velodyne_depth_map, DepthSource, GtMode};
-use groco_core::io::depth_png::read_depth_png;
+use groco_core::kitti::calib::KittiCalib;
+use groco_core::geometry::camera_file::CameraFile;
+use groco_core::geometry::ground::{ground_prior, plane_ground_form, GroundOptions};
+use groco_core::kitti::gt::{velodyne_depth_map, DepthSource, GtMode};
+use groco_core::io::png::read_depth_png;
 use groco_core::kitti::{neighbours, read_split, read_velodyne, CalibCache};
 use groco_synth::rig::{CameraRig, Preset};
 use groco_synth::world::{Drive, DriveParams, SurfaceClass};

@@ -6,11 +6,11 @@
 
 use std::path::Path;
 
-use groco_core::camera_file::CameraFile;
+use groco_core::geometry::camera_file::CameraFile;
 use groco_core::dataset::{DatasetOptions, GtSource, KittiDataset};
-use groco_core::ground::{ground_prior, plane_ground_form, GroundOptions};
+use groco_core::geometry::ground::{ground_prior, plane_ground_form, GroundOptions};
 use groco_core::kitti::read_split;
-use groco_core::metrics::median_in_place;
+use groco_core::eval::metrics::median_in_place;
 use groco_core::{DepthMap, PixelAlignment};
 use groco_synth::rig::Preset;
 use groco_synth::world::DriveParams;

@@ -2,7 +2,7 @@
 //! gradients and footprint filtering, moving cars, a free ego path, the speed profile, and the
 //! agreement of the renderer with the single-ray casts.
 
-use groco_core::camera::{rot_x, rot_z, Intrinsics};
+use groco_core::geometry::{rot_x, rot_z, Intrinsics};
 use groco_synth::{Drive, DriveParams, SurfaceClass};
 use nalgebra::{Isometry3, Matrix3, Point3, Rotation3, Translation3, UnitQuaternion, Vector3};
 

@@ -107,7 +107,7 @@ impl Default for ModelConfig {
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
 pub enum SmoothOn {
-    /// 1/D_s of the fused full-resolution depth (spec §3.4 GroCo recommendation).
+    /// 1/D_s of the fused full-resolution depth, the one the model outputs (the default).
     Fused,
     /// The network's own scale-s disparity at scale-s resolution (Monodepth2).
     Native,
@@ -237,14 +237,14 @@ pub struct TrainConfig {
     pub trivial_constant_m: f64,
     /// Validation depth cap (KITTI protocol: 80 m).
     pub val_max_depth_m: f64,
-    /// Keep convolution weights and network inputs channels-last (NHWC) on the CPU: the same
-    /// network to float rounding, steps ~7 % faster with oneDNN at 96×320 (~1 % at 192×640).
-    /// Not applied on CUDA (untested there).
+    /// Keep convolution weights and network inputs channels-last (NHWC) on the CPU, the layout
+    /// oneDNN's convolutions run fastest on: the same network to float rounding. Not applied on
+    /// CUDA (untested there).
     pub channels_last: bool,
     /// Compute each scale's photometric loss (SSIM + L1, per-pixel minimum, mean) and its gradient
-    /// in one hand-written CPU pass (`groco_nn::photometric_fused`) instead of libtorch's ops: the
-    /// same loss and gradients to float rounding, the step ~7 % faster. CPU float32 only; elsewhere
-    /// the libtorch ops run regardless.
+    /// in one hand-written CPU pass (`groco_nn::photometric_fused`) instead of libtorch's ops, for
+    /// speed: the same loss and gradients to float rounding. CPU float32 only; elsewhere the
+    /// libtorch ops run regardless.
     pub fused_photometric: bool,
 }
 

@@ -22,22 +22,19 @@ use std::path::{Path, PathBuf};
 use groco_core::ddad::{
     ground_prior_for, project_lidar, DdadCamera, DdadDataset, DdadError, DdadScene, DDAD_EVAL_CAMERAS, DDAD_EVAL_SIZE,
 };
-use groco_core::ground::{GroundOptions, GROCO_MAX_DEPTH_M};
+use groco_core::geometry::ground::{GroundOptions, GROCO_MAX_DEPTH_M};
 use groco_core::io::image::{read_image_rgb8, resize_rgb8_antialiased, ImageError};
-use groco_core::io::rgb_png::Rgb8;
-use groco_core::metrics::{
+use groco_core::geometry::{ImageF32, Rgb8};
+use groco_core::eval::scale::mean_finite;
+use groco_core::eval::metrics::{
     evaluate_image, median_in_place, summarize, DepthMetrics, EvalOptions, EvalSummary, ImageEval, MetricsError,
 };
 use groco_core::DepthMap;
 use serde::Serialize;
+use groco_nn::depth_net::{DEFAULT_MAX_DEPTH_M, DEFAULT_MIN_DEPTH_M};
 use tch::{Kind, Tensor};
 
 use crate::model::{Model, ModelError};
-
-/// Lower clip of the fused depth given to [`Model::predict`] (metres), as in KITTI validation.
-pub const PREDICT_MIN_DEPTH_M: f64 = 0.1;
-/// Upper clip of the fused depth given to [`Model::predict`] (metres): GroCo's 100 m.
-pub const PREDICT_MAX_DEPTH_M: f64 = GROCO_MAX_DEPTH_M;
 
 /// Errors of a DDAD evaluation; each names the scene, sample, camera or file at fault.
 #[derive(Debug, thiserror::Error)]
@@ -485,15 +482,6 @@ fn scale_ratio(gt: &DepthMap, pred_gt: &DepthMap, eval: &EvalOptions, done: &Ima
     evaluate_image(gt, pred_gt, &o).ok().and_then(|e| e.ratio).unwrap_or(f64::NAN)
 }
 
-fn mean_finite(v: &[f64]) -> f64 {
-    let f: Vec<f64> = v.iter().copied().filter(|x| x.is_finite()).collect();
-    if f.is_empty() {
-        f64::NAN
-    } else {
-        f.iter().sum::<f64>() / f.len() as f64
-    }
-}
-
 impl DdadPlan {
     /// Number of (sample, camera) images that [`DdadPlan::run`] evaluates.
     pub fn images(&self) -> usize {
@@ -654,8 +642,8 @@ impl DdadPlan {
                 camera: planned.camera.clone(),
                 summary,
                 ratio_median: median_in_place(&mut finite).unwrap_or(f64::NAN),
-                mean_attention: mean_finite(&acc.attention),
-                height_m: mean_finite(&acc.heights),
+                mean_attention: mean_finite(acc.attention.iter().copied()),
+                height_m: mean_finite(acc.heights.iter().copied()),
                 skipped: planned.skipped,
             });
         }
@@ -671,7 +659,7 @@ impl DdadPlan {
 
 /// [`Model::predict`] as a [`DdadPredictor`]: the batch as one `B×3×H×W` tensor in `[0, 1]`
 /// (RGB8 / 255) and `B×1×H×W` ground (m) on the model's device, the fused depth clipped to
-/// [[`PREDICT_MIN_DEPTH_M`], [`PREDICT_MAX_DEPTH_M`]], and the mean of α' per image.
+/// [[`DEFAULT_MIN_DEPTH_M`], [`DEFAULT_MAX_DEPTH_M`]], and the mean of α' per image.
 pub fn model_predictor(model: &Model) -> impl DdadPredictor + '_ {
     move |images: &[Rgb8], grounds: &[DepthMap]| {
         if images.len() != grounds.len() || images.is_empty() {
@@ -696,16 +684,14 @@ pub fn model_predictor(model: &Model) -> impl DdadPredictor + '_ {
                     g.height
                 )));
             }
-            for c in 0..3 {
-                rgb.extend(img.data.iter().skip(c).step_by(3).map(|&b| b as f32 / 255.0));
-            }
+            rgb.extend(ImageF32::from_rgb8(img).data);
             ground.extend_from_slice(&g.data_m);
         }
         let (b, hh, ww) = (images.len() as i64, h as i64, w as i64);
         let dev = model.device();
         let rgb_t = Tensor::from_slice(&rgb).view([b, 3, hh, ww]).to_device(dev);
         let ground_t = Tensor::from_slice(&ground).view([b, 1, hh, ww]).to_device(dev);
-        let (depth, att) = model.predict(&rgb_t, &ground_t, PREDICT_MIN_DEPTH_M, PREDICT_MAX_DEPTH_M)?;
+        let (depth, att) = model.predict(&rgb_t, &ground_t, DEFAULT_MIN_DEPTH_M, DEFAULT_MAX_DEPTH_M)?;
         let depth = depth.to_device(tch::Device::Cpu);
         let att = att.map(|a| a.to_device(tch::Device::Cpu));
         (0..images.len() as i64)

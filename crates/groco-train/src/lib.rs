@@ -1,9 +1,12 @@
 //! groco-train: GroCo training on top of groco-nn's networks and losses.
 //!
 //! `model` (networks + the loss of one step), `adam` (checkpointable Adam), `trainer` (the loop,
-//! Ctrl-C, budget), `checkpoint` (atomic run directories), `validate` (metric / scale-ratio
-//! validation incl. off-ground pixels and the trivial reference predictor), `logs` (JSONL and
-//! TensorBoard), `config` (the TOML configuration).
+//! stop request, time budget), `checkpoint` (atomic run directories), `validate` (metric /
+//! scale-ratio validation incl. off-ground pixels and the trivial reference predictor), `logs`
+//! (JSONL and TensorBoard), `config` (the TOML configuration).
+//!
+//! The crate prints nothing: messages go through the `log` crate (the binary installs a logger),
+//! training progress through [`trainer::TrainObserver`].
 
 pub mod adam;
 pub mod checkpoint;
@@ -17,4 +20,4 @@ pub mod validate;
 
 pub use config::Config;
 pub use model::Model;
-pub use trainer::{train, TrainOptions, TrainSummary};
+pub use trainer::{train, StepReport, TrainObserver, TrainOptions, TrainSummary};

@@ -1,15 +1,15 @@
 //! Run logs: `RUN/log.jsonl` (one JSON object per logged step or validation) and TensorBoard
 //! event files under `RUN/tensorboard/` (scalars for every loss term, mean attention, θ, |t|, the
 //! validation metrics; images of depth, attention and ground). Logging never stops training: a
-//! write failure is reported once on stderr.
+//! write failure is reported once, as a `log` warning.
 
 use std::fs::{File, OpenOptions};
 use std::io::Write;
 use std::path::Path;
 
 use groco_core::io::colormap::depth_to_magma_rgb;
-use groco_core::io::rgb_png::Rgb8;
-use groco_core::io::tensorboard::TensorBoardWriter;
+use groco_core::geometry::Rgb8;
+use groco_report::tensorboard::TensorBoardWriter;
 use groco_core::DepthMap;
 use serde_json::json;
 use tch::{Kind, Tensor};
@@ -35,7 +35,7 @@ impl RunLogger {
         let tb = match TensorBoardWriter::create(&run.join("tensorboard")) {
             Ok(w) => Some(w),
             Err(e) => {
-                eprintln!("warning: no TensorBoard log: {e}");
+                log::warn!("no TensorBoard log: {e}");
                 None
             }
         };
@@ -44,7 +44,7 @@ impl RunLogger {
 
     fn warn(&mut self, what: &str, e: impl std::fmt::Display) {
         if !self.warned {
-            eprintln!("warning: could not write the {what} log: {e} (training goes on)");
+            log::warn!("could not write the {what} log: {e} (training goes on)");
             self.warned = true;
         }
     }
@@ -127,7 +127,7 @@ impl RunLogger {
         items.push(("image/ground", grey_of(&batch.ground_m.get(0), 100.0)));
         for (tag, img) in items {
             if let Err(e) = tb.add_image_rgb8(tag, step as i64, &img) {
-                eprintln!("warning: TensorBoard image {tag}: {e}");
+                log::warn!("TensorBoard image {tag}: {e}");
                 break;
             }
         }

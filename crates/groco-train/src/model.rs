@@ -1,4 +1,5 @@
-//! The trained model: depth network + pose network + the loss of one training step (spec §10).
+//! The trained model: depth network + pose network + the loss of one training step (the paper's
+//! total loss, Sec. 3.2).
 //!
 //! Networks are pure functions of tensors (groco-nn); this module wires them with the view
 //! synthesis and the losses. All parameters live in one `VarStore`: the depth network at the root
@@ -301,10 +302,10 @@ impl Model {
         }
     }
 
-    /// Stores every 4-D weight channels-last and feeds the networks channels-last inputs: the same
-    /// network (values to float rounding; checkpoints are written in the usual order), CPU training
-    /// steps ~7 % faster with oneDNN at 96×320 (README, "Speed"). Call before creating the
-    /// optimiser, so its state takes the same layout.
+    /// Stores every 4-D weight channels-last and feeds the networks channels-last inputs, for faster
+    /// CPU training with oneDNN: the same network (values to float rounding; checkpoints are
+    /// written in the usual order). Call before creating the optimiser, so its state takes the same
+    /// layout.
     pub fn use_channels_last(&mut self) {
         tch::no_grad(|| {
             for (_, mut v) in self.vs.variables() {
@@ -322,8 +323,9 @@ impl Model {
         self.channels_last
     }
 
-    /// Full-resolution depth at scale `s`: fused with the ground for GroCo (spec §2.5,
-    /// `D_s = (1−α')·up(D̂_s) + α'·G`), upsampled for the baseline. Returns (depth, α').
+    /// Full-resolution depth at scale `s`: fused with the ground for GroCo (the paper's ground
+    /// attention, Sec. 3.1: `D_s = (1−α')·up(D̂_s) + α'·G`), upsampled for the baseline.
+    /// Returns (depth, α').
     fn depth_at_scale(
         &self,
         out: &DepthOutputs,
@@ -362,8 +364,8 @@ impl Model {
         }
     }
 
-    /// Metric depth for evaluation and inference: the fused scale-0 depth clipped to
-    /// [min_m, max_m] (spec §2.5), and the masked attention α'.
+    /// Metric depth for evaluation and inference: the fused scale-0 depth (paper Sec. 3.1) clipped
+    /// to [min_m, max_m], and the masked attention α'.
     pub fn predict(
         &self,
         rgb: &Tensor,
@@ -404,7 +406,7 @@ impl Model {
         Ok((out, t_mean))
     }
 
-    /// One training forward: the total loss (a scalar with gradients) and its terms (spec §10).
+    /// One training forward: the total loss (paper Sec. 3.2; a scalar with gradients) and its terms.
     pub fn step_loss(
         &self,
         batch: &ModelBatch,

@@ -6,9 +6,10 @@ use std::sync::Arc;
 
 use groco_core::dataset::KittiDataset;
 use groco_core::io::colormap::depth_to_magma_rgb;
-use groco_core::io::plot::{heatmap_rgb8, ImageGrid, LineChart, Series};
-use groco_core::io::rgb_png::Rgb8;
+use groco_report::plot::{heatmap_rgb8, ImageGrid, LineChart, Series};
+use groco_core::geometry::Rgb8;
 use groco_core::DepthMap;
+use groco_nn::depth_net::{DEFAULT_MAX_DEPTH_M, DEFAULT_MIN_DEPTH_M};
 use tch::{Kind, Tensor};
 
 use crate::logs::{grey_of, rgb_of};
@@ -153,7 +154,7 @@ pub fn write_curves_png(run: &Path, out_png: &Path, true_t_m: Option<f64>) -> Re
     let top = hstack(&[ratio.render(), absrel.render()]);
     let bottom = hstack(&[pose.render(), loss.render()]);
     let img = vstack(&[top, bottom]);
-    groco_core::io::colormap::write_rgb8_png(out_png, img.width, img.height, &img.data)
+    groco_core::io::png::write_rgb8_png(out_png, img.width, img.height, &img.data)
         .map_err(|e| ReportError::Other(e.to_string()))?;
     Ok(c)
 }
@@ -194,7 +195,7 @@ pub fn write_prediction_grid(
         }
         for (label, model, median_scale) in models {
             let (pred, att) = model
-                .predict(&rgb.to_device(model.device()), &ground.to_device(model.device()), 0.1, 100.0)
+                .predict(&rgb.to_device(model.device()), &ground.to_device(model.device()), DEFAULT_MIN_DEPTH_M, DEFAULT_MAX_DEPTH_M)
                 .map_err(|e| ReportError::Other(e.to_string()))?;
             let mut p = tensor_map(&pred.get(0))?;
             if let (true, Some(g)) = (*median_scale, &gt_net) {
@@ -206,8 +207,8 @@ pub fn write_prediction_grid(
                         pv.push(*b as f64);
                     }
                 }
-                let r = groco_core::metrics::median_in_place(&mut gv).unwrap_or(1.0)
-                    / groco_core::metrics::median_in_place(&mut pv).unwrap_or(1.0);
+                let r = groco_core::eval::metrics::median_in_place(&mut gv).unwrap_or(1.0)
+                    / groco_core::eval::metrics::median_in_place(&mut pv).unwrap_or(1.0);
                 p.data_m.iter_mut().for_each(|v| *v *= r as f32);
             }
             grid.add(&depth_tile(&p), &format!("{label} depth{}", if *median_scale { " (med.)" } else { "" }));
@@ -227,7 +228,7 @@ pub fn write_prediction_grid(
         }
     }
     let img = grid.render();
-    groco_core::io::colormap::write_rgb8_png(out_png, img.width, img.height, &img.data)
+    groco_core::io::png::write_rgb8_png(out_png, img.width, img.height, &img.data)
         .map_err(|e| ReportError::Other(e.to_string()))
 }
 

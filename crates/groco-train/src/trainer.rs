@@ -1,10 +1,15 @@
 //! The training loop: data → model step → Adam, with logs, validation and checkpoints.
 //!
+//! Its phases, as in monodepth2's `Trainer`: the set-up (`Trainer::new`: run directory, data,
+//! model, optimiser, resume), epochs (`run_epoch`) of optimisation steps (`step`), what follows each
+//! step (`after_step`: log, validation, time budget, stop request, checkpoint) and the end
+//! (`finish`: final checkpoint and summary). It prints nothing: messages go through the `log` crate
+//! and progress to the caller's [`TrainObserver`]; a stop request (the binary's Ctrl-C) is a flag.
+//!
 //! Determinism: the data order and augmentation of every sample derive from (seed, epoch, index),
 //! libtorch's generator is re-seeded from (seed, step) before every step, and the optimiser state is
 //! checkpointed, so a run resumed with `--resume` continues exactly where it stopped.
 
-use std::io::Write;
 use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
@@ -12,7 +17,6 @@ use std::time::Instant;
 
 use groco_core::dataset::{epoch_order, sample_seed, DatasetOptions, GtSource, KittiDataset, Loader};
 use groco_core::kitti::{read_split, SplitLine};
-use indicatif::{ProgressBar, ProgressStyle};
 use serde::Serialize;
 use tch::Device;
 
@@ -20,7 +24,7 @@ use crate::adam::Adam;
 use crate::checkpoint::{load_checkpoint, save_checkpoint, CheckpointError, TrainState};
 use crate::config::{Config, ThetaInit};
 use crate::logs::RunLogger;
-use crate::model::{LossTerms, Model, ModelBatch, ModelError, POSE_GROUP};
+use crate::model::{LossTerms, Model, ModelBatch, ModelError, StepOutputs, POSE_GROUP};
 use crate::validate::{validate, ValOptions, ValReport, ValidateError};
 use groco_nn::depth_net::THETA_GROUP;
 
@@ -53,6 +57,29 @@ fn io(path: &Path) -> impl FnOnce(std::io::Error) -> TrainError + '_ {
     move |source| TrainError::Io { path: path.to_owned(), source }
 }
 
+/// What [`train`] tells its caller as it goes, e.g. to draw a progress bar. Messages (validation
+/// results, the time budget, ...) go through the `log` crate instead. Every method defaults to nothing.
+pub trait TrainObserver {
+    /// The set-up is done; training starts (or resumes) at `step` of `total_steps`.
+    fn started(&self, _step: u64, _total_steps: u64) {}
+    /// An optimisation step is done.
+    fn step(&self, _report: &StepReport<'_>) {}
+    /// The loop is over, before the final checkpoint (not called when training fails).
+    fn finished(&self) {}
+}
+
+/// One finished optimisation step, as reported to [`TrainObserver::step`].
+pub struct StepReport<'a> {
+    /// Steps done, this one included.
+    pub step: u64,
+    pub total_steps: u64,
+    pub epoch: u64,
+    pub terms: &'a LossTerms,
+    /// On the steps written to the run log (every `train.log_every`, and the first): the mean total
+    /// loss since the previous one. `None` on the other steps.
+    pub logged_mean_loss: Option<f64>,
+}
+
 /// What to train, on what, into where.
 pub struct TrainOptions {
     pub config: Config,
@@ -61,10 +88,13 @@ pub struct TrainOptions {
     pub out_dir: PathBuf,
     pub resume: bool,
     pub device: Device,
-    /// Show a progress bar (else one log line per `log_every`).
-    pub progress: bool,
+    /// Told of the start, of every step and of the end (None: nothing is reported).
+    pub observer: Option<Box<dyn TrainObserver>>,
     /// Stop after this wall-clock budget (seconds), checkpointing first.
     pub time_budget_s: Option<f64>,
+    /// Set (by the binary's Ctrl-C handler, say) to stop after the current step with a checkpoint;
+    /// the summary then says `interrupted`. Read after every step; the trainer never clears it.
+    pub stop: Option<Arc<AtomicBool>>,
 }
 
 /// The outcome of [`train`].
@@ -103,7 +133,7 @@ impl StepTiming {
     /// From per-step `(step_ms, wait_ms)`, skipping the first [`TIMING_WARMUP_STEPS`].
     pub fn from_steps(times: &[(f64, f64)], batch_size: usize) -> Option<Self> {
         let t = times.get(TIMING_WARMUP_STEPS..).filter(|t| !t.is_empty())?;
-        let median = |mut v: Vec<f64>| groco_core::metrics::median_in_place(&mut v).unwrap_or(f64::NAN);
+        let median = |mut v: Vec<f64>| groco_core::eval::metrics::median_in_place(&mut v).unwrap_or(f64::NAN);
         let total: f64 = t.iter().map(|x| x.0).sum();
         Some(StepTiming {
             steps: t.len(),
@@ -114,22 +144,6 @@ impl StepTiming {
             examples_per_s: (t.len() * batch_size) as f64 / (total / 1e3),
         })
     }
-}
-
-static INTERRUPTED: AtomicBool = AtomicBool::new(false);
-
-/// Installs the Ctrl-C handler once: the loop finishes its step, checkpoints and returns.
-pub fn install_interrupt_handler() {
-    static ONCE: std::sync::Once = std::sync::Once::new();
-    ONCE.call_once(|| {
-        let _ = ctrlc::set_handler(|| {
-            if INTERRUPTED.swap(true, Ordering::SeqCst) {
-                eprintln!("\nsecond Ctrl-C: exiting without a final checkpoint");
-                std::process::exit(130);
-            }
-            eprintln!("\nCtrl-C: finishing the current step and writing a checkpoint ...");
-        });
-    });
 }
 
 /// Reads a split file of `split_dir`, with a clear error when absent.
@@ -162,30 +176,375 @@ pub fn val_options(train: &DatasetOptions, gt: GtSource) -> DatasetOptions {
     o
 }
 
-/// A message above the progress bar, or on stderr when the bar is hidden.
-fn say(pb: &ProgressBar, msg: String) {
-    if pb.is_hidden() {
-        eprintln!("{msg}");
-    } else {
-        pb.println(msg);
-    }
-}
-
 fn seed_for_step(seed: u64, step: u64) -> i64 {
     (seed.wrapping_mul(0x9E37_79B9_7F4A_7C15) ^ step.wrapping_mul(0xBF58_476D_1CE4_E5B9)) as i64 & 0x7fff_ffff_ffff
 }
 
-/// Trains according to `opts`; returns when done, interrupted (Ctrl-C / time budget) or on error.
+/// Trains according to `opts`; returns when done, stopped (stop flag / time budget) or on error.
 pub fn train(opts: &TrainOptions) -> Result<TrainSummary, TrainError> {
-    let cfg = &opts.config;
-    let t_start = Instant::now();
-    install_interrupt_handler();
-    INTERRUPTED.store(false, Ordering::SeqCst);
-    if cfg.train.threads > 0 {
-        tch::set_num_threads(cfg.train.threads as i32);
+    Trainer::new(opts)?.run()
+}
+
+/// What the loop does after a step.
+enum Flow {
+    /// The next batch.
+    Continue,
+    /// The end of this epoch (all steps done): end-of-epoch work, then the final checkpoint.
+    EndEpoch,
+    /// Stopped (flag or time budget), checkpoint written: straight to the final checkpoint.
+    Stop,
+}
+
+/// One training run: what the set-up built and where the loop stands.
+struct Trainer<'a> {
+    opts: &'a TrainOptions,
+    t_start: Instant,
+    train_ds: Arc<KittiDataset>,
+    val_ds: Option<Arc<KittiDataset>>,
+    /// The training dataset's options (augmentation on, no GT).
+    dopts: DatasetOptions,
+    val_opts: ValOptions,
+    total_steps: u64,
+    model: Model,
+    adam: Adam,
+    state: TrainState,
+    logger: RunLogger,
+    last_terms: Option<LossTerms>,
+    last_val: Option<ValReport>,
+    interrupted: bool,
+    /// Sum and count of the total loss since the last logged step.
+    window_sum: f64,
+    window_n: u32,
+    /// `(step_ms, data_wait_ms)` of every step of this process.
+    step_times: Vec<(f64, f64)>,
+}
+
+impl<'a> Trainer<'a> {
+    /// Set-up: run directory, datasets, model and optimiser, then the resumed checkpoint or the
+    /// initial θ.
+    fn new(opts: &'a TrainOptions) -> Result<Self, TrainError> {
+        let cfg = &opts.config;
+        let t_start = Instant::now();
+        if cfg.train.threads > 0 {
+            tch::set_num_threads(cfg.train.threads as i32);
+        }
+        prepare_run_dir(opts)?;
+        let (train_ds, val_ds, dopts) = open_datasets(opts)?;
+        let batches_per_epoch = (train_ds.len() / cfg.train.batch_size) as u64;
+        let total_steps = cfg.train.max_steps.unwrap_or(batches_per_epoch * cfg.train.epochs as u64);
+        let (model, adam) = build_model(opts, &dopts)?;
+        let logger = RunLogger::open(&opts.out_dir, opts.resume).map_err(io(&opts.out_dir))?;
+        let val_opts = ValOptions {
+            max_depth_m: cfg.train.val_max_depth_m,
+            trivial_constant_m: cfg.train.trivial_constant_m,
+            batch_size: cfg.train.batch_size.min(8),
+            max_images: cfg.train.val_max_images,
+            ..ValOptions::default()
+        };
+        let mut t = Trainer {
+            opts,
+            t_start,
+            train_ds,
+            val_ds,
+            dopts,
+            val_opts,
+            total_steps,
+            model,
+            adam,
+            state: TrainState::default(),
+            logger,
+            last_terms: None,
+            last_val: None,
+            interrupted: false,
+            window_sum: 0.0,
+            window_n: 0,
+            step_times: Vec::new(),
+        };
+        if opts.resume {
+            t.resume()?;
+        } else if matches!(&cfg.model.theta_init, ThetaInit::Named(_)) {
+            t.init_theta()?;
+        }
+        Ok(t)
     }
 
-    // Run directory.
+    fn cfg(&self) -> &'a Config {
+        &self.opts.config
+    }
+
+    /// Restores weights, optimiser and position from the run's latest checkpoint.
+    fn resume(&mut self) -> Result<(), TrainError> {
+        let run = &self.opts.out_dir;
+        self.state = load_checkpoint(run, &self.model, &mut self.adam)?;
+        if self.state.step < self.total_steps {
+            // A finished run resumed with more steps (a larger max_steps / epochs) goes on.
+            self.state.finished = false;
+        } else {
+            log::info!("run {} already reached step {} of {}", run.display(), self.state.step, self.total_steps);
+        }
+        Ok(())
+    }
+
+    /// θ from the ground of the first training batch (`model.theta_init` names a rule).
+    fn init_theta(&mut self) -> Result<(), TrainError> {
+        let bs = self.cfg().train.batch_size;
+        let order = epoch_order(self.train_ds.len(), self.cfg().train.seed, 0, true);
+        let idx: Vec<usize> = order[..bs].to_vec();
+        let loader = Loader::new(Arc::clone(&self.train_ds), idx, bs, false, 0, 1, |_| 0)?;
+        if let Some(b) = loader.into_iter().next() {
+            let mb = ModelBatch::from_batch(&b?, &self.dopts.frame_offsets, self.opts.device)?;
+            self.state.theta = self.model.init_theta_from_ground(&mb);
+        }
+        Ok(())
+    }
+
+    /// The loop over epochs, then [`Trainer::finish`].
+    fn run(mut self) -> Result<TrainSummary, TrainError> {
+        if let Some(o) = &self.opts.observer {
+            o.started(self.state.step, self.total_steps);
+        }
+        while self.state.step < self.total_steps && !self.state.finished {
+            if let Flow::Stop = self.run_epoch()? {
+                break;
+            }
+        }
+        self.finish()
+    }
+
+    /// The rest of the current epoch: its shuffled order from the batch it stands at, one step per
+    /// batch. Returns [`Flow::Stop`] when stopped, else [`Flow::Continue`].
+    fn run_epoch(&mut self) -> Result<Flow, TrainError> {
+        let cfg = self.cfg();
+        let epoch = self.state.epoch;
+        self.set_learning_rates(epoch);
+        let order = epoch_order(self.train_ds.len(), cfg.train.seed, epoch, true);
+        let skip = (self.state.batch_in_epoch as usize * cfg.train.batch_size).min(order.len());
+        let seed = cfg.train.seed;
+        let loader = Loader::new(
+            Arc::clone(&self.train_ds),
+            order[skip..].to_vec(),
+            cfg.train.batch_size,
+            true,
+            cfg.train.workers,
+            cfg.train.prefetch,
+            move |i| sample_seed(seed, epoch, i),
+        )?;
+        let mut batches = loader.into_iter();
+        loop {
+            let t_ask = Instant::now();
+            let Some(batch) = batches.next() else { break };
+            let wait_ms = t_ask.elapsed().as_secs_f64() * 1e3;
+            let mb = ModelBatch::from_batch(&batch?, &self.dopts.frame_offsets, self.opts.device)?;
+            let (terms, outputs) = self.step(&mb, epoch, t_ask, wait_ms)?;
+            match self.after_step(&mb, terms, &outputs, epoch)? {
+                Flow::Continue => {}
+                Flow::EndEpoch => break,
+                Flow::Stop => return Ok(Flow::Stop),
+            }
+        }
+        self.end_epoch(epoch)?;
+        Ok(Flow::Continue)
+    }
+
+    /// StepLR rates of `epoch`, times `gamma` once the time-budget decay has happened.
+    fn set_learning_rates(&mut self, epoch: u64) {
+        let o = &self.cfg().optim;
+        let mut decay = if o.step_epochs > 0 { o.gamma.powi((epoch / o.step_epochs as u64) as i32) } else { 1.0 };
+        if self.state.budget_decay_step.is_some() {
+            decay *= o.gamma;
+        }
+        self.adam.set_lr(0, o.lr * decay);
+        self.adam.set_lr(THETA_GROUP, o.theta_lr.unwrap_or(o.lr) * decay);
+        self.adam.set_lr(POSE_GROUP, o.pose_lr.unwrap_or(o.lr) * decay);
+    }
+
+    /// One optimisation step: libtorch's generator seeded from (seed, step), forward and loss,
+    /// backward, Adam. A non-finite loss term is an error (the last checkpoint stays intact).
+    fn step(
+        &mut self,
+        mb: &ModelBatch,
+        epoch: u64,
+        t_ask: Instant,
+        wait_ms: f64,
+    ) -> Result<(LossTerms, StepOutputs), TrainError> {
+        tch::manual_seed(seed_for_step(self.cfg().train.seed, self.state.step));
+        self.adam.zero_grad();
+        let (loss, terms, outputs) = self.model.step_loss(mb, self.state.step, true)?;
+        if let Some((term, value)) = terms.first_non_finite() {
+            return Err(TrainError::NonFinite {
+                term,
+                value,
+                step: self.state.step,
+                epoch,
+                terms: serde_json::to_string(&terms).unwrap_or_default(),
+            });
+        }
+        loss.backward();
+        self.adam.step();
+        self.step_times.push((t_ask.elapsed().as_secs_f64() * 1e3, wait_ms));
+        self.state.step += 1;
+        self.state.batch_in_epoch += 1;
+        Ok((terms, outputs))
+    }
+
+    /// After a step, in this order: log it, validate, apply the time-budget decay, stop (flag or
+    /// budget), checkpoint.
+    fn after_step(
+        &mut self,
+        mb: &ModelBatch,
+        terms: LossTerms,
+        outputs: &StepOutputs,
+        epoch: u64,
+    ) -> Result<Flow, TrainError> {
+        self.log_step(&terms, epoch);
+        let image_every = self.cfg().train.image_every;
+        if image_every > 0 && self.state.step % image_every == 0 {
+            self.logger.images(self.state.step, mb, outputs);
+        }
+        self.last_terms = Some(terms);
+        if self.validation_due() {
+            self.run_validation(epoch)?;
+        }
+        self.budget_decay(epoch);
+        if self.stop_if_requested(epoch)? {
+            return Ok(Flow::Stop);
+        }
+        let every = self.cfg().train.checkpoint_every;
+        if every > 0 && self.state.step % every == 0 {
+            self.checkpoint()?;
+        }
+        Ok(if self.state.step >= self.total_steps { Flow::EndEpoch } else { Flow::Continue })
+    }
+
+    /// Tells the observer of the step and, every `train.log_every` steps (and the first), writes
+    /// it to the run log.
+    fn log_step(&mut self, terms: &LossTerms, epoch: u64) {
+        let step = self.state.step;
+        self.window_sum += terms.total;
+        self.window_n += 1;
+        let logged = step % self.cfg().train.log_every.max(1) == 0 || step == 1;
+        if logged {
+            self.logger.step(step, epoch, self.adam.lr(0), terms, self.t_start.elapsed().as_secs_f64());
+        }
+        if let Some(o) = &self.opts.observer {
+            let logged_mean_loss = logged.then(|| self.window_sum / self.window_n as f64);
+            o.step(&StepReport { step, total_steps: self.total_steps, epoch, terms, logged_mean_loss });
+        }
+        if logged {
+            self.window_sum = 0.0;
+            self.window_n = 0;
+        }
+    }
+
+    /// Whether this step is one of every `train.val_every`.
+    fn validation_due(&self) -> bool {
+        let every = self.cfg().train.val_every;
+        every > 0 && self.state.step % every == 0
+    }
+
+    /// Validates on the val split (when there is one), logs and reports it, and keeps it as the last.
+    fn run_validation(&mut self, epoch: u64) -> Result<(), TrainError> {
+        let Some(ds) = &self.val_ds else { return Ok(()) };
+        let r = validate(&self.model, ds, &self.val_opts, |_, _, _| {})?;
+        self.logger.val(self.state.step, epoch, &r);
+        log::info!("step {}: {}", self.state.step, r.summary_line());
+        self.last_val = Some(r);
+        Ok(())
+    }
+
+    /// With a time budget, lowers every rate once by `optim.gamma` when `optim.budget_decay_fraction`
+    /// of it has passed: for the steps after this one (the log shows the rate this step ran with).
+    fn budget_decay(&mut self, epoch: u64) {
+        let (Some(budget), None) = (self.opts.time_budget_s, self.state.budget_decay_step) else { return };
+        let o = &self.cfg().optim;
+        let f = o.budget_decay_fraction;
+        if f > 0.0 && self.t_start.elapsed().as_secs_f64() >= f * budget {
+            self.state.budget_decay_step = Some(self.state.step);
+            self.set_learning_rates(epoch);
+            log::info!(
+                "learning rates x{} after step {} ({:.0} % of the time budget)",
+                o.gamma,
+                self.state.step,
+                f * 100.0
+            );
+        }
+    }
+
+    fn stop_flag_set(&self) -> bool {
+        self.opts.stop.as_ref().is_some_and(|s| s.load(Ordering::SeqCst))
+    }
+
+    /// On a stop request or at the end of the time budget: validates the budgeted end (unless this
+    /// step just was), checkpoints and returns true.
+    fn stop_if_requested(&mut self, epoch: u64) -> Result<bool, TrainError> {
+        let over_budget = self.opts.time_budget_s.is_some_and(|b| self.t_start.elapsed().as_secs_f64() >= b);
+        if !(self.stop_flag_set() || over_budget) {
+            return Ok(false);
+        }
+        self.interrupted = self.stop_flag_set();
+        if over_budget {
+            log::info!("time budget reached at step {}", self.state.step);
+            // The end of a budgeted run is validated too (unless it just was), so the summary and the
+            // curves show the model the run ends with.
+            if !self.interrupted && !self.validation_due() {
+                self.run_validation(epoch)?;
+            }
+        }
+        self.checkpoint()?;
+        Ok(true)
+    }
+
+    fn checkpoint(&self) -> Result<(), TrainError> {
+        save_checkpoint(&self.opts.out_dir, self.cfg(), &self.model, &self.adam, &self.state, 2)?;
+        Ok(())
+    }
+
+    /// Moves on to the next epoch unless all steps are done; validates when validation is per epoch,
+    /// and after the last step.
+    fn end_epoch(&mut self, epoch: u64) -> Result<(), TrainError> {
+        if self.state.step < self.total_steps {
+            self.state.epoch += 1;
+            self.state.batch_in_epoch = 0;
+        }
+        if self.cfg().train.val_every == 0 || self.state.step >= self.total_steps {
+            self.run_validation(epoch)?;
+        }
+        Ok(())
+    }
+
+    /// The final checkpoint (marked finished when all steps are done), the logs closed and
+    /// `summary.json` written.
+    fn finish(mut self) -> Result<TrainSummary, TrainError> {
+        if let Some(o) = &self.opts.observer {
+            o.finished();
+        }
+        if !self.interrupted && self.state.step >= self.total_steps {
+            self.state.finished = true;
+        }
+        self.checkpoint()?;
+        self.logger.finish();
+        let run = &self.opts.out_dir;
+        let summary = TrainSummary {
+            steps: self.state.step,
+            epochs_done: self.state.epoch,
+            interrupted: self.interrupted,
+            seconds: self.t_start.elapsed().as_secs_f64(),
+            last_terms: self.last_terms.take(),
+            val: self.last_val.take(),
+            run_dir: run.clone(),
+            timing: StepTiming::from_steps(&self.step_times, self.cfg().train.batch_size),
+        };
+        let sp = run.join("summary.json");
+        let text = serde_json::to_string_pretty(&summary).expect("summary serialises");
+        groco_core::io::write_atomic(&sp, text.as_bytes()).map_err(io(&sp))?;
+        log::logger().flush();
+        Ok(summary)
+    }
+}
+
+/// Checks the run directory (a checkpoint to resume, else empty or absent), creates it and writes
+/// the resolved `config.toml`.
+fn prepare_run_dir(opts: &TrainOptions) -> Result<(), TrainError> {
     let run = &opts.out_dir;
     if opts.resume {
         if !run.join("latest.json").is_file() {
@@ -199,9 +558,16 @@ pub fn train(opts: &TrainOptions) -> Result<TrainSummary, TrainError> {
     }
     std::fs::create_dir_all(run).map_err(io(run))?;
     let cfg_path = run.join("config.toml");
-    groco_core::io::write_atomic(&cfg_path, cfg.to_toml().as_bytes()).map_err(io(&cfg_path))?;
+    groco_core::io::write_atomic(&cfg_path, opts.config.to_toml().as_bytes()).map_err(io(&cfg_path))?;
+    Ok(())
+}
 
-    // Data.
+type Datasets = (Arc<KittiDataset>, Option<Arc<KittiDataset>>, DatasetOptions);
+
+/// The training dataset (augmented, at least one batch), the validation one (when the val split
+/// exists and has GT) and the training dataset's options.
+fn open_datasets(opts: &TrainOptions) -> Result<Datasets, TrainError> {
+    let cfg = &opts.config;
     let mut train_lines = read_split_file(&opts.split_dir, &cfg.data.train_split)?;
     if cfg.data.max_train_lines > 0 {
         train_lines.truncate(cfg.data.max_train_lines);
@@ -233,10 +599,13 @@ pub fn train(opts: &TrainOptions) -> Result<TrainSummary, TrainError> {
         }
         _ => None,
     };
-    let batches_per_epoch = (train_ds.len() / cfg.train.batch_size) as u64;
-    let total_steps = cfg.train.max_steps.unwrap_or(batches_per_epoch * cfg.train.epochs as u64);
+    Ok((train_ds, val_ds, dopts))
+}
 
-    // Model and optimiser.
+/// The model (seeded initialisation, ImageNet weights when configured, CPU layout options) and its
+/// Adam optimiser.
+fn build_model(opts: &TrainOptions, dopts: &DatasetOptions) -> Result<(Model, Adam), TrainError> {
+    let cfg = &opts.config;
     tch::manual_seed(seed_for_step(cfg.train.seed, u64::MAX));
     let mut model = Model::new(&cfg.model, &cfg.loss, dopts.max_ground_depth_m, opts.device)?;
     if let Some(p) = &cfg.model.pretrained {
@@ -246,217 +615,6 @@ pub fn train(opts: &TrainOptions) -> Result<TrainSummary, TrainError> {
         model.use_channels_last();
     }
     model.fused_photometric = cfg.train.fused_photometric;
-    let mut adam = Adam::new(&[(&model.vs, "", 0)], cfg.optim.beta1, cfg.optim.beta2, cfg.optim.eps);
-    let mut state = TrainState::default();
-    let mut logger = RunLogger::open(run, opts.resume).map_err(io(run))?;
-    if opts.resume {
-        state = load_checkpoint(run, &model, &mut adam)?;
-        if state.step < total_steps {
-            // A finished run resumed with more steps (a larger max_steps / epochs) goes on.
-            state.finished = false;
-        } else {
-            eprintln!("run {} already reached step {} of {total_steps}", run.display(), state.step);
-        }
-    } else if matches!(&cfg.model.theta_init, ThetaInit::Named(_)) {
-        let order = epoch_order(train_ds.len(), cfg.train.seed, 0, true);
-        let idx: Vec<usize> = order[..cfg.train.batch_size].to_vec();
-        let loader = Loader::new(Arc::clone(&train_ds), idx, cfg.train.batch_size, false, 0, 1, |_| 0)?;
-        if let Some(b) = loader.into_iter().next() {
-            let mb = ModelBatch::from_batch(&b?, &dopts.frame_offsets, opts.device)?;
-            state.theta = model.init_theta_from_ground(&mb);
-        }
-    }
-
-    let set_lrs = |adam: &mut Adam, epoch: u64, state: &TrainState| {
-        let o = &cfg.optim;
-        let mut decay = if o.step_epochs > 0 { o.gamma.powi((epoch / o.step_epochs as u64) as i32) } else { 1.0 };
-        if state.budget_decay_step.is_some() {
-            decay *= o.gamma;
-        }
-        adam.set_lr(0, o.lr * decay);
-        adam.set_lr(THETA_GROUP, o.theta_lr.unwrap_or(o.lr) * decay);
-        adam.set_lr(POSE_GROUP, o.pose_lr.unwrap_or(o.lr) * decay);
-    };
-
-    let pb = if opts.progress {
-        let pb = ProgressBar::new(total_steps);
-        pb.set_style(
-            ProgressStyle::with_template("{elapsed_precise} [{bar:30}] {pos}/{len} steps ETA {eta} {msg}")
-                .expect("template")
-                .progress_chars("=> "),
-        );
-        pb.set_position(state.step);
-        pb
-    } else {
-        ProgressBar::hidden()
-    };
-
-    let val_opts = ValOptions {
-        max_depth_m: cfg.train.val_max_depth_m,
-        trivial_constant_m: cfg.train.trivial_constant_m,
-        batch_size: cfg.train.batch_size.min(8),
-        max_images: cfg.train.val_max_images,
-        ..ValOptions::default()
-    };
-    // Validates on the val split (when there is one), logs and prints it, and keeps it as the last.
-    let run_val = |model: &Model,
-                   logger: &mut RunLogger,
-                   last_val: &mut Option<ValReport>,
-                   step: u64,
-                   epoch: u64|
-     -> Result<(), TrainError> {
-        let Some(ds) = &val_ds else { return Ok(()) };
-        let r = validate(model, ds, &val_opts, |_, _, _| {})?;
-        logger.val(step, epoch, &r);
-        say(&pb, format!("step {step}: {}", r.summary_line()));
-        *last_val = Some(r);
-        Ok(())
-    };
-
-    let mut last_terms = None;
-    let mut last_val = None;
-    let mut interrupted = false;
-    let mut window_sum = 0.0;
-    let mut window_n = 0u32;
-    let mut step_times: Vec<(f64, f64)> = Vec::new();
-    'epochs: while state.step < total_steps && !state.finished {
-        let epoch = state.epoch;
-        set_lrs(&mut adam, epoch, &state);
-        let order = epoch_order(train_ds.len(), cfg.train.seed, epoch, true);
-        let skip = (state.batch_in_epoch as usize * cfg.train.batch_size).min(order.len());
-        let seed = cfg.train.seed;
-        let loader = Loader::new(
-            Arc::clone(&train_ds),
-            order[skip..].to_vec(),
-            cfg.train.batch_size,
-            true,
-            cfg.train.workers,
-            cfg.train.prefetch,
-            move |i| sample_seed(seed, epoch, i),
-        )?;
-        let mut batches = loader.into_iter();
-        loop {
-            let t_ask = Instant::now();
-            let Some(batch) = batches.next() else { break };
-            let wait_ms = t_ask.elapsed().as_secs_f64() * 1e3;
-            let batch = batch?;
-            let mb = ModelBatch::from_batch(&batch, &dopts.frame_offsets, opts.device)?;
-            tch::manual_seed(seed_for_step(cfg.train.seed, state.step));
-            adam.zero_grad();
-            let (loss, terms, outputs) = model.step_loss(&mb, state.step, true)?;
-            if let Some((term, value)) = terms.first_non_finite() {
-                return Err(TrainError::NonFinite {
-                    term,
-                    value,
-                    step: state.step,
-                    epoch,
-                    terms: serde_json::to_string(&terms).unwrap_or_default(),
-                });
-            }
-            loss.backward();
-            adam.step();
-            step_times.push((t_ask.elapsed().as_secs_f64() * 1e3, wait_ms));
-            state.step += 1;
-            state.batch_in_epoch += 1;
-            window_sum += terms.total;
-            window_n += 1;
-            pb.set_position(state.step);
-            pb.set_message(format!(
-                "loss {:.4} photo {:.4} |t| {:.2} m θ {:.3} α {:.3}",
-                terms.total, terms.photometric, terms.pose_translation_m, terms.theta, terms.mean_attention
-            ));
-            if state.step % cfg.train.log_every.max(1) == 0 || state.step == 1 {
-                logger.step(state.step, epoch, adam.lr(0), &terms, t_start.elapsed().as_secs_f64());
-                if !opts.progress {
-                    eprintln!(
-                        "step {}/{} epoch {} loss {:.4} (mean {:.4}) photo {:.4} |t| {:.3} m θ {:.3} α' {:.3}",
-                        state.step,
-                        total_steps,
-                        epoch,
-                        terms.total,
-                        window_sum / window_n as f64,
-                        terms.photometric,
-                        terms.pose_translation_m,
-                        terms.theta,
-                        terms.mean_attention
-                    );
-                }
-                window_sum = 0.0;
-                window_n = 0;
-            }
-            if cfg.train.image_every > 0 && state.step % cfg.train.image_every == 0 {
-                logger.images(state.step, &mb, &outputs);
-            }
-            last_terms = Some(terms);
-            if cfg.train.val_every > 0 && state.step % cfg.train.val_every == 0 {
-                run_val(&model, &mut logger, &mut last_val, state.step, epoch)?;
-            }
-            // Rates for the steps after this one (the log above shows the rate this step ran with).
-            if let (Some(budget), None) = (opts.time_budget_s, state.budget_decay_step) {
-                let f = cfg.optim.budget_decay_fraction;
-                if f > 0.0 && t_start.elapsed().as_secs_f64() >= f * budget {
-                    state.budget_decay_step = Some(state.step);
-                    set_lrs(&mut adam, epoch, &state);
-                    say(
-                        &pb,
-                        format!(
-                            "learning rates x{} after step {} ({:.0} % of the time budget)",
-                            cfg.optim.gamma,
-                            state.step,
-                            f * 100.0
-                        ),
-                    );
-                }
-            }
-            let over_budget = opts.time_budget_s.is_some_and(|b| t_start.elapsed().as_secs_f64() >= b);
-            if INTERRUPTED.load(Ordering::SeqCst) || over_budget {
-                interrupted = INTERRUPTED.load(Ordering::SeqCst);
-                if over_budget {
-                    say(&pb, format!("time budget reached at step {}", state.step));
-                    // The end of a budgeted run is validated too (unless it just was), so the summary
-                    // and the curves show the model the run ends with.
-                    let just_validated = cfg.train.val_every > 0 && state.step % cfg.train.val_every == 0;
-                    if !interrupted && !just_validated {
-                        run_val(&model, &mut logger, &mut last_val, state.step, epoch)?;
-                    }
-                }
-                save_checkpoint(run, cfg, &model, &adam, &state, 2)?;
-                break 'epochs;
-            }
-            if cfg.train.checkpoint_every > 0 && state.step % cfg.train.checkpoint_every == 0 {
-                save_checkpoint(run, cfg, &model, &adam, &state, 2)?;
-            }
-            if state.step >= total_steps {
-                break;
-            }
-        }
-        if state.step < total_steps {
-            state.epoch += 1;
-            state.batch_in_epoch = 0;
-        }
-        if cfg.train.val_every == 0 || state.step >= total_steps {
-            run_val(&model, &mut logger, &mut last_val, state.step, epoch)?;
-        }
-    }
-    pb.finish_and_clear();
-    if !interrupted && state.step >= total_steps {
-        state.finished = true;
-    }
-    save_checkpoint(run, cfg, &model, &adam, &state, 2)?;
-    logger.finish();
-    let summary = TrainSummary {
-        steps: state.step,
-        epochs_done: state.epoch,
-        interrupted,
-        seconds: t_start.elapsed().as_secs_f64(),
-        last_terms,
-        val: last_val,
-        run_dir: run.clone(),
-        timing: StepTiming::from_steps(&step_times, cfg.train.batch_size),
-    };
-    let sp = run.join("summary.json");
-    let text = serde_json::to_string_pretty(&summary).expect("summary serialises");
-    groco_core::io::write_atomic(&sp, text.as_bytes()).map_err(io(&sp))?;
-    let _ = std::io::stderr().flush();
-    Ok(summary)
+    let adam = Adam::new(&[(&model.vs, "", 0)], cfg.optim.beta1, cfg.optim.beta2, cfg.optim.eps);
+    Ok((model, adam))
 }

@@ -1,18 +1,18 @@
 //! Validation on frames with ground truth, during training and in the demo report.
 //!
-//! Besides the usual metrics it measures what a metric-depth claim needs (feasibility.md): the
-//! scale ratio median(gt)/median(pred) over the whole image and separately *off the ground* (where
-//! the fusion cannot simply copy the prior), the median-scaled AbsRel (structure independent of
-//! scale), and the same metrics for the trivial predictor "ground prior where valid, a constant
-//! elsewhere", which any trained model must beat.
+//! Besides the usual metrics it reports what a metric-depth claim needs
+//! ([`groco_core::eval::scale`]): the scale ratios over the image and on / off the ground, the
+//! median-scaled metrics and the trivial predictor "ground prior where valid, a constant elsewhere".
 
 use std::sync::Arc;
 
 use groco_core::dataset::{epoch_order, KittiDataset, Loader};
 use groco_core::kitti::SplitLine;
-use groco_core::metrics::{compute_depth_metrics, median_in_place, DepthMetrics};
+use groco_core::eval::metrics::DepthMetrics;
+use groco_core::eval::scale::{image_scale, mean_finite, median_finite, ImageScale, ScaleOptions};
 use groco_core::DepthMap;
 use serde::Serialize;
+use groco_nn::depth_net::{DEFAULT_MAX_DEPTH_M, DEFAULT_MIN_DEPTH_M};
 use tch::Tensor;
 
 use crate::model::{Model, ModelBatch, ModelError};
@@ -80,98 +80,15 @@ pub struct ValReport {
     pub off_ground_fraction: f64,
 }
 
-fn median(v: &mut [f64]) -> f64 {
-    median_in_place(v).unwrap_or(f64::NAN)
-}
-
-/// Per-image values before aggregation.
-struct ImageVals {
-    metric: DepthMetrics,
-    scaled: DepthMetrics,
-    ratio_all: f64,
-    ratio_off: f64,
-    ratio_ground: f64,
-    abs_rel_off: f64,
-    trivial: f64,
-    trivial_off: f64,
-    off_fraction: f64,
-}
-
-fn abs_rel(gt: &[f64], pred: &[f64]) -> f64 {
-    if gt.is_empty() {
-        return f64::NAN;
-    }
-    gt.iter().zip(pred).map(|(g, p)| (g - p).abs() / g).sum::<f64>() / gt.len() as f64
-}
-
-/// Compares one prediction (already at GT size) with its GT; `ground` is the prior at GT size.
-fn image_vals(gt: &DepthMap, pred: &DepthMap, ground: &DepthMap, o: &ValOptions) -> Option<ImageVals> {
-    let mut g_all = Vec::new();
-    let mut p_all = Vec::new();
-    let mut triv = Vec::new();
-    let mut off = Vec::new();
-    for i in 0..gt.data_m.len() {
-        let g = gt.data_m[i] as f64;
-        if !(g > o.min_depth_m && g < o.max_depth_m) {
-            continue;
-        }
-        let p = (pred.data_m[i] as f64).clamp(o.min_depth_m, o.max_depth_m);
-        let gr = ground.data_m[i] as f64;
-        let on_ground = gr > 0.0 && ((gr - g).abs() / g) <= o.ground_tolerance;
-        g_all.push(g);
-        p_all.push(p);
-        let t = if gr > 0.0 { gr } else { o.trivial_constant_m };
-        triv.push(t.clamp(o.min_depth_m, o.max_depth_m));
-        off.push(!on_ground);
-    }
-    if g_all.len() < 10 {
-        return None;
-    }
-    let metric = compute_depth_metrics(&g_all, &p_all).ok()?;
-    let ratio_all = median(&mut g_all.clone()) / median(&mut p_all.clone());
-    let scaled_pred: Vec<f64> = p_all.iter().map(|p| (p * ratio_all).clamp(o.min_depth_m, o.max_depth_m)).collect();
-    let scaled = compute_depth_metrics(&g_all, &scaled_pred).ok()?;
-    let pick = |want_off: bool, v: &[f64]| -> Vec<f64> {
-        v.iter().zip(&off).filter(|(_, &o)| o == want_off).map(|(x, _)| *x).collect()
+/// The per-image comparison of [`ValOptions`]' depth range, ground tolerance and trivial constant.
+fn image_vals(gt: &DepthMap, pred: &DepthMap, ground: &DepthMap, o: &ValOptions) -> Option<ImageScale> {
+    let opts = ScaleOptions {
+        min_depth_m: o.min_depth_m,
+        max_depth_m: o.max_depth_m,
+        ground_tolerance: o.ground_tolerance,
+        trivial_constant_m: o.trivial_constant_m,
     };
-    let (g_off, p_off, t_off) = (pick(true, &g_all), pick(true, &p_all), pick(true, &triv));
-    let (g_on, p_on) = (pick(false, &g_all), pick(false, &p_all));
-    let ratio = |g: &[f64], p: &[f64]| {
-        if g.len() < 10 {
-            f64::NAN
-        } else {
-            median(&mut g.to_vec()) / median(&mut p.to_vec())
-        }
-    };
-    Some(ImageVals {
-        metric,
-        scaled,
-        ratio_all,
-        ratio_off: ratio(&g_off, &p_off),
-        ratio_ground: ratio(&g_on, &p_on),
-        abs_rel_off: abs_rel(&g_off, &p_off),
-        trivial: abs_rel(&g_all, &triv),
-        trivial_off: abs_rel(&g_off, &t_off),
-        off_fraction: g_off.len() as f64 / g_all.len() as f64,
-    })
-}
-
-fn mean_finite(v: impl Iterator<Item = f64>) -> f64 {
-    let (mut s, mut n) = (0.0, 0usize);
-    for x in v.filter(|x| x.is_finite()) {
-        s += x;
-        n += 1;
-    }
-    if n == 0 {
-        f64::NAN
-    } else {
-        s / n as f64
-    }
-}
-
-fn median_finite(v: impl Iterator<Item = f64>) -> f64 {
-    let mut x: Vec<f64> = v.filter(|x| x.is_finite()).collect();
-    median(&mut x)
+    image_scale(gt, pred, ground, &opts)
 }
 
 /// One evaluated frame as [`predict_split`] hands it over.
@@ -210,7 +127,7 @@ pub fn predict_split(
         let batch = batch?;
         let mb = ModelBatch::from_batch(&batch, &offsets, model.device())?;
         let t0 = offsets.iter().position(|&o| o == 0).unwrap_or(0);
-        let (pred, att) = model.predict(&mb.images[t0], &mb.ground_m, 0.1, 100.0)?;
+        let (pred, att) = model.predict(&mb.images[t0], &mb.ground_m, DEFAULT_MIN_DEPTH_M, DEFAULT_MAX_DEPTH_M)?;
         let pred = pred.to_device(tch::Device::Cpu);
         let att = att.map(|a| a.to_device(tch::Device::Cpu));
         for b in 0..batch.batch_size {
@@ -241,7 +158,7 @@ pub fn predict_split(
 /// Accumulates the [`ValReport`] of a split frame by frame.
 #[derive(Default)]
 pub struct ValAccumulator {
-    vals: Vec<ImageVals>,
+    vals: Vec<ImageScale>,
     att_sum: f64,
     att_n: usize,
 }

@@ -6,8 +6,8 @@
 use std::path::PathBuf;
 
 use groco_core::ddad::{ground_prior_for, project_lidar, DdadScene, DDAD_NATIVE_SIZE};
-use groco_core::ground::{GroundOptions, GROCO_MAX_DEPTH_M};
-use groco_core::io::rgb_png::Rgb8;
+use groco_core::geometry::ground::{GroundOptions, GROCO_MAX_DEPTH_M};
+use groco_core::geometry::Rgb8;
 use groco_core::testing::shared_data;
 use groco_core::DepthMap;
 use groco_train::config::Config;

@@ -58,8 +58,9 @@ fn options(cfg: Config, world: &Path, out: &Path, resume: bool) -> TrainOptions 
         out_dir: out.to_owned(),
         resume,
         device: Device::Cpu,
-        progress: false,
+        observer: None,
         time_budget_s: None,
+        stop: None,
     }
 }
 
@@ -111,8 +112,8 @@ fn overfit_run_lowers_the_loss_and_writes_a_loadable_checkpoint() {
     assert!((theta - logged).abs() < 1e-6);
     // TensorBoard scalars were written.
     let tb = std::fs::read_dir(run.join("tensorboard")).unwrap().next().unwrap().unwrap().path();
-    let events = groco_core::io::tensorboard::read_events(&tb).unwrap();
-    assert!(!groco_core::io::tensorboard::scalar_series(&events, "loss/total").is_empty());
+    let events = groco_report::tensorboard::read_events(&tb).unwrap();
+    assert!(!groco_report::tensorboard::scalar_series(&events, "loss/total").is_empty());
     // An existing run directory is refused without --resume.
     let err = train(&options(overfit_config(2), &world, &run, false)).unwrap_err().to_string();
     assert!(err.contains("not empty"), "{err}");

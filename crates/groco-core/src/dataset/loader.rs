@@ -13,7 +13,7 @@ use rand_chacha::ChaCha8Rng;
 
 use super::sample::{KittiDataset, Sample};
 use super::DatasetError;
-use crate::camera::{Intrinsics, Rotation};
+use crate::geometry::Intrinsics;
 use crate::kitti::SplitLine;
 use crate::DepthMap;
 
@@ -61,9 +61,6 @@ pub struct Batch {
     pub ground_m: Vec<f32>,
     pub intrinsics: Vec<Intrinsics>,
     pub tau: Vec<f32>,
-    pub camera_height_m: Vec<f32>,
-    pub flipped: Vec<bool>,
-    pub rotations: Vec<Rotation>,
     pub lines: Vec<SplitLine>,
     /// Dataset index of each sample.
     pub indices: Vec<usize>,
@@ -110,9 +107,6 @@ impl Batch {
             ground_m: Vec::with_capacity(b * height * width),
             intrinsics: vec![],
             tau: vec![],
-            camera_height_m: vec![],
-            flipped: vec![],
-            rotations: vec![],
             lines: vec![],
             indices: vec![],
             gt: vec![],
@@ -121,9 +115,6 @@ impl Batch {
             out.ground_m.extend_from_slice(&s.ground_m);
             out.intrinsics.push(s.intrinsics);
             out.tau.push(s.tau as f32);
-            out.camera_height_m.push(s.camera_height_m as f32);
-            out.flipped.push(s.flipped);
-            out.rotations.push(s.rotation);
             out.lines.push(s.line);
             out.indices.push(s.index);
             out.gt.push(s.gt_depth_m);

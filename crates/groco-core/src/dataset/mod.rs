@@ -15,22 +15,20 @@
 //! (data written by `groco synth`), else GroCo/KITTI mode from the date's calibration.
 
 mod augment;
-mod ground_source;
 mod loader;
 mod options;
 mod sample;
 
 pub use augment::{
-    adjust_brightness, adjust_contrast, adjust_hue, adjust_saturation, hsv_to_rgb, rgb_to_hsv, ImageF32, JitterParams,
+    adjust_brightness, adjust_contrast, adjust_hue, adjust_saturation, hsv_to_rgb, rgb_to_hsv, JitterParams,
 };
-pub use ground_source::GroundModel;
 pub use loader::{epoch_order, sample_seed, Batch, Loader};
 pub use options::{ColorJitter, DatasetOptions, GroundSource, GtSource, RotationAugmentation, TauSetting};
 pub use sample::{KittiDataset, Sample};
 
 use std::path::PathBuf;
 
-use crate::camera::Rotation;
+use crate::geometry::Rotation;
 
 /// Why the dataset cannot be opened or a sample / batch cannot be built.
 #[derive(Debug, thiserror::Error)]
@@ -42,15 +40,15 @@ pub enum DatasetError {
     #[error(transparent)]
     Kitti(#[from] crate::kitti::KittiError),
     #[error(transparent)]
-    Calib(#[from] crate::calib::CalibError),
+    Calib(#[from] crate::kitti::calib::CalibError),
     #[error(transparent)]
-    CameraFile(#[from] crate::camera_file::CameraFileError),
+    CameraFile(#[from] crate::geometry::camera_file::CameraFileError),
     #[error(transparent)]
     Image(#[from] crate::io::image::ImageError),
     #[error(transparent)]
-    Png(#[from] crate::io::depth_png::PngError),
+    Png(#[from] crate::io::png::PngError),
     #[error(transparent)]
-    Gt(#[from] crate::gt::GtError),
+    Gt(#[from] crate::kitti::gt::GtError),
     #[error("{path} (split {line}) is {width}x{height}, the calibration says {expected_width}x{expected_height}")]
     ImageSize {
         path: PathBuf,
@@ -61,7 +59,7 @@ pub enum DatasetError {
         expected_height: usize,
     },
     #[error("split {line}: rotation {rotation:?}: {source}")]
-    Rotation { line: String, rotation: Rotation, source: Box<crate::rotation::RotationError> },
+    Rotation { line: String, rotation: Rotation, source: Box<crate::geometry::rotation::RotationError> },
     #[error("sample index {index} is out of range (dataset of {len} samples)")]
     IndexOutOfRange { index: usize, len: usize },
     #[error("cannot collate: {0}")]

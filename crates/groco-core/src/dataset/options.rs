@@ -22,9 +22,9 @@ use std::path::PathBuf;
 
 use serde::{Deserialize, Serialize};
 
-use crate::camera::{PixelAlignment, Rotation};
-use crate::ground::{GROCO_GROUND_OFFSET_BELOW_LIDAR_M, GROCO_MAX_DEPTH_M, PATHWAY_WIDTH_M};
-use crate::rotation::RotationSampler;
+use crate::geometry::ground::{GROCO_GROUND_OFFSET_BELOW_LIDAR_M, GROCO_MAX_DEPTH_M, PATHWAY_WIDTH_M};
+use crate::geometry::rotation::RotationSampler;
+use crate::geometry::{PixelAlignment, Rotation};
 
 /// Everything that decides what a [`KittiDataset`](super::KittiDataset) sample contains.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]

@@ -4,25 +4,23 @@ use std::collections::HashMap;
 use std::path::{Path, PathBuf};
 use std::sync::{Arc, Mutex};
 
-use nalgebra::Matrix3;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use rayon::prelude::*;
 
-use super::augment::{ImageF32, JitterParams};
-use super::ground_source::GroundModel;
+use super::augment::JitterParams;
 use super::options::{ColorJitter, DatasetOptions, GroundSource, GtSource, TauSetting};
 use super::DatasetError;
-use crate::calib::KittiCalib;
-use crate::camera::{Intrinsics, Rotation};
-use crate::camera_file::CameraFile;
-use crate::ground::{tau_rule, GROCO_GROUND_OFFSET_BELOW_LIDAR_M};
-use crate::gt::{velodyne_depth_map, DepthSource, GtMode};
-use crate::io::depth_png::read_depth_png;
+use crate::geometry::camera_file::CameraFile;
+use crate::geometry::ground::{GroundOptions, GROCO_GROUND_OFFSET_BELOW_LIDAR_M};
+use crate::geometry::rotation::RotationWarp;
+use crate::geometry::Rgb8;
+use crate::geometry::{Camera, ImageF32, Intrinsics, Rotation};
 use crate::io::image::{read_image_rgb8, resize_rgb8_antialiased};
-use crate::io::rgb_png::Rgb8;
+use crate::io::png::read_depth_png;
+use crate::kitti::calib::KittiCalib;
+use crate::kitti::gt::{velodyne_depth_map, DepthSource, GtMode};
 use crate::kitti::{benchmark_gt_path, depth_gt_path, neighbours, read_velodyne, velodyne_path, CalibCache, SplitLine};
-use crate::rotation::RotationWarp;
 use crate::DepthMap;
 
 /// How many missing files an open error lists.
@@ -63,8 +61,7 @@ pub struct Sample {
 struct CameraInfo {
     calib: Arc<KittiCalib>,
     cam: usize,
-    k_native: Intrinsics,
-    ground: GroundModel,
+    camera: Camera,
     /// The unrotated, unflipped prior at network size (the same for every sample of the camera).
     ground_plain: Vec<f32>,
 }
@@ -156,7 +153,7 @@ impl KittiDataset {
             GroundSource::Camera { path } => Some(CameraFile::read(path)?.ground_plane()),
             _ => None,
         };
-        let mut drive_planes: HashMap<String, Option<crate::camera::GroundPlane>> = HashMap::new();
+        let mut drive_planes: HashMap<String, Option<crate::geometry::GroundPlane>> = HashMap::new();
         let mut camera_of: HashMap<(String, usize, String), usize> = HashMap::new();
         let mut cameras: Vec<CameraInfo> = Vec::new();
         let mut entries = Vec::with_capacity(lines.len());
@@ -183,22 +180,17 @@ impl KittiDataset {
                     let calib = calibs.for_line(root, &line)?;
                     let fallback = calib.image_size.get(2).copied().flatten();
                     let size = calib.image_size(cam, fallback)?;
-                    let k_native = calib.intrinsics(cam, size)?;
-                    let ground = match (&opts.ground, drive_plane.or(fixed_plane)) {
-                        (_, Some(plane)) => GroundModel::Plane(plane),
-                        (GroundSource::Groco { offset_below_lidar_m }, None) => GroundModel::Groco {
-                            image_to_velo: calib.image_to_velo(cam)?,
-                            offset_below_lidar_m: *offset_below_lidar_m,
-                        },
-                        (_, None) => GroundModel::Groco {
-                            image_to_velo: calib.image_to_velo(cam)?,
-                            offset_below_lidar_m: GROCO_GROUND_OFFSET_BELOW_LIDAR_M,
-                        },
+                    let camera = match (&opts.ground, drive_plane.or(fixed_plane)) {
+                        (_, Some(plane)) => Camera::with_plane(calib.intrinsics(cam, size)?, plane),
+                        (GroundSource::Groco { offset_below_lidar_m }, None) => {
+                            calib.camera(cam, size, *offset_below_lidar_m)?
+                        }
+                        (_, None) => calib.camera(cam, size, GROCO_GROUND_OFFSET_BELOW_LIDAR_M)?,
                     };
-                    let k_net = k_native.resized(opts.width, opts.height, opts.pixel_alignment);
-                    let ground_plain =
-                        ground.prior(&k_native, &k_net, &Matrix3::identity(), opts.max_ground_depth_m, false).data_m;
-                    cameras.push(CameraInfo { calib, cam, k_native, ground, ground_plain });
+                    let ground_plain = camera
+                        .ground_prior_at(opts.width, opts.height, opts.pixel_alignment, Some(opts.max_ground_depth_m))
+                        .data_m;
+                    cameras.push(CameraInfo { calib, cam, camera, ground_plain });
                     camera_of.insert(key, cameras.len() - 1);
                     cameras.len() - 1
                 }
@@ -242,12 +234,9 @@ impl KittiDataset {
         self.entries.get(index).map(|e| &e.frames[..])
     }
 
-    /// Native intrinsics and ground model of sample `index`'s camera (no augmentation).
-    pub fn camera(&self, index: usize) -> Option<(Intrinsics, &GroundModel)> {
-        self.entries.get(index).map(|e| {
-            let c = &self.cameras[e.camera];
-            (c.k_native, &c.ground)
-        })
+    /// The camera of sample `index` (native intrinsics and ground model, no augmentation).
+    pub fn camera(&self, index: usize) -> Option<&Camera> {
+        self.entries.get(index).map(|e| &self.cameras[e.camera].camera)
     }
 
     /// Frames held by the image cache and their bytes.
@@ -279,7 +268,7 @@ impl KittiDataset {
         let rotation_err =
             |source| DatasetError::Rotation { line: entry.line.to_string(), rotation, source: Box::new(source) };
         let warp = match drawn {
-            Some(r) => Some(RotationWarp::new(&cam.k_native, r, w, h).map_err(rotation_err)?),
+            Some(r) => Some(RotationWarp::new(&cam.camera.intrinsics, r, w, h).map_err(rotation_err)?),
             None => None,
         };
 
@@ -287,11 +276,11 @@ impl KittiDataset {
         for path in &entry.frames {
             let rgb = match &warp {
                 Some(warp) => {
-                    let native = self.read_native(path, &cam.k_native, &entry.line)?;
+                    let native = self.read_native(path, &cam.camera.intrinsics, &entry.line)?;
                     let data = warp.warp_image_rgb(&native.data, native.width, native.height).map_err(rotation_err)?;
                     Arc::new(Rgb8 { width: w, height: h, data })
                 }
-                None => self.read_resized(path, &cam.k_native, &entry.line)?,
+                None => self.read_resized(path, &cam.camera.intrinsics, &entry.line)?,
             };
             let img = ImageF32::from_rgb8(&rgb);
             images.push(if flipped { img.flipped_horizontally() } else { img });
@@ -311,11 +300,12 @@ impl KittiDataset {
         let (k_unflipped, ground_m) = match &warp {
             Some(warp) => {
                 // Analytic prior of the rotated camera at the output intrinsics (never a warped G).
-                let g = cam.ground.prior(&cam.k_native, &warp.k_out, &warp.rotation, opts.max_ground_depth_m, flipped);
+                let ground_opts = GroundOptions { max_depth_m: Some(opts.max_ground_depth_m), flip: flipped };
+                let g = cam.camera.ground_prior(&warp.k_out, &warp.rotation, &ground_opts);
                 (warp.k_out, g.data_m)
             }
             None => {
-                let k_net = cam.k_native.resized(w, h, opts.pixel_alignment);
+                let k_net = cam.camera.intrinsics_at(w, h, opts.pixel_alignment);
                 let g = if flipped {
                     DepthMap::from_vec(w, h, cam.ground_plain.clone()).flipped_horizontally().data_m
                 } else {
@@ -325,9 +315,9 @@ impl KittiDataset {
             }
         };
         let intrinsics = if flipped { k_unflipped.flipped(opts.pixel_alignment) } else { k_unflipped };
-        let camera_height_m = cam.ground.camera_height_m();
+        let camera_height_m = cam.camera.height_m();
         let tau = match opts.tau {
-            TauSetting::Rule { pathway_width_m } => tau_rule(pathway_width_m, camera_height_m, h, w),
+            TauSetting::Rule { pathway_width_m } => cam.camera.tau(pathway_width_m, w, h),
             TauSetting::Fixed(t) => t,
         };
 
@@ -389,7 +379,7 @@ impl KittiDataset {
     }
 
     fn read_gt(&self, path: &Path, cam: &CameraInfo, line: &SplitLine) -> Result<DepthMap, DatasetError> {
-        let size = (cam.k_native.width, cam.k_native.height);
+        let size = (cam.camera.intrinsics.width, cam.camera.intrinsics.height);
         let gt = match self.opts.gt {
             GtSource::Dense => read_depth_png(path)?,
             _ => {

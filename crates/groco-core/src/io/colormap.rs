@@ -1,9 +1,6 @@
-//! Colour previews of depth maps: magma on disparity (Monodepth2's look), RGB PNG output.
+//! Colour previews of depth maps: magma on disparity (Monodepth2's look).
 
-use std::path::Path;
-
-use crate::depth_map::DepthMap;
-use crate::io::depth_png::PngError;
+use crate::geometry::depth_map::DepthMap;
 
 /// Colours a depth map with magma applied to disparity `1/d`, normalised by the given percentile
 /// of the valid disparities (Monodepth2 uses the 95th); invalid pixels (d ≤ 0) are black.
@@ -26,17 +23,6 @@ pub fn depth_to_magma_rgb(map: &DepthMap, percentile: f64) -> Vec<u8> {
         }
     }
     out
-}
-
-/// RGB8 PNG bytes of interleaved pixels.
-pub fn encode_rgb8_png(path: &Path, width: usize, height: usize, rgb: &[u8]) -> Result<Vec<u8>, PngError> {
-    super::depth_png::encode(path, width, height, png::ColorType::Rgb, png::BitDepth::Eight, rgb)
-}
-
-/// Writes interleaved RGB8 pixels as a PNG, atomically.
-pub fn write_rgb8_png(path: &Path, width: usize, height: usize, rgb: &[u8]) -> Result<(), PngError> {
-    let out = encode_rgb8_png(path, width, height, rgb)?;
-    super::write_atomic(path, &out).map_err(|source| PngError::Io { path: path.into(), source })
 }
 
 #[cfg(test)]

@@ -13,7 +13,7 @@
 use std::io::Cursor;
 use std::path::{Path, PathBuf};
 
-use super::rgb_png::Rgb8;
+use crate::geometry::Rgb8;
 
 /// The largest decoded buffer accepted (bytes, at the file's own bit depth and channel count):
 /// 1 GiB, i.e. a 16-bit RGBA image of ~134 Mpx. A corrupt header claiming more is rejected
@@ -51,7 +51,7 @@ fn describe_head(bytes: &[u8]) -> String {
 ///
 /// Grey is replicated into the three channels, alpha is dropped (colours are kept as stored,
 /// not premultiplied), 16-bit samples keep their high byte (as PNG's strip-16, PIL and
-/// [`read_rgb8_png`](super::rgb_png::read_rgb8_png) do). No colour management and no EXIF
+/// libpng do). No colour management and no EXIF
 /// rotation are applied (neither does PIL's `Image.open(...).convert('RGB')`).
 /// Corrupt or truncated files (a JPEG must reach its end-of-image marker; a PNG whose pixel data
 /// is complete but whose final `IEND` chunk is cut off is accepted, as by libpng), other formats,

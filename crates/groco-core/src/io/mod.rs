@@ -1,13 +1,11 @@
-//! File formats: NumPy `.npy`, KITTI depth-benchmark PNG, 8-bit PNG, atomic writes.
+//! File codecs: PNG (KITTI depth, grey, RGB), colour image decoding and resizing, NumPy
+//! `.npy` / `.npz`, PLY point clouds, colour previews, atomic writes.
 
 pub mod atomic;
 pub mod colormap;
-pub mod depth_png;
 pub mod image;
 pub mod npy;
-pub mod plot;
 pub mod ply;
-pub mod rgb_png;
-pub mod tensorboard;
+pub mod png;
 
 pub use atomic::write_atomic;

@@ -1,9 +1,11 @@
 //! NumPy `.npy` (format 1.0/2.0/3.0) reading of little-endian float32/float64/uint8/uint16
-//! arrays and writing of float32 C-order arrays, readable by `numpy.load`.
+//! arrays, of one array of a `.npz` archive, and writing of float32 C-order arrays, readable by
+//! `numpy.load`.
 
+use std::io::Read;
 use std::path::{Path, PathBuf};
 
-use crate::depth_map::DepthMap;
+use crate::geometry::depth_map::DepthMap;
 
 #[derive(Debug, thiserror::Error)]
 pub enum NpyError {
@@ -15,6 +17,8 @@ pub enum NpyError {
     Dtype { path: PathBuf, descr: String },
     #[error("{path}: expected a 2-D array (H, W) or (1, H, W), got shape {shape:?}")]
     Shape { path: PathBuf, shape: Vec<usize> },
+    #[error("{path}: {reason}")]
+    Npz { path: PathBuf, reason: String },
 }
 
 /// A decoded array, converted to f64 for uniform handling, with its shape.
@@ -139,6 +143,39 @@ pub fn encode_npy_f32(shape: &[usize], data: &[f32]) -> Vec<u8> {
 pub fn write_depth_npy(path: &Path, map: &DepthMap) -> Result<(), NpyError> {
     let bytes = encode_npy_f32(&[map.height, map.width], &map.data_m);
     super::write_atomic(path, &bytes).map_err(|source| NpyError::Io { path: path.to_path_buf(), source })
+}
+
+/// Largest decompressed `.npy` member we agree to read from an `.npz` (guards against zip bombs).
+pub const MAX_NPZ_MEMBER_BYTES: u64 = 1 << 31;
+
+/// Reads array `key` (member `<key>.npy`) of a NumPy `.npz` (stored or deflated zip).
+pub fn read_npz(path: &Path, key: &str) -> Result<NpyArray, NpyError> {
+    let npz = |reason: String| NpyError::Npz { path: path.to_path_buf(), reason };
+    let file = std::fs::File::open(path).map_err(|source| NpyError::Io { path: path.to_path_buf(), source })?;
+    let mut zip = zip::ZipArchive::new(std::io::BufReader::new(file))
+        .map_err(|e| npz(format!("not a readable .npz (zip) archive: {e}")))?;
+    let member = format!("{key}.npy");
+    let names: Vec<String> = zip.file_names().map(str::to_string).collect();
+    let mut f = match zip.by_name(&member) {
+        Ok(f) => f,
+        Err(zip::result::ZipError::FileNotFound) => {
+            let mut keys: Vec<_> = names.iter().map(|n| n.strip_suffix(".npy").unwrap_or(n)).collect();
+            keys.sort();
+            return Err(npz(format!("no array {key:?} (has: {})", keys.join(", "))));
+        }
+        Err(e) => return Err(npz(format!("array {key:?}: {e}"))),
+    };
+    if f.size() > MAX_NPZ_MEMBER_BYTES {
+        return Err(npz(format!("array {key:?} is {} bytes, over the {MAX_NPZ_MEMBER_BYTES}-byte limit", f.size())));
+    }
+    let mut bytes = Vec::with_capacity(f.size() as usize);
+    (&mut f).take(MAX_NPZ_MEMBER_BYTES + 1).read_to_end(&mut bytes).map_err(|e| npz(format!("array {key:?}: {e}")))?;
+    if bytes.len() as u64 > MAX_NPZ_MEMBER_BYTES {
+        return Err(npz(format!("array {key:?} is over the {MAX_NPZ_MEMBER_BYTES}-byte limit")));
+    }
+    let mut label = path.as_os_str().to_owned();
+    label.push(format!(":{member}"));
+    parse_npy(&bytes, Path::new(&label))
 }
 
 #[cfg(test)]

@@ -62,7 +62,7 @@ const PROPERTIES: [(&[&str], &str); 6] = [
 /// one `element vertex N` with the properties `float x, y, z` and `uchar red, green, blue` in
 /// that order (`float32`/`uint8` spellings and `comment`/`obj_info` lines accepted), and exactly
 /// `15·N` data bytes. Anything else is an error naming the file and the line.
-pub fn read_ply(path: &Path) -> Result<crate::pointcloud::ColoredPoints, PlyError> {
+pub fn read_ply(path: &Path) -> Result<crate::geometry::pointcloud::ColoredPoints, PlyError> {
     let bytes = std::fs::read(path).map_err(|source| PlyError::Io { path: path.into(), source })?;
     let header_err = |line: usize, reason: String| PlyError::Header { path: path.into(), line, reason };
 

@@ -6,7 +6,7 @@
 
 use std::time::Instant;
 
-use groco_core::camera::Intrinsics;
+use groco_core::geometry::Intrinsics;
 use groco_synth::{Drive, DriveParams};
 use nalgebra::{Isometry3, Matrix3, Rotation3, Translation3, UnitQuaternion};
 
@@ -60,7 +60,8 @@ fn main() {
 }
 
 fn write_pngs(dir: &std::path::Path, seed: u64, f: usize, k: &Intrinsics, out: &groco_synth::RenderedFrame) {
-    use groco_core::io::colormap::{depth_to_magma_rgb, write_rgb8_png};
+    use groco_core::io::colormap::depth_to_magma_rgb;
+    use groco_core::io::png::write_rgb8_png;
     std::fs::create_dir_all(dir).expect("png dir");
     let (w, h) = (k.width, k.height);
     write_rgb8_png(&dir.join(format!("synth_s{seed}_f{f}_rgb.png")), w, h, &out.rgb).expect("png");

@@ -256,7 +256,7 @@ fn build_detail() -> Detail {
     Detail { data, off }
 }
 
-/// Builds the detail pyramid now (it is otherwise built by the first lookup, ~0.1 s).
+/// Builds the detail pyramid now (it is otherwise built by the first lookup).
 pub fn init_detail() {
     DETAIL.get_or_init(build_detail);
 }
