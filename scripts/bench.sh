@@ -1,9 +1,9 @@
 #!/usr/bin/env bash
 # Benchmarks groco's core kernels side by side with their numpy references (tools/ref/) on this
-# machine and prints the speed-up ratios. Usage: bash scripts/bench.sh  (needs ../shared/data)
+# machine and prints the speed-up ratios. Usage: bash scripts/bench.sh  (the reference samples in data/)
 set -euo pipefail
 cd "$(dirname "$0")/.."
-DATA=${GROCO_SHARED_DATA:-../shared/data}
+DATA=${GROCO_SHARED_DATA:-data}
 CALIB="$DATA/kitti_raw/2011_09_26"
 VELO="$DATA/kitti_object_000114/000114.bin"
 bash scripts/setup.sh --python-ref >/dev/null

@@ -5,12 +5,62 @@ use std::path::PathBuf;
 use std::time::Instant;
 
 use anyhow::{Context, Result};
-use clap::{Args, Subcommand};
+use clap::{Args, Subcommand, ValueEnum};
+use groco_core::geometry::ground::{GroundOptions, GROCO_GROUND_OFFSET_BELOW_LIDAR_M, GROCO_MAX_DEPTH_M};
+use groco_core::geometry::{Camera, GroundPlane, PixelAlignment};
 use groco_core::kitti::calib::KittiCalib;
-use groco_core::geometry::ground::*;
 use groco_core::kitti::gt::{velodyne_depth_map, DepthSource, GtMode};
 use groco_core::kitti::read_velodyne;
+use groco_train::config::{EncoderName, ModelKind};
 use nalgebra::Matrix3;
+
+use crate::device::DeviceArg;
+
+/// `--encoder` of the network benchmarks: the depth network's ResNet.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, ValueEnum)]
+pub enum EncoderArg {
+    Resnet18,
+    Resnet34,
+    Resnet50,
+}
+
+impl EncoderArg {
+    fn name(self) -> EncoderName {
+        match self {
+            Self::Resnet18 => EncoderName::Resnet18,
+            Self::Resnet34 => EncoderName::Resnet34,
+            Self::Resnet50 => EncoderName::Resnet50,
+        }
+    }
+}
+
+/// `--model` of the network benchmarks.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, ValueEnum)]
+pub enum ModelArg {
+    Groco,
+    Monodepth2,
+}
+
+impl ModelArg {
+    fn kind(self) -> ModelKind {
+        match self {
+            Self::Groco => ModelKind::Groco,
+            Self::Monodepth2 => ModelKind::Monodepth2,
+        }
+    }
+}
+
+/// The name as typed on the command line (`resnet18`, `monodepth2`), for reports.
+macro_rules! display_as_value_name {
+    ($($t:ty),*) => {$(
+        impl std::fmt::Display for $t {
+            fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+                f.write_str(self.to_possible_value().expect("no skipped variant").get_name())
+            }
+        }
+    )*};
+}
+display_as_value_name!(EncoderArg, ModelArg);
 
 #[derive(Subcommand)]
 pub enum BenchCommand {
@@ -34,9 +84,9 @@ pub enum BenchCommand {
 
 #[derive(Args)]
 pub struct BenchInferArgs {
-    /// Depth encoder: resnet18, resnet34 or resnet50.
-    #[arg(long, default_value = "resnet18")]
-    pub encoder: String,
+    /// Depth encoder.
+    #[arg(long, value_enum, default_value_t = EncoderArg::Resnet18)]
+    pub encoder: EncoderArg,
     #[arg(long, default_value_t = 1)]
     pub batch: usize,
     #[arg(long, default_value_t = 192)]
@@ -56,21 +106,20 @@ pub struct BenchInferArgs {
     #[arg(long, default_value_t = 1.0)]
     pub width_mult: f64,
     /// groco (ground channel + attention) or monodepth2 (the baseline).
-    #[arg(long, default_value = "groco")]
-    pub model: String,
+    #[arg(long, value_enum, default_value_t = ModelArg::Groco)]
+    pub model: ModelArg,
     /// Write {median_ms, mean_ms, min_ms, images_per_s, iters, warmup, batch, height, width, encoder,
     /// model, width_mult, threads, device, parameters} here.
     #[arg(long)]
     pub json: Option<PathBuf>,
-    /// cpu, cuda or cuda:N.
-    #[arg(long, default_value = "cpu")]
-    pub device: String,
+    #[command(flatten)]
+    pub device: DeviceArg,
     /// Keep the default (NCHW) memory layout instead of the channels-last one eval/infer use
     /// (and no folding or packing either: the plain network).
     #[arg(long)]
     pub no_channels_last: bool,
     /// Channels-last and folded as eval/infer run it, but convolutions through libtorch's conv2d
-    /// instead of oneDNN with pre-packed weights and fused ReLU / residual add (A/B).
+    /// instead of oneDNN with pre-packed weights and fused ReLU / residual add.
     #[arg(long)]
     pub no_prepack: bool,
 }
@@ -98,9 +147,9 @@ pub struct BenchTrainArgs {
 
 #[derive(Args)]
 pub struct BenchTrainStepArgs {
-    /// Depth encoder: resnet18, resnet34 or resnet50 (the pose encoder stays resnet18).
-    #[arg(long, default_value = "resnet18")]
-    pub encoder: String,
+    /// Depth encoder (the pose encoder stays resnet18).
+    #[arg(long, value_enum, default_value_t = EncoderArg::Resnet18)]
+    pub encoder: EncoderArg,
     #[arg(long, default_value_t = 4)]
     pub batch: usize,
     #[arg(long, default_value_t = 192)]
@@ -124,11 +173,10 @@ pub struct BenchTrainStepArgs {
     #[arg(long)]
     pub json: Option<PathBuf>,
     /// groco (ground channel + attention) or monodepth2 (the baseline).
-    #[arg(long, default_value = "groco")]
-    pub model: String,
-    /// cpu, cuda or cuda:N.
-    #[arg(long, default_value = "cpu")]
-    pub device: String,
+    #[arg(long, value_enum, default_value_t = ModelArg::Groco)]
+    pub model: ModelArg,
+    #[command(flatten)]
+    pub device: DeviceArg,
     /// Also time forward+losses / backward / Adam separately and print their medians
     /// (synchronises the device between the phases).
     #[arg(long)]
@@ -217,14 +265,16 @@ pub fn run(cmd: BenchCommand) -> Result<()> {
                 rayon::ThreadPoolBuilder::new().num_threads(n).build_global().ok();
             }
             let calib = KittiCalib::load(&a.calib)?;
-            let k_native = crate::common::kitti_intrinsics(&calib, &a.calib, 2, None)?;
-            let k_net = k_native.scaled_to(a.width, a.height);
+            let size = calib.native_size(2, None)?;
+            let k_net = calib.camera(2, size, GROCO_GROUND_OFFSET_BELOW_LIDAR_M)?.intrinsics_at(
+                a.width,
+                a.height,
+                PixelAlignment::Groco,
+            );
             // Includes the per-sample matrix work GroCo does (inverse, product) and the render.
             let ms = time_ms(a.iters, || {
-                let a0 = calib.image_to_velo(2).unwrap();
-                let f =
-                    groco_ground_form(&a0, &k_native, &k_net, &Matrix3::identity(), GROCO_GROUND_OFFSET_BELOW_LIDAR_M);
-                std::hint::black_box(ground_prior(&f, &k_net, &GroundOptions::default()));
+                let camera = calib.camera(2, size, GROCO_GROUND_OFFSET_BELOW_LIDAR_M).unwrap();
+                std::hint::black_box(camera.ground_prior(&k_net, &Matrix3::identity(), &GroundOptions::default()));
             });
             println!("ground prior {}x{}: threads={}", a.width, a.height, rayon::current_num_threads());
             println!("median_ms={ms:.4}");
@@ -234,16 +284,18 @@ pub fn run(cmd: BenchCommand) -> Result<()> {
                 rayon::ThreadPoolBuilder::new().num_threads(n).build_global().ok();
             }
             let mut rig = groco_synth::rig::Preset::Kitti.rig();
-            rig.intrinsics = rig.intrinsics.scaled_to(a.width, a.height);
+            rig.intrinsics = rig.intrinsics.resized(a.width, a.height, PixelAlignment::Groco);
+            let started = std::time::Instant::now();
             let drive = groco_synth::world::Drive::generate(&groco_synth::world::DriveParams {
                 seed: a.seed,
                 frames: 64,
                 ..Default::default()
             });
+            let generate_ms = started.elapsed().as_secs_f64() * 1e3;
             let mut f = 0usize;
             let ms = time_ms(a.iters, || {
                 f = (f + 1) % 64;
-                let pose = drive.world_from_vehicle(f) * rig.vehicle_from_camera(2);
+                let pose = drive.world_from_vehicle(f) * rig.vehicle_from_cam(2);
                 std::hint::black_box(drive.render(f, &pose, &rig.intrinsics));
             });
             if a.lidar {
@@ -262,6 +314,7 @@ pub fn run(cmd: BenchCommand) -> Result<()> {
                 a.seed,
                 rayon::current_num_threads()
             );
+            println!("drive generation (64 frames): {generate_ms:.1} ms");
             println!("median_ms={ms:.3}");
         }
         BenchCommand::TrainStep(a) => bench_train_step(&a)?,
@@ -269,7 +322,7 @@ pub fn run(cmd: BenchCommand) -> Result<()> {
         BenchCommand::Infer(a) => bench_infer(&a)?,
         BenchCommand::Gt(a) => {
             let calib = KittiCalib::load(&a.calib)?;
-            let size = crate::common::native_size(&calib, &a.calib, 2, a.native_size.clone())?;
+            let size = calib.native_size(2, a.native_size.as_deref().map(|v| (v[0], v[1])))?;
             let src = if a.vel_depth { DepthSource::VelodyneX } else { DepthSource::CameraZ };
             let points = read_velodyne(&a.velo)?;
             let ms = if a.projection_only {
@@ -304,11 +357,14 @@ fn kitti_like_intrinsics(width: usize, height: usize) -> Result<groco_core::Intr
 /// The ground prior `B×1×H×W` (metres) of a level camera 1.65 m above a flat road with KITTI-like
 /// intrinsics: 0 above the horizon and beyond 100 m (GroCo's maximum), the same for every sample.
 fn flat_ground_m(b: usize, h: usize, w: usize, device: tch::Device) -> Result<tch::Tensor> {
-    use groco_core::geometry::GroundPlane;
     let k = kitti_like_intrinsics(w, h)?;
     let plane = GroundPlane::new(nalgebra::Vector3::new(0.0, 1.0, 0.0), GROCO_GROUND_OFFSET_BELOW_LIDAR_M)?;
-    let form = plane_ground_form(&plane, &k, &Matrix3::identity());
-    let g = ground_prior(&form, &k, &GroundOptions { max_depth_m: Some(GROCO_MAX_DEPTH_M), flip: false });
+    let camera = Camera::with_plane(k, plane);
+    let g = camera.ground_prior(
+        &k,
+        &Matrix3::identity(),
+        &GroundOptions { max_depth_m: Some(GROCO_MAX_DEPTH_M), flip: false },
+    );
     let (bi, hi, wi) = (b as i64, h as i64, w as i64);
     Ok(tch::Tensor::from_slice(&g.data_m).view([1, 1, hi, wi]).repeat([bi, 1, 1, 1]).to_device(device))
 }
@@ -357,19 +413,20 @@ fn stats_ms(t: &[f64]) -> (f64, f64, f64) {
 /// libtorch thread count set: what `train-step` and `infer` both time.
 #[allow(clippy::too_many_arguments)]
 fn bench_model(
-    encoder: &str,
-    model: &str,
+    encoder: EncoderArg,
+    model: ModelArg,
     height: usize,
     width: usize,
     batch: usize,
     iters: usize,
     width_mult: f64,
-    device: &str,
+    device: &DeviceArg,
     threads: Option<usize>,
 ) -> Result<(groco_train::Model, tch::Device)> {
     use groco_train::config::{LossConfig, ModelConfig};
-    let (encoder, kind) = parse_net_args(encoder, model, height, width, batch, iters, width_mult)?;
-    let device = crate::train::parse_device(device)?;
+    check_net_args(height, width, batch, iters, width_mult)?;
+    let (encoder, kind) = (encoder.name(), model.kind());
+    let device = device.resolve()?;
     if let Some(n) = threads {
         tch::set_num_threads(n as i32);
     }
@@ -442,7 +499,7 @@ fn bench_train(a: &BenchTrainArgs) -> Result<()> {
 
 fn bench_train_step(a: &BenchTrainStepArgs) -> Result<()> {
     let (mut model, device) =
-        bench_model(&a.encoder, &a.model, a.height, a.width, a.batch, a.iters, a.width_mult, &a.device, a.threads)?;
+        bench_model(a.encoder, a.model, a.height, a.width, a.batch, a.iters, a.width_mult, &a.device, a.threads)?;
     // As `groco train` runs it on the CPU, unless asked not to.
     let channels_last = !a.no_channels_last && device == tch::Device::Cpu;
     if channels_last {
@@ -515,8 +572,8 @@ fn bench_train_step(a: &BenchTrainStepArgs) -> Result<()> {
     if let Some(path) = &a.json {
         let j = serde_json::json!({
             "median_ms": median, "mean_ms": mean, "min_ms": min, "iters": a.iters, "batch": a.batch,
-            "height": a.height, "width": a.width, "encoder": a.encoder, "threads": threads,
-            "device": a.device, "channels_last": channels_last,
+            "height": a.height, "width": a.width, "encoder": a.encoder.to_string(), "threads": threads,
+            "device": a.device.as_str(), "channels_last": channels_last,
             "fused_photometric": !a.no_fused_photometric,
         });
         std::fs::write(path, serde_json::to_string_pretty(&j)? + "\n")
@@ -526,29 +583,9 @@ fn bench_train_step(a: &BenchTrainStepArgs) -> Result<()> {
     Ok(())
 }
 
-/// The encoder and model kind of the network benchmarks' `--encoder` / `--model`, after checking the
-/// sizes they share (H and W positive multiples of 32, batch and iterations ≥ 1, a positive width multiplier).
-fn parse_net_args(
-    encoder: &str,
-    model: &str,
-    height: usize,
-    width: usize,
-    batch: usize,
-    iters: usize,
-    width_mult: f64,
-) -> Result<(groco_train::config::EncoderName, groco_train::config::ModelKind)> {
-    use groco_train::config::{EncoderName, ModelKind};
-    let encoder = match encoder {
-        "resnet18" => EncoderName::Resnet18,
-        "resnet34" => EncoderName::Resnet34,
-        "resnet50" => EncoderName::Resnet50,
-        other => anyhow::bail!("unknown --encoder '{other}' (expected resnet18, resnet34 or resnet50)"),
-    };
-    let kind = match model {
-        "groco" => ModelKind::Groco,
-        "monodepth2" => ModelKind::Monodepth2,
-        other => anyhow::bail!("unknown --model '{other}' (expected groco or monodepth2)"),
-    };
+/// The checks the network benchmarks share: H and W positive multiples of 32, batch and
+/// iterations ≥ 1, a positive width multiplier.
+fn check_net_args(height: usize, width: usize, batch: usize, iters: usize, width_mult: f64) -> Result<()> {
     crate::common::check_network_size(width, height)?;
     if batch == 0 || iters == 0 {
         anyhow::bail!("--batch and --iters must be at least 1 (got batch {batch}, iters {iters})");
@@ -556,7 +593,7 @@ fn parse_net_args(
     if !(width_mult.is_finite() && width_mult > 0.0) {
         anyhow::bail!("--width-mult must be positive and finite, got {width_mult}");
     }
-    Ok((encoder, kind))
+    Ok(())
 }
 
 /// Trainable parameters of the depth network of `model` (its VarStore minus the pose network under
@@ -578,7 +615,7 @@ fn bench_infer(a: &BenchInferArgs) -> Result<()> {
     use groco_nn::depth_net::{DEFAULT_MAX_DEPTH_M, DEFAULT_MIN_DEPTH_M};
     use tch::{Kind, Tensor};
     let (mut model, device) =
-        bench_model(&a.encoder, &a.model, a.height, a.width, a.batch, a.iters, a.width_mult, &a.device, a.threads)?;
+        bench_model(a.encoder, a.model, a.height, a.width, a.batch, a.iters, a.width_mult, &a.device, a.threads)?;
     let parameters = depth_net_parameter_count(&model);
     let (b, h, w) = (a.batch as i64, a.height as i64, a.width as i64);
     let rgb = Tensor::rand([b, 3, h, w], (Kind::Float, device));
@@ -620,8 +657,8 @@ fn bench_infer(a: &BenchInferArgs) -> Result<()> {
         let j = serde_json::json!({
             "median_ms": median, "mean_ms": mean, "min_ms": min, "images_per_s": images_per_s,
             "iters": a.iters, "warmup": a.warmup, "batch": a.batch, "height": a.height, "width": a.width,
-            "encoder": a.encoder, "model": a.model, "width_mult": a.width_mult, "threads": threads,
-            "device": a.device, "parameters": parameters, "channels_last": !a.no_channels_last,
+            "encoder": a.encoder.to_string(), "model": a.model.to_string(), "width_mult": a.width_mult, "threads": threads,
+            "device": a.device.as_str(), "parameters": parameters, "channels_last": !a.no_channels_last,
             "prepacked": !a.no_channels_last && !a.no_prepack,
         });
         std::fs::write(path, serde_json::to_string_pretty(&j)? + "\n")

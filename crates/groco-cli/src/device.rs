@@ -1,4 +1,4 @@
-//! The `--device` argument shared by the commands that run networks (`eval`, `infer`, `bench`),
+//! The `--device` argument shared by the commands that run networks (`train`, `eval`, `infer`, `bench`),
 //! and [`parse_device`], which turns its text into a libtorch device.
 
 use anyhow::{bail, Context};
@@ -37,7 +37,7 @@ pub fn parse_device(s: &str) -> anyhow::Result<tch::Device> {
             if !tch::Cuda::is_available() {
                 bail!(
                     "--device {s}: libtorch's CUDA backend is loaded but sees no CUDA device (no NVIDIA GPU \
-                     or driver on this machine; README, \"GPU\")"
+                     or driver on this machine; docs/training.md, \"GPU set-up\")"
                 );
             }
             let n = tch::Cuda::device_count();

@@ -4,9 +4,9 @@ use std::path::{Path, PathBuf};
 
 use anyhow::{bail, Context, Result};
 use clap::Args;
-use groco_core::io::png::read_depth_png;
-use groco_core::io::npy::read_depth_npy;
 use groco_core::eval::metrics::*;
+use groco_core::io::npy::read_depth_npy;
+use groco_core::io::png::read_depth_png;
 use groco_core::DepthMap;
 
 #[derive(Args, Debug)]
@@ -20,10 +20,12 @@ pub struct EvalDepthArgs {
     /// Apply the Garg/Eigen crop.
     #[arg(long)]
     pub eigen_crop: bool,
-    #[arg(long, default_value_t = 1e-3)]
-    pub min_depth: f64,
-    #[arg(long, default_value_t = 80.0)]
-    pub max_depth: f64,
+    /// GT pixels count above this depth (metres); predictions are clamped to it.
+    #[arg(long = "min-depth", default_value_t = 1e-3)]
+    pub min_depth_m: f64,
+    /// GT pixels count below this depth (metres); predictions are clamped to it.
+    #[arg(long = "max-depth", default_value_t = 80.0)]
+    pub max_depth_m: f64,
     /// Keep every GT pixel > 0 (improved / eigen_benchmark protocol) instead of min < gt < max.
     #[arg(long)]
     pub gt_positive: bool,
@@ -73,8 +75,8 @@ pub fn run(a: EvalDepthArgs) -> Result<()> {
         eprintln!("warning: pairing by sorted order, names differ: {} vs {}", p.display(), g.display());
     }
     let opts = EvalOptions {
-        min_depth: a.min_depth,
-        max_depth: a.max_depth,
+        min_depth_m: a.min_depth_m,
+        max_depth_m: a.max_depth_m,
         eigen_crop: a.eigen_crop,
         median_scaling: a.median_scaling,
         gt_mask: if a.gt_positive { GtMask::Positive } else { GtMask::Range },

@@ -4,13 +4,15 @@ use std::path::PathBuf;
 
 use anyhow::{bail, Context, Result};
 use clap::Args;
-use groco_core::kitti::calib::KittiCalib;
-use groco_core::geometry::{Intrinsics, Rotation};
 use groco_core::geometry::camera_file::CameraFile;
-use groco_core::geometry::ground::*;
-use groco_core::io::png::write_grey8_png;
-use groco_core::io::npy::write_depth_npy;
+use groco_core::geometry::ground::{
+    ground_to_u8, horizon_row, GroundOptions, GROCO_GROUND_OFFSET_BELOW_LIDAR_M, GROCO_MAX_DEPTH_M, PATHWAY_WIDTH_M,
+};
 use groco_core::geometry::rotation::RotationWarp;
+use groco_core::geometry::{Camera, Intrinsics, PixelAlignment, Rotation};
+use groco_core::io::npy::write_depth_npy;
+use groco_core::io::png::write_grey8_png;
+use groco_core::kitti::calib::KittiCalib;
 use groco_core::DepthMap;
 use nalgebra::Matrix3;
 
@@ -32,8 +34,8 @@ pub struct GroundArgs {
     #[arg(long, num_args = 3, value_names = ["PITCH", "YAW", "ROLL"], allow_negative_numbers = true)]
     pub rotations: Option<Vec<f64>>,
     /// Zero values above this depth in metres (GroCo zeroes > 100 m).
-    #[arg(long)]
-    pub max_depth: Option<f64>,
+    #[arg(long = "max-depth")]
+    pub max_depth_m: Option<f64>,
     /// Mirror the prior left-right (computed in the unflipped geometry).
     #[arg(long)]
     pub flip: bool,
@@ -57,7 +59,8 @@ pub struct GroundArgs {
 /// What `groco ground` computed, for printing.
 pub struct GroundResult {
     pub map: DepthMap,
-    pub camera_height_m: f64,
+    /// The camera the prior is of, at its native size.
+    pub camera: Camera,
     pub k_net: Intrinsics,
 }
 
@@ -68,49 +71,43 @@ pub fn compute(a: &GroundArgs) -> Result<GroundResult> {
         Some(v) => Rotation::new(v[0], v[1], v[2]),
         None => Rotation::default(),
     };
-    if let Some(m) = a.max_depth {
+    if let Some(m) = a.max_depth_m {
         if !(m > 0.0) {
             bail!("--max-depth must be positive, got {m}");
         }
     }
-    let opts = GroundOptions { max_depth_m: a.max_depth, flip: a.flip };
-    // Network intrinsics and the rotation of the network camera relative to the native one.
-    let net = |k_native: &Intrinsics| -> Result<(Intrinsics, Matrix3<f64>)> {
-        if a.rotations.is_some() {
-            let warp = RotationWarp::new(k_native, rotation, a.width, a.height)
-                .with_context(|| format!("rotation {rotation:?}"))?;
-            Ok((warp.k_out, warp.rotation))
-        } else {
-            Ok((k_native.scaled_to(a.width, a.height), Matrix3::identity()))
+    let opts = GroundOptions { max_depth_m: a.max_depth_m, flip: a.flip };
+    let camera = match &a.camera {
+        Some(path) => CameraFile::read(path)?.camera(),
+        None => {
+            let path = a.calib.as_ref().expect("clap requires --calib or --camera");
+            let explicit = a.native_size.as_deref().map(|v| (v[0], v[1]));
+            KittiCalib::load(path)?.camera_at_native_size(a.cam, explicit, a.ground_offset)?
         }
     };
-    if let Some(path) = &a.camera {
-        let cam = CameraFile::read(path)?;
-        let (k_net, r) = net(&cam.intrinsics)?;
-        let plane = cam.ground_plane();
-        let map = ground_prior(&plane_ground_form(&plane, &k_net, &r), &k_net, &opts);
-        return Ok(GroundResult { map, camera_height_m: plane.height_m, k_net });
-    }
-    let path = a.calib.as_ref().expect("clap requires --calib or --camera");
-    let calib = KittiCalib::load(path)?;
-    let k_native = crate::common::kitti_intrinsics(&calib, path, a.cam, a.native_size.clone())?;
-    let (k_net, r) = net(&k_native)?;
-    let a0 = calib.image_to_velo(a.cam)?;
-    let form = groco_ground_form(&a0, &k_native, &k_net, &r, a.ground_offset);
-    let map = ground_prior(&form, &k_net, &opts);
-    Ok(GroundResult { map, camera_height_m: groco_camera_height(&a0, a.ground_offset), k_net })
+    // Network intrinsics (GroCo's plain scaling) and the rotation of the network camera relative
+    // to the native one.
+    let (k_net, r) = if a.rotations.is_some() {
+        let warp = RotationWarp::new(&camera.intrinsics, rotation, a.width, a.height)
+            .with_context(|| format!("rotation {rotation:?}"))?;
+        (warp.k_out, warp.rotation)
+    } else {
+        (camera.intrinsics_at(a.width, a.height, PixelAlignment::Groco), Matrix3::identity())
+    };
+    let map = camera.ground_prior(&k_net, &r, &opts);
+    Ok(GroundResult { map, camera, k_net })
 }
 
 pub fn run(a: GroundArgs) -> Result<()> {
     let res = compute(&a)?;
     write_depth_npy(&a.out, &res.map)?;
     if let Some(png) = &a.png {
-        let max = a.max_depth.unwrap_or(GROCO_MAX_DEPTH_M);
+        let max = a.max_depth_m.unwrap_or(GROCO_MAX_DEPTH_M);
         write_grey8_png(png, res.map.width, res.map.height, &ground_to_u8(&res.map, max))?;
     }
     let k = &res.k_net;
     println!("{}", crate::common::describe("ground prior", &res.map));
-    println!("camera height above the plane: {:.4} m", res.camera_height_m);
+    println!("camera height above the plane: {:.4} m", res.camera.height_m());
     println!(
         "network intrinsics: fx={:.4} fy={:.4} cx={:.4} cy={:.4} ({}x{})",
         k.fx, k.fy, k.cx, k.cy, k.width, k.height
@@ -119,7 +116,7 @@ pub fn run(a: GroundArgs) -> Result<()> {
         Some(v) => println!("first row with ground: {v}"),
         None => eprintln!("warning: the prior is empty: the camera sees no ground (looking up, or a wrong mount?)"),
     }
-    println!("tau rule (5.5 m pathway): {:.4}", tau_rule(PATHWAY_WIDTH_M, res.camera_height_m, a.height, a.width));
+    println!("tau rule (5.5 m pathway): {:.4}", res.camera.tau(PATHWAY_WIDTH_M, a.width, a.height));
     println!("wrote {}", a.out.display());
     if let Some(p) = &a.png {
         println!("wrote {}", p.display());

@@ -5,9 +5,9 @@ use std::path::PathBuf;
 
 use anyhow::{bail, Context, Result};
 use clap::{Args, ValueEnum};
+use groco_core::io::npy::write_depth_npy;
 use groco_core::kitti::calib::KittiCalib;
 use groco_core::kitti::gt::{velodyne_depth_map, DepthSource, GtMode};
-use groco_core::io::npy::write_depth_npy;
 use groco_core::kitti::{read_split, read_velodyne, velodyne_path, CalibCache};
 use indicatif::{ProgressBar, ProgressStyle};
 use rayon::prelude::*;
@@ -63,7 +63,7 @@ pub fn run(a: GtArgs) -> Result<()> {
     if let Some(calib_path) = &a.calib {
         let velo = a.velo.as_ref().expect("clap requires --velo");
         let calib = KittiCalib::load(calib_path)?;
-        let size = crate::common::native_size(&calib, calib_path, a.cam, a.native_size.clone())?;
+        let size = calib.native_size(a.cam, a.native_size.as_deref().map(|v| (v[0], v[1])))?;
         let points = read_velodyne(velo)?;
         let map = velodyne_depth_map(&calib, &points, a.cam, size, m, src)?;
         write_depth_npy(&a.out, &map)?;

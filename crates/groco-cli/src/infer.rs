@@ -4,22 +4,67 @@
 use std::path::{Path, PathBuf};
 
 use anyhow::{bail, Context};
-use clap::Args;
-use groco_core::kitti::calib::KittiCalib;
+use clap::{Args, ValueEnum};
 use groco_core::geometry::camera_file::CameraFile;
-use groco_core::geometry::ground::{
-    groco_ground_form, ground_prior, ground_to_u8, plane_ground_form, tau_rule, GroundOptions,
-    GROCO_GROUND_OFFSET_BELOW_LIDAR_M, PATHWAY_WIDTH_M,
-};
-use groco_core::io::png::write_rgb8_png;
-use groco_core::io::png::{write_depth_png, write_grey8_png};
+use groco_core::geometry::ground::{ground_to_u8, GROCO_GROUND_OFFSET_BELOW_LIDAR_M, PATHWAY_WIDTH_M};
+use groco_core::geometry::{Camera, ImageF32, PixelAlignment};
 use groco_core::io::image::{read_image_rgb8, resize_rgb8_antialiased};
 use groco_core::io::npy::write_depth_npy;
 use groco_core::io::ply::write_ply;
-use groco_core::{DepthMap, Intrinsics};
+use groco_core::io::png::{write_depth_png, write_grey8_png, write_rgb8_png};
+use groco_core::kitti::calib::KittiCalib;
+use groco_core::DepthMap;
+use groco_nn::depth_net::{DEFAULT_MAX_DEPTH_M, DEFAULT_MIN_DEPTH_M};
 use groco_train::checkpoint::load_model;
-use nalgebra::Matrix3;
 use tch::{Kind, Tensor};
+
+use crate::device::DeviceArg;
+
+/// One output file of an image (`--save`); the JSON summary is always written.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, ValueEnum)]
+pub enum SaveKind {
+    /// `<stem>.depth.npy`: float32 metres at the image size.
+    Npy,
+    /// `<stem>.depth.png`: KITTI's uint16 PNG (depth·256).
+    Png,
+    /// `<stem>.viz.png`: the depth in the magma colour map.
+    Viz,
+    /// `<stem>.attn.png`: the ground attention at the network size.
+    Attn,
+    /// `<stem>.ground.png`: the ground prior at the network size (GroCo's 8-bit encoding).
+    Ground,
+    /// `<stem>.ply`: the coloured point cloud.
+    Ply,
+}
+
+/// The outputs `--save` asks for: a comma-separated list of [`SaveKind`] names (blanks around a
+/// name and empty entries are ignored, so `--save ""` writes the JSON only).
+#[derive(Clone, Debug)]
+pub struct SaveSet(Vec<SaveKind>);
+
+impl SaveSet {
+    pub fn contains(&self, kind: SaveKind) -> bool {
+        self.0.contains(&kind)
+    }
+}
+
+/// `--save`'s value parser: each name must be a [`SaveKind`].
+fn parse_save(s: &str) -> Result<SaveSet, String> {
+    let known = || {
+        let names: Vec<String> = SaveKind::value_variants()
+            .iter()
+            .filter_map(|k| k.to_possible_value())
+            .map(|v| v.get_name().to_owned())
+            .collect();
+        names.join(",")
+    };
+    s.split(',')
+        .map(str::trim)
+        .filter(|t| !t.is_empty())
+        .map(|t| SaveKind::from_str(t, false).map_err(|_| format!("unknown output '{t}' (known: {})", known())))
+        .collect::<Result<Vec<_>, _>>()
+        .map(SaveSet)
+}
 
 #[derive(Args)]
 pub struct InferArgs {
@@ -39,16 +84,16 @@ pub struct InferArgs {
     #[arg(long)]
     pub out: PathBuf,
     /// Outputs to write: any of npy,png,viz,attn,ground,ply (json is always written).
-    #[arg(long, default_value = "npy,png,viz,attn,ground,ply")]
-    pub save: String,
+    #[arg(long, default_value = "npy,png,viz,attn,ground,ply", value_parser = parse_save)]
+    pub save: SaveSet,
     /// Warn when the attention covers less of the image than this (default: τ/2 from the τ rule).
     #[arg(long)]
     pub min_attention: Option<f64>,
     /// Images per network forward.
     #[arg(long, default_value_t = 4)]
     pub batch: usize,
-    #[arg(long, default_value = "cpu")]
-    pub device: String,
+    #[command(flatten)]
+    pub device: DeviceArg,
 }
 
 /// The name the outputs of an input image are written under (`<stem>.depth.npy`, ...).
@@ -92,45 +137,47 @@ fn images_of(input: &Path) -> anyhow::Result<Vec<PathBuf>> {
     Ok(v)
 }
 
-/// The camera for an image of `width`×`height`: intrinsics (scaled from the description's size if
-/// it differs) and the ground prior at the network size. The prior uses the intrinsics of the
-/// pixel-area resize that makes the network input ([`Intrinsics::resized_pixel_area`]), so that the
-/// depth, resized back with the same alignment, puts ground pixels exactly on the plane (GroCo's
-/// plain scaling, the training default, is 0.4 network pixels off: `PixelAlignment`). An image
-/// of another size than the description's is taken as a pixel-area resize of it.
-struct Camera {
-    k_native: Intrinsics,
+/// The camera of the input images of one size, and their ground prior at the network size.
+/// An image of another size than the camera's is taken as a pixel-area resize of its image
+/// ([`Camera::with_image_size`]); the prior uses the intrinsics of the pixel-area resize that makes
+/// the network input ([`PixelAlignment::Exact`]), so that the depth, resized back alike, puts ground
+/// pixels exactly on the plane (GroCo's plain scaling, the training default, is 0.4 network pixels off).
+struct InputCamera {
+    /// The camera delivering images of this size.
+    camera: Camera,
     ground_net: DepthMap,
-    height_m: f64,
+    /// The size the camera describes, when the images are of another.
     scaled_from: Option<(usize, usize)>,
 }
 
-fn camera_for(a: &InferArgs, width: usize, height: usize, net: (usize, usize), max_m: f64) -> anyhow::Result<Camera> {
-    let opts = GroundOptions { max_depth_m: Some(max_m), flip: false };
+/// The described camera: `--camera` (its mount's plane) or `--calib` (GroCo mode, camera 2, the
+/// plane 1.65 m below the LiDAR) at the size it describes; KITTI's object format, which gives
+/// none, is taken at the image's.
+fn described_camera(a: &InferArgs, width: usize, height: usize) -> anyhow::Result<Camera> {
     if let Some(p) = &a.camera {
-        let cam = CameraFile::read(p)?;
-        let k0 = cam.intrinsics;
-        let scaled_from = ((k0.width, k0.height) != (width, height)).then_some((k0.width, k0.height));
-        let k_native = k0.resized_pixel_area(width, height);
-        let k_net = k_native.resized_pixel_area(net.0, net.1);
-        let plane = cam.ground_plane();
-        let g = ground_prior(&plane_ground_form(&plane, &k_net, &Matrix3::identity()), &k_net, &opts);
-        return Ok(Camera { k_native, ground_net: g, height_m: plane.height_m, scaled_from });
+        return Ok(CameraFile::read(p)?.camera());
     }
     if let Some(dir) = &a.calib {
         let calib = KittiCalib::load(dir)?;
         let size = calib.image_size(2, Some((width, height)))?;
-        let k0 = calib.intrinsics(2, size)?;
-        let scaled_from = (size != (width, height)).then_some(size);
-        let k_native = k0.resized_pixel_area(width, height);
-        let k_net = k_native.resized_pixel_area(net.0, net.1);
-        let a0 = calib.image_to_velo(2)?;
-        let form = groco_ground_form(&a0, &k0, &k_net, &Matrix3::identity(), GROCO_GROUND_OFFSET_BELOW_LIDAR_M);
-        let g = ground_prior(&form, &k_net, &opts);
-        let h = groco_core::geometry::ground::groco_camera_height(&a0, GROCO_GROUND_OFFSET_BELOW_LIDAR_M);
-        return Ok(Camera { k_native, ground_net: g, height_m: h, scaled_from });
+        return Ok(calib.camera(2, size, GROCO_GROUND_OFFSET_BELOW_LIDAR_M)?);
     }
     bail!("give the camera: --camera camera.toml (see README) or --calib KITTI_CALIB_DIR")
+}
+
+fn camera_for(
+    a: &InferArgs,
+    width: usize,
+    height: usize,
+    net: (usize, usize),
+    max_m: f64,
+) -> anyhow::Result<InputCamera> {
+    let described = described_camera(a, width, height)?;
+    let size = (described.intrinsics.width, described.intrinsics.height);
+    let scaled_from = (size != (width, height)).then_some(size);
+    let camera = described.with_image_size(width, height);
+    let ground_net = camera.ground_prior_at(net.0, net.1, PixelAlignment::Exact, Some(max_m));
+    Ok(InputCamera { camera, ground_net, scaled_from })
 }
 
 /// One decoded input image.
@@ -140,7 +187,7 @@ struct Input {
 }
 
 pub fn run(a: InferArgs) -> anyhow::Result<()> {
-    let device = crate::train::parse_device(&a.device)?;
+    let device = a.device.resolve()?;
     if a.batch == 0 {
         bail!("--batch must be at least 1");
     }
@@ -149,12 +196,6 @@ pub fn run(a: InferArgs) -> anyhow::Result<()> {
     model.prepare_for_inference();
     let net = (cfg.data.dataset.width, cfg.data.dataset.height);
     let max_m = cfg.data.dataset.max_ground_depth_m;
-    let save: Vec<&str> = a.save.split(',').map(str::trim).filter(|s| !s.is_empty()).collect();
-    for s in &save {
-        if !["npy", "png", "viz", "attn", "ground", "ply"].contains(s) {
-            bail!("--save: unknown output '{s}' (known: npy,png,viz,attn,ground,ply)");
-        }
-    }
     let images = images_of(&a.input)?;
     std::fs::create_dir_all(&a.out).with_context(|| format!("creating {}", a.out.display()))?;
     let pb = if images.len() > 1 {
@@ -167,7 +208,7 @@ pub fn run(a: InferArgs) -> anyhow::Result<()> {
         indicatif::ProgressBar::hidden()
     };
     // One camera (intrinsics at that size, ground prior) per image size, not per image.
-    let mut cameras: std::collections::HashMap<(usize, usize), Camera> = std::collections::HashMap::new();
+    let mut cameras: std::collections::HashMap<(usize, usize), InputCamera> = std::collections::HashMap::new();
     for chunk in images.chunks(a.batch) {
         let mut inputs = Vec::with_capacity(chunk.len());
         let (mut rgbs, mut grounds) = (Vec::new(), Vec::new());
@@ -178,25 +219,19 @@ pub fn run(a: InferArgs) -> anyhow::Result<()> {
                 e.insert(camera_for(&a, img.width, img.height, net, max_m)?);
             }
             let small = resize_rgb8_antialiased(&img, net.0, net.1);
-            rgbs.push(
-                Tensor::from_slice(&small.data)
-                    .view([net.1 as i64, net.0 as i64, 3])
-                    .permute([2, 0, 1])
-                    .to_kind(Kind::Float)
-                    / 255.0,
-            );
+            rgbs.push(Tensor::from_slice(&ImageF32::from_rgb8(&small).data).view([3, net.1 as i64, net.0 as i64]));
             grounds.push(Tensor::from_slice(&cameras[&key].ground_net.data_m).view([1, net.1 as i64, net.0 as i64]));
             inputs.push(Input { path: path.clone(), img });
         }
         let rgb = Tensor::stack(&rgbs, 0).to_device(device);
         let ground = Tensor::stack(&grounds, 0).to_device(device);
-        let (pred, att) = model.predict(&rgb, &ground, 0.1, 100.0)?;
+        let (pred, att) = model.predict(&rgb, &ground, DEFAULT_MIN_DEPTH_M, DEFAULT_MAX_DEPTH_M)?;
         let pred = pred.to_device(tch::Device::Cpu);
         let att = att.map(|t| t.to_device(tch::Device::Cpu));
         for (b, input) in inputs.iter().enumerate() {
             let cam = &cameras[&(input.img.width, input.img.height)];
             let att_b = att.as_ref().map(|t| t.get(b as i64));
-            let line = write_outputs(&a, &save, net, max_m, input, cam, &pred.get(b as i64), att_b.as_ref())?;
+            let line = write_outputs(&a, net, max_m, input, cam, &pred.get(b as i64), att_b.as_ref())?;
             if pb.is_hidden() {
                 println!("{line}");
             } else {
@@ -213,11 +248,10 @@ pub fn run(a: InferArgs) -> anyhow::Result<()> {
 /// returns the one-line summary.
 fn write_outputs(
     a: &InferArgs,
-    save: &[&str],
     net: (usize, usize),
     max_m: f64,
     input: &Input,
-    cam: &Camera,
+    cam: &InputCamera,
     pred: &Tensor,
     att: Option<&Tensor>,
 ) -> anyhow::Result<String> {
@@ -231,7 +265,9 @@ fn write_outputs(
         let (sx, sy) = (img.width as f64 / w as f64, img.height as f64 / h as f64);
         warnings.push(if (sx / sy - 1.0).abs() > 0.01 {
             format!(
-                "the camera describes a {w}x{h} image, this one is {}x{}: its aspect ratio differs (x{sx:.3}                  horizontally, x{sy:.3} vertically), so it is not a resized copy of the camera's image (a crop                  needs a camera.toml of its own); intrinsics stretched anyway, the depth scale cannot be trusted",
+                "the camera describes a {w}x{h} image, this one is {}x{}: its aspect ratio differs (x{sx:.3} \
+                 horizontally, x{sy:.3} vertically), so it is not a resized copy of the camera's image (a crop \
+                 needs a camera.toml of its own); intrinsics stretched anyway, the depth scale cannot be trusted",
                 img.width, img.height
             )
         } else {
@@ -239,7 +275,7 @@ fn write_outputs(
         });
     }
     let valid_ground = cam.ground_net.count_valid() as f64 / (net.0 * net.1) as f64;
-    let tau = tau_rule(PATHWAY_WIDTH_M, cam.height_m, net.1, net.0);
+    let tau = cam.camera.tau(PATHWAY_WIDTH_M, net.0, net.1);
     let min_att = a.min_attention.unwrap_or(tau / 2.0);
     let coverage = att.map(|t| t.mean(Kind::Float).double_value(&[]));
     if valid_ground == 0.0 {
@@ -259,17 +295,17 @@ fn write_outputs(
     for w in &warnings {
         eprintln!("warning: {}: {w}", path.display());
     }
-    if save.contains(&"npy") {
+    if a.save.contains(SaveKind::Npy) {
         write_depth_npy(&out("depth.npy"), &depth)?;
     }
-    if save.contains(&"png") {
+    if a.save.contains(SaveKind::Png) {
         write_depth_png(&out("depth.png"), &depth)?;
     }
-    if save.contains(&"viz") {
+    if a.save.contains(SaveKind::Viz) {
         let rgb = groco_core::io::colormap::depth_to_magma_rgb(&depth, 95.0);
         write_rgb8_png(&out("viz.png"), depth.width, depth.height, &rgb)?;
     }
-    if save.contains(&"attn") {
+    if a.save.contains(SaveKind::Attn) {
         if let Some(t) = att {
             let g = (t.get(0).clamp(0.0, 1.0) * 255.0).round().to_kind(Kind::Uint8).contiguous();
             let mut data = vec![0u8; net.0 * net.1];
@@ -277,19 +313,20 @@ fn write_outputs(
             write_grey8_png(&out("attn.png"), net.0, net.1, &data)?;
         }
     }
-    if save.contains(&"ground") {
+    if a.save.contains(SaveKind::Ground) {
         write_grey8_png(&out("ground.png"), net.0, net.1, &ground_to_u8(&cam.ground_net, max_m))?;
     }
-    if save.contains(&"ply") {
-        let (pts, cols) = groco_core::geometry::pointcloud::depth_to_points(&depth, &cam.k_native, Some(img))?;
+    if a.save.contains(SaveKind::Ply) {
+        let (pts, cols) = groco_core::geometry::pointcloud::depth_to_points(&depth, &cam.camera.intrinsics, Some(img))?;
         write_ply(&out("ply"), &pts, &cols)?;
     }
+    let k = &cam.camera.intrinsics;
     let json = serde_json::json!({
         "image": path,
         "size": [img.width, img.height],
         "network_size": [net.0, net.1],
-        "intrinsics": {"fx": cam.k_native.fx, "fy": cam.k_native.fy, "cx": cam.k_native.cx, "cy": cam.k_native.cy},
-        "camera_height_m": cam.height_m,
+        "intrinsics": {"fx": k.fx, "fy": k.fy, "cx": k.cx, "cy": k.cy},
+        "camera_height_m": cam.camera.height_m(),
         "ground_prior_fraction": valid_ground,
         "attention_coverage": coverage,
         "attention_warning_threshold": min_att,

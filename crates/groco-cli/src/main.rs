@@ -5,9 +5,8 @@ mod common;
 mod curves;
 mod ddad_export;
 mod demo;
-mod demo_train;
+mod device;
 mod eval;
-mod eval_ddad;
 mod eval_depth;
 mod ground;
 mod gt;
@@ -59,10 +58,10 @@ enum Command {
     Info,
 }
 
-/// libgomp (libtorch's OpenMP) busy-waits between parallel regions by default; with the data
-/// loader's threads on the same cores that spinning costs up to 3x per training step (measured:
-/// 3280 vs 908 ms). It reads OMP_WAIT_POLICY only when it loads, so the commands that run networks
-/// set it and re-exec once (the others do not pay the second start-up, ~0.25 s).
+/// libgomp (libtorch's OpenMP) busy-waits between parallel regions by default, which starves the
+/// data loader's threads on the same cores (docs/training.md). It reads OMP_WAIT_POLICY only when
+/// it loads, so the commands that run networks set it and re-exec once; the others skip the
+/// second start-up.
 fn ensure_passive_omp_wait() {
     use std::os::unix::process::CommandExt;
     if std::env::var_os("OMP_WAIT_POLICY").is_some() {

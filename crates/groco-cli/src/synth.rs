@@ -4,6 +4,7 @@ use std::path::PathBuf;
 
 use anyhow::{bail, Result};
 use clap::{Args, ValueEnum};
+use groco_core::geometry::PixelAlignment;
 use groco_core::Intrinsics;
 use groco_synth::rig::Preset;
 use groco_synth::world::DriveParams;
@@ -49,26 +50,26 @@ pub struct SynthArgs {
     #[arg(long)]
     pub cy: Option<f64>,
     /// Camera height above the ground, metres.
-    #[arg(long)]
-    pub camera_height: Option<f64>,
+    #[arg(long = "camera-height")]
+    pub camera_height_m: Option<f64>,
     /// Camera pitch in degrees (> 0 looks up).
-    #[arg(long, allow_negative_numbers = true)]
-    pub pitch: Option<f64>,
+    #[arg(long = "pitch", allow_negative_numbers = true)]
+    pub pitch_deg: Option<f64>,
     /// Camera roll in degrees (> 0 clockwise seen from behind).
-    #[arg(long, allow_negative_numbers = true)]
-    pub roll: Option<f64>,
+    #[arg(long = "roll", allow_negative_numbers = true)]
+    pub roll_deg: Option<f64>,
     /// Camera yaw relative to the vehicle in degrees (> 0 right).
-    #[arg(long, allow_negative_numbers = true)]
-    pub yaw: Option<f64>,
+    #[arg(long = "yaw", allow_negative_numbers = true)]
+    pub yaw_deg: Option<f64>,
     /// Draw each drive's camera height uniformly from [A, B] (instead of one --camera-height).
-    #[arg(long, num_args = 2, value_names = ["A", "B"], allow_negative_numbers = true, conflicts_with = "camera_height")]
-    pub camera_height_range: Option<Vec<f64>>,
+    #[arg(long = "camera-height-range", num_args = 2, value_names = ["A", "B"], allow_negative_numbers = true, conflicts_with = "camera_height_m")]
+    pub camera_height_range_m: Option<Vec<f64>>,
     /// Draw each drive's pitch uniformly from [A, B] degrees (instead of one --pitch).
-    #[arg(long, num_args = 2, value_names = ["A", "B"], allow_negative_numbers = true, conflicts_with = "pitch")]
-    pub pitch_range: Option<Vec<f64>>,
+    #[arg(long = "pitch-range", num_args = 2, value_names = ["A", "B"], allow_negative_numbers = true, conflicts_with = "pitch_deg")]
+    pub pitch_range_deg: Option<Vec<f64>>,
     /// Draw each drive's roll uniformly from [A, B] degrees (instead of one --roll).
-    #[arg(long, num_args = 2, value_names = ["A", "B"], allow_negative_numbers = true, conflicts_with = "roll")]
-    pub roll_range: Option<Vec<f64>>,
+    #[arg(long = "roll-range", num_args = 2, value_names = ["A", "B"], allow_negative_numbers = true, conflicts_with = "roll_deg")]
+    pub roll_range_deg: Option<Vec<f64>>,
     /// Also simulate a 64-beam spinning LiDAR (velodyne_points/data/*.bin).
     #[arg(long)]
     pub lidar: bool,
@@ -92,7 +93,7 @@ pub fn config(a: &SynthArgs) -> Result<SynthConfig> {
         if w == 0 || h == 0 {
             bail!("--width and --height must be positive, got {w}x{h}");
         }
-        rig.intrinsics = rig.intrinsics.scaled_to(w, h);
+        rig.intrinsics = rig.intrinsics.resized(w, h, PixelAlignment::Groco);
     }
     let k = rig.intrinsics;
     rig.intrinsics = Intrinsics::new(
@@ -103,19 +104,19 @@ pub fn config(a: &SynthArgs) -> Result<SynthConfig> {
         k.width,
         k.height,
     )?;
-    rig.height_m = a.camera_height.unwrap_or(rig.height_m);
-    rig.pitch_deg = a.pitch.unwrap_or(rig.pitch_deg);
-    rig.roll_deg = a.roll.unwrap_or(rig.roll_deg);
-    rig.yaw_deg = a.yaw.unwrap_or(rig.yaw_deg);
+    rig.height_m = a.camera_height_m.unwrap_or(rig.height_m);
+    rig.pitch_deg = a.pitch_deg.unwrap_or(rig.pitch_deg);
+    rig.roll_deg = a.roll_deg.unwrap_or(rig.roll_deg);
+    rig.yaw_deg = a.yaw_deg.unwrap_or(rig.yaw_deg);
     let range = |v: &Option<Vec<f64>>| v.as_ref().map(|v| (v[0], v[1]));
     Ok(SynthConfig {
         rig,
         drives: a.drives,
         frames: a.frames,
         seed: a.seed,
-        height_range: range(&a.camera_height_range),
-        pitch_range: range(&a.pitch_range),
-        roll_range: range(&a.roll_range),
+        height_range_m: range(&a.camera_height_range_m),
+        pitch_range_deg: range(&a.pitch_range_deg),
+        roll_range_deg: range(&a.roll_range_deg),
         lidar: a.lidar,
         stereo: a.stereo,
         drive_params: DriveParams::default(),

@@ -8,6 +8,8 @@ use std::sync::{Arc, OnceLock};
 use anyhow::{bail, Context};
 use clap::Args;
 use groco_train::{train, Config, StepReport, TrainObserver, TrainOptions};
+
+use crate::device::DeviceArg;
 use indicatif::{ProgressBar, ProgressStyle};
 
 /// The configuration and data of a training run (shared by `groco train` and `groco bench train`).
@@ -25,9 +27,8 @@ pub struct TrainSource {
     /// libtorch threads (overrides train.threads).
     #[arg(long)]
     pub threads: Option<usize>,
-    /// cpu or cuda (cuda:N for a given GPU).
-    #[arg(long, default_value = "cpu")]
-    pub device: String,
+    #[command(flatten)]
+    pub device: DeviceArg,
 }
 
 impl TrainSource {
@@ -39,7 +40,7 @@ impl TrainSource {
             config.train.threads = t;
         }
         let (data_root, split_dir) = resolve_data(&mut config, self.data.as_ref(), self.split_dir.as_ref())?;
-        let device = parse_device(&self.device)?;
+        let device = self.device.resolve()?;
         Ok((config, data_root, split_dir, device))
     }
 }
@@ -63,31 +64,6 @@ pub struct TrainArgs {
     /// No progress bar; one log line per train.log_every steps.
     #[arg(long)]
     pub no_progress: bool,
-}
-
-/// Parses `cpu`, `cuda`, `cuda:N`, with a clear error when CUDA is not usable.
-pub fn parse_device(s: &str) -> anyhow::Result<tch::Device> {
-    match s {
-        "cpu" => Ok(tch::Device::Cpu),
-        _ if s == "cuda" || s.starts_with("cuda:") => {
-            let index: usize =
-                if s == "cuda" { 0 } else { s[5..].parse().with_context(|| format!("bad device '{s}'"))? };
-            // Before anything asks libtorch about CUDA: it caches its first answer.
-            groco_nn::cuda::load_cuda_backend().with_context(|| format!("--device {s}"))?;
-            if !tch::Cuda::is_available() {
-                bail!(
-                    "--device {s}: libtorch's CUDA backend is loaded but sees no CUDA device (no NVIDIA GPU \
-                     or driver on this machine; README, \"GPU\")"
-                );
-            }
-            let n = tch::Cuda::device_count();
-            if index as i64 >= n {
-                bail!("--device {s}: this machine has {n} CUDA device(s), cuda:0 to cuda:{}", n - 1);
-            }
-            Ok(tch::Device::Cuda(index))
-        }
-        _ => bail!("unknown device '{s}' (expected cpu, cuda or cuda:N)"),
-    }
 }
 
 /// The data root and split directory: `--data` / `--split-dir`, else the config's, else `<data>/splits`

@@ -3,8 +3,8 @@
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
 
-use groco_core::io::png::read_grey8_png;
 use groco_core::io::npy::{read_depth_npy, write_depth_npy};
+use groco_core::io::png::read_grey8_png;
 use groco_core::testing::shared_data;
 use groco_core::DepthMap;
 
@@ -330,8 +330,8 @@ fn synth_world_runs_through_ground_gt_and_eval_depth() {
     assert!(printed.contains("camera height above the plane: 2.2000 m"), "{printed}");
     // The dense GT of ground pixels equals that prior (up to the PNG's 1/256 m quantisation).
     let prior = read_depth_npy(&g).unwrap();
-    let gt = groco_core::io::png::read_depth_png(&drive.join("proj_depth/groundtruth/image_02/0000000001.png"))
-        .unwrap();
+    let gt =
+        groco_core::io::png::read_depth_png(&drive.join("proj_depth/groundtruth/image_02/0000000001.png")).unwrap();
     let (_, _, class) = read_grey8_png(&drive.join("class/image_02/0000000001.png")).unwrap();
     let mut n = 0;
     for i in 0..class.len() {
@@ -356,8 +356,7 @@ fn synth_world_runs_through_ground_gt_and_eval_depth() {
     ]);
     let dense = dir.path().join("dense");
     std::fs::create_dir_all(&dense).unwrap();
-    let m = groco_core::io::png::read_depth_png(&drive.join("proj_depth/groundtruth/image_02/0000000001.png"))
-        .unwrap();
+    let m = groco_core::io::png::read_depth_png(&drive.join("proj_depth/groundtruth/image_02/0000000001.png")).unwrap();
     write_depth_npy(&dense.join("0000000000.npy"), &m).unwrap();
     let json = dir.path().join("m.json");
     ok(&["eval-depth", "--pred", s(&dense), "--gt", s(&lidar_gt), "--json", s(&json)]);
@@ -542,8 +541,9 @@ fn train_resume_and_eval_through_the_cli() {
     for (a, b) in png.data_m.iter().zip(&depth.data_m) {
         assert!((a - b).abs() <= 0.5 / 256.0 + 1e-6, "{a} vs {b}");
     }
-    let (pts, _) = groco_core::io::ply::read_ply(&inf.join("0000000002.ply")).unwrap();
-    assert_eq!(pts.len(), 320 * 96);
+    let mut ply_file = std::io::BufReader::new(std::fs::File::open(inf.join("0000000002.ply")).unwrap());
+    let ply = ply_rs::parser::Parser::<ply_rs::ply::DefaultElement>::new().read_ply(&mut ply_file).unwrap();
+    assert_eq!(ply.payload["vertex"].len(), 320 * 96);
     let meta: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(inf.join("0000000002.json")).unwrap()).unwrap();
     assert!((meta["camera_height_m"].as_f64().unwrap() - 1.65).abs() < 1e-6, "{meta}");
@@ -555,7 +555,11 @@ fn train_resume_and_eval_through_the_cli() {
     // from it by that half-pixel convention only.
     let cam_file = groco_core::geometry::camera_file::CameraFile::read(&drive.join("camera.toml")).unwrap();
     let k_net = cam_file.intrinsics.resized_pixel_area(192, 64);
-    let form = groco_core::geometry::ground::plane_ground_form(&cam_file.ground_plane(), &k_net, &nalgebra::Matrix3::identity());
+    let form = groco_core::geometry::ground::plane_ground_form(
+        &cam_file.ground_plane(),
+        &k_net,
+        &nalgebra::Matrix3::identity(),
+    );
     let opts = groco_core::geometry::ground::GroundOptions { max_depth_m: Some(100.0), flip: false };
     let expect = groco_core::geometry::ground::ground_prior(&form, &k_net, &opts);
     let (_, _, g8) = read_grey8_png(&inf.join("0000000002.ground.png")).unwrap();
@@ -563,7 +567,8 @@ fn train_resume_and_eval_through_the_cli() {
     let g = dir.path().join("g.npy");
     ok(&["ground", "--camera", s(&drive.join("camera.toml")), "--width", "192", "--height", "64", "--out", s(&g)]);
     let plain = read_depth_npy(&g).unwrap();
-    let differ = groco_core::geometry::ground::ground_to_u8(&plain, 100.0).iter().zip(&g8).filter(|(a, b)| a != b).count();
+    let differ =
+        groco_core::geometry::ground::ground_to_u8(&plain, 100.0).iter().zip(&g8).filter(|(a, b)| a != b).count();
     assert!(differ > 0, "the two conventions give different 8-bit priors");
     let e = fails(&["infer", "--weights", s(&run), "--input", s(&image), "--out", s(&inf)]);
     assert!(e.contains("--camera"), "{e}");

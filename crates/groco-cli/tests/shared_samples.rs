@@ -10,8 +10,8 @@
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
 
-use groco_core::kitti::calib::KittiCalib;
 use groco_core::io::npy::read_depth_npy;
+use groco_core::kitti::calib::KittiCalib;
 use groco_core::testing::shared_data;
 use groco_train::checkpoint::weights_metadata;
 use groco_train::config::Config;
@@ -86,7 +86,7 @@ fn infer_on_the_shared_samples_puts_ground_pixels_on_the_ground_plane() {
     p.fixed_view_mut::<3, 4>(0, 0).copy_from(&calib.p_rect[2].unwrap());
     let mut r0 = Matrix4::identity();
     r0.fixed_view_mut::<3, 3>(0, 0).copy_from(&calib.r_rect_00);
-    let velo_from_pixel = (p * r0 * calib.velo_to_cam).try_inverse().unwrap();
+    let velo_from_pixel = (p * r0 * calib.cam_from_velo).try_inverse().unwrap();
 
     // 1. KITTI frame 000114 (1242x375) with the raw calibration (GroCo mode: z_velo = -1.65 m).
     let frame = shared_data().join("kitti_object_000114/000114_image.png");
@@ -319,10 +319,9 @@ fn ddad_export_trains_and_evaluates_like_the_dgp_reader() {
     assert!((cf.ground_plane().normal_cam - plane.normal_cam).norm() < 1e-12);
     assert!((cf.ground_plane().height_m - plane.height_m).abs() < 1e-12);
     // The GT PNG holds the projected LiDAR (to the PNG's 1/256 m).
-    let gt = groco_core::io::png::read_depth_png(
-        &out.join(drive).join("proj_depth/groundtruth/image_02/0000000001.png"),
-    )
-    .unwrap();
+    let gt =
+        groco_core::io::png::read_depth_png(&out.join(drive).join("proj_depth/groundtruth/image_02/0000000001.png"))
+            .unwrap();
     let direct =
         groco_core::ddad::project_lidar(&scene.samples[1].lidar_points_vehicle().unwrap(), cam, 1936, 1216).unwrap();
     assert_eq!(gt.count_valid(), direct.count_valid());

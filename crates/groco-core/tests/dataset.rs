@@ -38,7 +38,7 @@ fn small_calib() -> KittiCalib {
     KittiCalib {
         p_rect: [Some(p), None, Some(p), None],
         r_rect_00: Matrix3::identity(),
-        velo_to_cam: Matrix4::new(0., -1., 0., 0., 0., 0., -1., -0.08, 1., 0., 0., -0.27, 0., 0., 0., 1.),
+        cam_from_velo: Matrix4::new(0., -1., 0., 0., 0., 0., -1., -0.08, 1., 0., 0., -0.27, 0., 0., 0., 1.),
         image_size: [Some((NATIVE_W, NATIVE_H)), None, Some((NATIVE_W, NATIVE_H)), None],
         source: "mem".into(),
     }
@@ -235,7 +235,7 @@ fn ground_prior_follows_camera_toml_or_groco_mode() {
     assert!((s.camera_height_m - 1.4).abs() < 1e-12);
     assert!((s.tau - tau_rule(5.5, 1.4, 24, 64)).abs() < 1e-12);
     // Drive A: GroCo mode from its calibration.
-    let a0 = small_calib().image_to_velo(2).unwrap();
+    let a0 = small_calib().velo_from_image(2).unwrap();
     let form = groco_ground_form(&a0, &k_native(), &k_net, &Matrix3::identity(), 1.65);
     let s = ds.get(0, 1).unwrap();
     assert_eq!(s.ground_m, ground_prior(&form, &k_net, &gopts).data_m);
@@ -291,7 +291,7 @@ fn rotation_uses_k_out_and_the_analytic_rotated_prior() {
     let ds = open(dir.path(), split.clone(), DatasetOptions { gt: GtSource::None, ..o.clone() });
     let with_gt = open(dir.path(), split[..2].to_vec(), o);
     let plane = camera_b_plane();
-    let a0 = small_calib().image_to_velo(2).unwrap();
+    let a0 = small_calib().velo_from_image(2).unwrap();
     let (mut flipped, mut axes) = (0, [false; 3]);
     for seed in 0..24u64 {
         for i in 0..3 {

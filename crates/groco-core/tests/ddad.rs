@@ -86,12 +86,12 @@ fn scene_has_three_samples_with_lidar_and_cameras() {
 
 /// The extrinsic maps camera → vehicle: CAMERA_01 looks forward (+x), 05 front-left (+y), 06
 /// front-right (−y), every camera's y (down) is the vehicle's −z; the side cameras sit on their
-/// side; and the datum poses agree exactly with `world_from_lidar · vehicle_from_camera`.
+/// side; and the datum poses agree exactly with `world_from_lidar · vehicle_from_cam`.
 #[test]
 fn extrinsics_map_camera_to_vehicle() {
     let s = scene();
     let axis = |n: &str| s.cameras[n].optical_axis_vehicle();
-    let down = |n: &str| s.cameras[n].vehicle_from_camera.rotation * Vector3::y();
+    let down = |n: &str| s.cameras[n].vehicle_from_cam.rotation * Vector3::y();
     let a1 = axis("CAMERA_01");
     assert!(a1.x > 0.99 && a1.y.abs() < 0.05 && a1.z.abs() < 0.05, "{a1:?}");
     let a5 = axis("CAMERA_05");
@@ -103,18 +103,18 @@ fn extrinsics_map_camera_to_vehicle() {
         let h = s.cameras[n].height_m();
         assert!((1.3..1.4).contains(&h), "{n}: height {h}");
     }
-    assert!(s.cameras["CAMERA_05"].vehicle_from_camera.translation.y > 0.3);
-    assert!(s.cameras["CAMERA_06"].vehicle_from_camera.translation.y < -0.4);
+    assert!(s.cameras["CAMERA_05"].vehicle_from_cam.translation.y > 0.3);
+    assert!(s.cameras["CAMERA_06"].vehicle_from_cam.translation.y < -0.4);
 
     for smp in &s.samples {
         let wl = smp.world_from_lidar.unwrap();
         for (name, wc) in &smp.world_from_camera {
-            let pred = wl * smp.lidar_vehicle_from_sensor.inverse() * s.cameras[name].vehicle_from_camera;
+            let pred = wl * smp.lidar_vehicle_from_sensor.inverse() * s.cameras[name].vehicle_from_cam;
             let dt = (pred.translation.vector - wc.translation.vector).norm();
             let dr = pred.rotation.angle_to(&wc.rotation);
             assert!(dt < 1e-5 && dr < 1e-5, "sample {} {name}: {dt} m, {dr} rad", smp.index);
             // The opposite reading of the extrinsic (vehicle → camera) is far off.
-            let wrong = wl * s.cameras[name].vehicle_from_camera.inverse();
+            let wrong = wl * s.cameras[name].vehicle_from_cam.inverse();
             assert!(wrong.rotation.angle_to(&wc.rotation) > 0.5);
         }
     }
@@ -170,7 +170,7 @@ fn lidar_projects_into_camera_01_as_sparse_gt() {
     println!("  {far} pixels beyond 200 m");
     assert!(lo >= 1.0 && hi <= 250.0 && far * 100 < vals.len(), "{lo}..{hi}, {far} beyond 200 m");
     // By hand for one point: the nearest point at its pixel wins.
-    let cv = cam.camera_from_vehicle();
+    let cv = cam.cam_from_vehicle();
     let k = cam.intrinsics;
     let best = pts
         .iter()
@@ -216,7 +216,7 @@ fn ground_prior_agrees_with_lidar_road() {
     assert!(g.get(w / 2, h - 1) > 0.0 && g.get(w / 2, 0) == 0.0);
 
     let k = cam.intrinsics.scaled_to(w, h);
-    let cv = cam.camera_from_vehicle();
+    let cv = cam.cam_from_vehicle();
     let mut rel = Vec::new();
     let mut rel_native = Vec::new();
     let form = groco_core::geometry::ground::plane_ground_form(

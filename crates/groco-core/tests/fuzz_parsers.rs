@@ -65,13 +65,13 @@ fn edits() -> impl Strategy<Value = Vec<(usize, u8, char)>> {
 fn exercise_calib(kv: &KeyValues, other: &KeyValues) {
     let _ = kv.numbers("P_rect_02", 12);
     if let Ok(c) = KittiCalib::from_raw(kv, other, Path::new("mem")) {
-        let _ = c.velo_to_image(2);
-        let _ = c.image_to_velo(2);
+        let _ = c.image_from_velo(2);
+        let _ = c.velo_from_image(2);
         let _ = c.image_size(2, None);
     }
     if let Ok(c) = KittiCalib::from_object(kv, Path::new("mem")) {
-        let _ = c.velo_to_image(2);
-        let _ = c.velo_to_rect_cam(2);
+        let _ = c.image_from_velo(2);
+        let _ = c.rect_cam_from_velo(2);
     }
 }
 

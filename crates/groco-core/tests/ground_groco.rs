@@ -14,7 +14,7 @@ fn kitti_prior(width: usize, height: usize) -> (groco_core::DepthMap, f64) {
     assert_eq!(size, (1242, 375));
     let k_native = calib.intrinsics(2, size).unwrap();
     let k_net = k_native.scaled_to(width, height);
-    let a0 = calib.image_to_velo(2).unwrap();
+    let a0 = calib.velo_from_image(2).unwrap();
     let form = groco_ground_form(&a0, &k_native, &k_net, &Matrix3::identity(), GROCO_GROUND_OFFSET_BELOW_LIDAR_M);
     (
         ground_prior(&form, &k_net, &GroundOptions::default()),
@@ -41,7 +41,8 @@ fn reproduces_groco_example_ground_png_exactly() {
     assert_eq!(horizon_row(&g), Some(89));
     assert!((g.get(320, 191) as f64 - 5.907).abs() < 5e-4, "bottom centre {}", g.get(320, 191));
     assert!((h_c - 1.578).abs() < 5e-4, "height term {h_c}");
-    // Spec §1.2: ~51.7% of pixels have G>0, ~48.6% have 0<G≤100.
+    // Share of valid pixels in the same prior: ~51.7 % have G > 0, ~48.6 % 0 < G ≤ 100
+    // (docs/verification.md).
     let n = g.data_m.len() as f64;
     let pos = g.count_valid() as f64 / n;
     let le100 = g.data_m.iter().filter(|&&x| x > 0.0 && x <= 100.0).count() as f64 / n;
@@ -53,7 +54,7 @@ fn camera_mode_agrees_with_groco_mode_on_the_same_plane() {
     let calib = KittiCalib::load(&shared_data().join("kitti_raw/2011_09_26")).unwrap();
     let size = calib.image_size(2, None).unwrap();
     let k_native = calib.intrinsics(2, size).unwrap();
-    let a0 = calib.image_to_velo(2).unwrap();
+    let a0 = calib.velo_from_image(2).unwrap();
     let plane = calib.ground_plane(2, GROCO_GROUND_OFFSET_BELOW_LIDAR_M).unwrap();
     assert!((plane.height_m - groco_camera_height(&a0, GROCO_GROUND_OFFSET_BELOW_LIDAR_M)).abs() < 1e-3);
     for rot in [Rotation::default(), Rotation::new(-5.0, 0.0, 0.0), Rotation::new(0.0, 15.0, 3.0)] {
@@ -82,7 +83,7 @@ fn object_calibration_gives_the_same_prior() {
     let k_native = obj.intrinsics(2, obj.image_size(2, Some((1242, 375))).unwrap()).unwrap();
     let k_net = k_native.scaled_to(640, 192);
     let form = groco_ground_form(
-        &obj.image_to_velo(2).unwrap(),
+        &obj.velo_from_image(2).unwrap(),
         &k_native,
         &k_net,
         &Matrix3::identity(),

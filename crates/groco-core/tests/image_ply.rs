@@ -1,5 +1,5 @@
 //! Image reading (PNG/JPEG, every channel layout), the two RGB resizes, PLY writing/reading and
-//! depth → point-cloud back-projection (the pieces of `groco infer`'s outputs, issue #5).
+//! depth → point-cloud back-projection (the pieces of `groco infer`'s outputs).
 
 use std::path::{Path, PathBuf};
 
@@ -8,7 +8,7 @@ use groco_core::geometry::pointcloud::{depth_to_points, PointCloudError, DEFAULT
 use groco_core::geometry::Rgb8;
 use groco_core::geometry::{CameraMount, Intrinsics};
 use groco_core::io::image::{read_image_rgb8, resize_rgb8_antialiased, resize_rgb8_bilinear, ImageError};
-use groco_core::io::ply::{ply_header, read_ply, write_ply, PlyError};
+use groco_core::io::ply::{ply_header, write_ply, PlyError};
 use groco_core::DepthMap;
 use nalgebra::{Matrix3, Vector3};
 
@@ -477,65 +477,6 @@ fn ply_mismatched_lengths_are_an_error_and_write_nothing() {
     assert!(!p.exists());
 }
 
-#[test]
-fn ply_reader_accepts_comments_and_synonyms() {
-    let dir = tempfile::tempdir().unwrap();
-    let mut b = b"ply\r\nformat binary_little_endian 1.0\r\ncomment made by hand\r\nobj_info x\r\nelement vertex 1\r\n\
-property float32 x\r\nproperty float32 y\r\nproperty float32 z\r\nproperty uint8 red\r\nproperty uint8 green\r\n\
-property uint8 blue\r\nend_header\r\n"
-        .to_vec();
-    for x in [1.5f32, 2.5, 3.5] {
-        b.extend_from_slice(&x.to_le_bytes());
-    }
-    b.extend_from_slice(&[9, 8, 7]);
-    let p = write(dir.path(), "c.ply", &b);
-    assert_eq!(read_ply(&p).unwrap(), (vec![[1.5, 2.5, 3.5]], vec![[9, 8, 7]]));
-}
-
-#[test]
-fn ply_reader_rejects_other_layouts_clearly() {
-    let dir = tempfile::tempdir().unwrap();
-    let good = |n: usize| {
-        let mut b = ply_header(n).into_bytes();
-        b.extend(std::iter::repeat(0u8).take(15 * n));
-        b
-    };
-    let replace = |from: &str, to: &str| {
-        let s = String::from_utf8(good(1)).unwrap();
-        assert!(s.contains(from));
-        s.replacen(from, to, 1).into_bytes()
-    };
-    let cases: Vec<(&str, Vec<u8>, &str)> = vec![
-        ("ascii", replace("binary_little_endian", "ascii"), "line 2"),
-        ("big", replace("binary_little_endian", "binary_big_endian"), "format binary_little_endian 1.0"),
-        ("notply", replace("ply\n", "plyx\n"), "line 1"),
-        ("double", replace("property float z", "property double z"), "property float z"),
-        (
-            "order",
-            replace("property uchar red\nproperty uchar green", "property uchar green\nproperty uchar red"),
-            "line 7",
-        ),
-        (
-            "face",
-            replace("end_header", "element face 0\nproperty list uchar int vertex_indices\nend_header"),
-            "line 10",
-        ),
-        ("count", replace("element vertex 1", "element vertex -1"), "vertex count"),
-        ("noend", b"ply\nformat binary_little_endian 1.0\nelement vertex 0\n".to_vec(), "no `end_header`"),
-        ("short", good(3)[..good(3).len() - 1].to_vec(), "need 45 bytes"),
-        ("long", [good(1), vec![0]].concat(), "need 15 bytes"),
-        ("absurd", replace("element vertex 1", "element vertex 18446744073709551615"), "vertices need"),
-        ("binary", vec![0xff, 0xfe, b'\n', 0, 0], "line 1"),
-        ("text", b"hello\n".to_vec(), "no `end_header`"),
-    ];
-    for (name, bytes, needle) in cases {
-        let p = write(dir.path(), &format!("{name}.ply"), &bytes);
-        let e = read_ply(&p).unwrap_err().to_string();
-        assert!(e.contains(&format!("{name}.ply")) && e.contains(needle), "{name}: {e}");
-    }
-    assert!(matches!(read_ply(&dir.path().join("missing.ply")).unwrap_err(), PlyError::Io { .. }));
-}
-
 // ---------------------------------------------------------------------------------------------
 // point clouds
 
@@ -685,7 +626,7 @@ fn read_rgb8_png(path: &Path) -> Result<Rgb8, String> {
     let mut dec = png::Decoder::new(std::io::BufReader::new(file));
     dec.set_transformations(png::Transformations::EXPAND | png::Transformations::STRIP_16);
     let mut reader = dec.read_info().map_err(|e| e.to_string())?;
-    let mut buf = vec![0; reader.output_buffer_size()];
+    let mut buf = vec![0; reader.output_buffer_size().unwrap()];
     let info = reader.next_frame(&mut buf).map_err(|e| e.to_string())?;
     let (w, h) = (info.width as usize, info.height as usize);
     let ch = info.color_type.samples();
@@ -697,4 +638,25 @@ fn read_rgb8_png(path: &Path) -> Result<Rgb8, String> {
         }
     }
     Ok(Rgb8 { width: w, height: h, data })
+}
+
+/// Reads a PLY that `write_ply` wrote with the independent `ply-rs` parser.
+fn read_ply(path: &Path) -> Result<(Vec<[f32; 3]>, Vec<[u8; 3]>), String> {
+    use ply_rs::ply::{DefaultElement, Property};
+    let mut f = std::io::BufReader::new(std::fs::File::open(path).map_err(|e| e.to_string())?);
+    let ply = ply_rs::parser::Parser::<DefaultElement>::new().read_ply(&mut f).map_err(|e| e.to_string())?;
+    let float = |e: &DefaultElement, k: &str| match e[k] {
+        Property::Float(x) => x,
+        ref p => panic!("{k}: {p:?}"),
+    };
+    let uchar = |e: &DefaultElement, k: &str| match e[k] {
+        Property::UChar(x) => x,
+        ref p => panic!("{k}: {p:?}"),
+    };
+    let v = ply.payload.get("vertex").map(|v| &v[..]).unwrap_or(&[]);
+    Ok(v.iter()
+        .map(|e| {
+            ([float(e, "x"), float(e, "y"), float(e, "z")], [uchar(e, "red"), uchar(e, "green"), uchar(e, "blue")])
+        })
+        .unzip())
 }

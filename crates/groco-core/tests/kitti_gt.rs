@@ -82,8 +82,8 @@ fn object_calibration_file_equals_raw_directory_exactly() {
     assert!(raw.p_rect[2].is_some());
     assert_eq!(object.p_rect[2], raw.p_rect[2]);
     assert_eq!(object.r_rect_00, raw.r_rect_00);
-    assert_eq!(object.velo_to_cam, raw.velo_to_cam);
-    assert_eq!(object.velo_to_image(2).unwrap(), raw.velo_to_image(2).unwrap());
+    assert_eq!(object.cam_from_velo, raw.cam_from_velo);
+    assert_eq!(object.image_from_velo(2).unwrap(), raw.image_from_velo(2).unwrap());
     // The object format has no S_rect: asking for its size is an error, never 1242x375 by default.
     assert!(object.image_size(2, None).is_err());
 }
@@ -119,7 +119,7 @@ fn synthetic_calib() -> KittiCalib {
     KittiCalib {
         p_rect: [None, None, Some(p), None],
         r_rect_00: Matrix3::identity(),
-        velo_to_cam: Matrix4::new(0., -1., 0., 0., 0., 0., -1., 0., 1., 0., 0., 0., 0., 0., 0., 1.),
+        cam_from_velo: Matrix4::new(0., -1., 0., 0., 0., 0., -1., 0., 1., 0., 0., 0., 0., 0., 0., 1.),
         image_size: [None, None, Some((100, 80)), None],
         source: "synthetic".into(),
     }
@@ -278,6 +278,7 @@ fn calib_cache_loads_each_date_once() {
     assert_eq!(cache.len(), 1);
 }
 
+/// Timing of the projection (figures: docs/speed.md):
 /// `cargo test --release -p groco-core --test kitti_gt -- --ignored --nocapture`; compare with
 /// `python tools/ref/md2_gt.py --calib <shared>/kitti_raw/2011_09_26 --velo <shared>/kitti_object_000114/000114.bin --vel-depth`.
 #[test]

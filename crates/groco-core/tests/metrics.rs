@@ -1,4 +1,5 @@
-//! Known-value tests of the evaluation metrics and protocol (spec §5.1, §5.2).
+//! Known-value tests of the evaluation metrics and protocol (Monodepth2's `compute_errors` and
+//! `evaluate_depth.py`).
 //! Expected numbers are hand arithmetic (shown in comments); `tools/ref/metrics_ref.py` recomputes
 //! them with NumPy / Monodepth2's `compute_errors` (all agree to the digits written here).
 
@@ -114,7 +115,8 @@ fn mean_is_column_wise() {
 fn garg_crop_indices() {
     // 375×1242: 0.40810811·375 = 153.04 → 153; 0.99189189·375 = 371.96 → 371;
     //           0.03594771·1242 = 44.65 → 44;  0.96405229·1242 = 1197.35 → 1197.
-    // Half-open: rows 153..371 (last row 370), cols 44..1197 (last col 1196), as spec §5.1.
+    // Half-open: rows 153..371 (last row 370), cols 44..1197 (last col 1196), as Monodepth2's
+    // `evaluate_depth.py` crops.
     assert_eq!(garg_crop_mask(375, 1242), (153, 371, 44, 1197));
     // 370×1224: products fall just below integers and truncate down:
     //   0.40810811·370 = 151.0000007 → 151; 0.99189189·370 = 366.9999993 → 366;
@@ -178,7 +180,7 @@ fn clamping_of_the_prediction() {
     let r = evaluate_image(&gt, &pred, &EvalOptions { gt_mask: GtMask::Positive, ..opts() }).unwrap();
     assert!(close(r.metrics.abs_rel, (79.0 + 0.999 + 10.0 / 90.0) / 3.0, 1e-12));
     // custom bounds: clamp to [0.5, 50] (Range mask keeps gt = 1, 1 only)
-    let o = EvalOptions { min_depth: 0.5, max_depth: 50.0, ..opts() };
+    let o = EvalOptions { min_depth_m: 0.5, max_depth_m: 50.0, ..opts() };
     let r = evaluate_image(&gt, &pred, &o).unwrap();
     assert_eq!(r.valid_pixels, 2);
     assert!(close(r.metrics.abs_rel, (49.0 + 0.5) / 2.0, 1e-12));
@@ -294,7 +296,7 @@ fn image_errors() {
     let e = evaluate_image(&gt, &map(3, 1, &[0.0, 0.0, 1.0]), &EvalOptions { median_scaling: true, ..o }).unwrap_err();
     assert!(matches!(e, MetricsError::DegenerateRatio { .. }), "{e}");
     // invalid options
-    let e = evaluate_image(&gt, &gt, &EvalOptions { min_depth: 0.0, ..o }).unwrap_err();
+    let e = evaluate_image(&gt, &gt, &EvalOptions { min_depth_m: 0.0, ..o }).unwrap_err();
     assert!(matches!(e, MetricsError::InvalidOptions(_)));
 }
 
@@ -320,7 +322,7 @@ fn evaluator_names_the_failing_image() {
     let e = ev.add("c", &ok, &DepthMap::zeros(0, 0)).unwrap_err();
     assert!(matches!(e, MetricsError::InImage { index: 2, .. }));
     assert_eq!(ev.finish().unwrap().per_image.len(), 1);
-    assert!(matches!(Evaluator::new(EvalOptions { max_depth: 0.0, ..opts() }), Err(MetricsError::InvalidOptions(_))));
+    assert!(matches!(Evaluator::new(EvalOptions { max_depth_m: 0.0, ..opts() }), Err(MetricsError::InvalidOptions(_))));
     assert_eq!(Evaluator::new(opts()).unwrap().finish(), Err(MetricsError::NoImages));
 }
 

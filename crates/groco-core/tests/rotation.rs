@@ -1,5 +1,6 @@
-//! GroCo's rotation augmentation: crop sizes (spec §4.5), homography/intrinsics consistency,
-//! GT depth warp (spec §5.4), RGB warp and the training-rotation draw.
+//! GroCo's rotation augmentation (paper §3.3): crop sizes (GroCo's `warp_image`), homography /
+//! intrinsics consistency, GT depth warp (GroCo's `warp_depth`), RGB warp and the training-rotation
+//! draw.
 
 use groco_core::geometry::rotation::{RotationError, RotationSampler, RotationWarp};
 use groco_core::geometry::{Intrinsics, Rotation};
@@ -17,8 +18,9 @@ fn warp(p: f64, y: f64, r: f64) -> RotationWarp {
 // ---------------------------------------------------------------- crop and intrinsics
 
 #[test]
-fn kitti_crop_sizes_match_the_spec() {
-    // (rotation, exact crop found, the spec's approximate figure)
+fn kitti_crop_sizes_match_groco_warp_image() {
+    // (rotation, exact crop found, the approximate crop worked out by hand from GroCo's
+    // `warp_image` for a 1242×375 frame)
     let cases = [
         ((5.0, 0.0, 0.0), (212, 65, 818, 245), (816, 244)),
         ((0.0, 0.0, 5.0), (182, 56, 878, 263), (878, 263)),
@@ -29,16 +31,16 @@ fn kitti_crop_sizes_match_the_spec() {
     for ((p, y, r), (cx, cy, cw, ch), (sw, sh)) in cases {
         let w = warp(p, y, r);
         assert_eq!((w.crop_x, w.crop_y, w.crop_width, w.crop_height), (cx, cy, cw, ch), "rotation {p} {y} {r}");
-        assert!(cw.abs_diff(sw) <= 2 && ch.abs_diff(sh) <= 2, "rotation {p} {y} {r}: {cw}x{ch} vs spec ~{sw}x{sh}");
+        assert!(cw.abs_diff(sw) <= 2 && ch.abs_diff(sh) <= 2, "rotation {p} {y} {r}: {cw}x{ch} vs GroCo ~{sw}x{sh}");
         assert!(!w.upscales());
     }
     // Pitch −5° is not symmetric to +5°: the principal point sits 14.6 rows above the image
     // centre, so the symmetric vertical crop is one row larger (66 vs 65), hence 6 px narrower
-    // than the spec's "±5° → ~816×244" (which is 245/0.3 ≈ 816.7 for +5°).
+    // than the hand-worked "±5° → ~816×244" (which is 245/0.3 ≈ 816.7 for +5°).
     let w = warp(-5.0, 0.0, 0.0);
     assert_eq!((w.crop_x, w.crop_y, w.crop_width, w.crop_height), (216, 66, 810, 243));
     assert!(w.crop_width.abs_diff(816) <= 6 && w.crop_height.abs_diff(244) <= 1);
-    // Yaw −15° (not in the spec): asymmetric for the same reason, horizontally.
+    // Yaw −15° (not among the hand-worked figures): asymmetric for the same reason, horizontally.
     let w = warp(0.0, -15.0, 0.0);
     assert_eq!((w.crop_width, w.crop_height), (702, 211));
 }
@@ -168,7 +170,7 @@ fn homography_of_r_then_r_inverse_is_the_identity() {
             let (o, p) = fwd.to_output(a, b);
             let (a2, b2) = fwd.from_output(o, p);
             assert!((a2 - a).abs() < 1e-9 && (b2 - b).abs() < 1e-9);
-            let (n, m) = fwd.output_to_native(o, p).unwrap();
+            let (n, m) = fwd.native_from_output(o, p).unwrap();
             assert!((n - u).abs() < 1e-9 && (m - v).abs() < 1e-9);
         }
     }
@@ -187,7 +189,7 @@ fn warped_pixel_is_the_rotated_camera_view() {
         let (wu, wv) = w.warp_point(u, v).unwrap();
         assert!((wu - eu).abs() < 1e-9 && (wv - ev).abs() < 1e-9);
         // And in the output image, with the output intrinsics (and flipped ones for a flip).
-        let (ou, ov) = w.native_to_output(u, v).unwrap();
+        let (ou, ov) = w.output_from_native(u, v).unwrap();
         let (pu, pv) = w.k_out.project(&x_rot);
         assert!((ou - pu).abs() < 1e-9 && (ov - pv).abs() < 1e-9);
         let (fu, fv) = w.flipped_k_out().project(&Vector3::new(-x_rot.x, x_rot.y, x_rot.z));

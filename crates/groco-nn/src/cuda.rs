@@ -5,7 +5,7 @@
 //! is `dlopen`ed here, from the libtorch the binary was built against, before anything asks libtorch
 //! about CUDA (libtorch caches the answer of its first question). Loading fails with the loader's
 //! message when libtorch_cuda's own libraries (cuBLAS, cuDNN, NCCL, ...) are not installed:
-//! `scripts/setup.sh` installs them with `GROCO_CUDA=1` (README, "GPU").
+//! `scripts/setup.sh` installs them with `GROCO_CUDA=1` (docs/training.md, "GPU").
 
 use std::ffi::{c_char, c_int, CStr, CString};
 use std::path::PathBuf;

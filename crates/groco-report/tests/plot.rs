@@ -349,7 +349,7 @@ fn png_decodes_to_the_rendered_pixels() {
     let bytes = chart.to_png_bytes().unwrap();
     let dec = png::Decoder::new(std::io::Cursor::new(bytes));
     let mut reader = dec.read_info().unwrap();
-    let mut buf = vec![0; reader.output_buffer_size()];
+    let mut buf = vec![0; reader.output_buffer_size().unwrap()];
     let info = reader.next_frame(&mut buf).unwrap();
     assert_eq!((info.width, info.height, info.color_type), (240, 160, png::ColorType::Rgb));
     assert_eq!(&buf[..240 * 160 * 3], &img.data[..]);
@@ -360,7 +360,7 @@ fn png_decodes_to_the_rendered_pixels() {
     assert_eq!(groco_core::io::image::read_image_rgb8(&p).unwrap(), img);
 }
 
-/// Writes sample charts and a grid for eyeballing: `GROCO_PLOT_PREVIEW=/tmp/p cargo test -p groco-core
+/// Writes sample charts and a grid for eyeballing: `GROCO_PLOT_PREVIEW=/tmp/p cargo test -p groco-report
 /// --test plot -- --ignored preview`.
 #[test]
 #[ignore]

@@ -180,7 +180,7 @@ fn invalid_images_are_rejected() {
 }
 
 /// Writes a small event file for checking with the official reader:
-/// `GROCO_TB_PREVIEW=/tmp/tb cargo test -p groco-core --test tensorboard -- --ignored preview`, then
+/// `GROCO_TB_PREVIEW=/tmp/tb cargo test -p groco-report --test tensorboard -- --ignored preview`, then
 /// `python tools/ref/tensorboard_ref.py read /tmp/tb/events.out.tfevents.*`.
 #[test]
 #[ignore]

@@ -1,4 +1,5 @@
-//! groco-synth: groco's own synthetic driving world (issue #3).
+//! groco-synth: groco's own synthetic driving world, the instrument for training and checking
+//! with known mounts and dense ground truth.
 //!
 //! [`world`] generates a procedural street (road with markings, curbs, sidewalks, building
 //! facades, parked and moving cars, poles and signs) from a seed and ray-casts it fast enough to

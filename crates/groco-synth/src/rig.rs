@@ -3,9 +3,9 @@
 //! ground plane and `camera.toml`. Frames: `docs/conventions.md` (vehicle: x forward, y left,
 //! z up, origin on the ground; cameras: x right, y down, z forward).
 
-use groco_core::kitti::calib::KittiCalib;
-use groco_core::geometry::{rot_x, rot_y, rot_z, CameraMount, GroundPlane, Intrinsics};
 use groco_core::geometry::camera_file::CameraFile;
+use groco_core::geometry::{rot_x, rot_y, rot_z, CameraMount, GroundPlane, Intrinsics};
+use groco_core::kitti::calib::KittiCalib;
 use nalgebra::{Isometry3, Matrix3, Matrix3x4, Matrix4, Rotation3, Translation3, UnitQuaternion, Vector3};
 
 /// Camera 2 sits this far ahead of the LiDAR (KITTI: 0.27 m).
@@ -95,7 +95,7 @@ impl CameraRig {
     }
 
     /// Pose of camera `cam` (0, 2 or 3) in the vehicle frame (`X_vehicle = T·X_cam`).
-    pub fn vehicle_from_camera(&self, cam: usize) -> Isometry3<f64> {
+    pub fn vehicle_from_cam(&self, cam: usize) -> Isometry3<f64> {
         isometry(self.camera_rotation(), self.camera_centre(cam))
     }
 
@@ -124,13 +124,13 @@ impl CameraRig {
     }
 
     /// KITTI calibration of the rig: `R_rect_00 = I`, `P_rect_0c = K·[I | t_c]` with `t_c` the
-    /// offset of camera 0's centre in camera c (KITTI's structure), `velo_to_cam` = camera 0 from
+    /// offset of camera 0's centre in camera c (KITTI's structure), `cam_from_velo` = camera 0 from
     /// LiDAR, all cameras `S_rect` = the image size.
     pub fn calibration(&self) -> KittiCalib {
         let k = self.intrinsics.matrix();
         let p = |cam: usize| {
             // X_cam_c = X_cam0 + t_c, with t_c = −(centre of c in camera-0 coordinates).
-            let c0 = self.vehicle_from_camera(0);
+            let c0 = self.vehicle_from_cam(0);
             let centre_in_cam0 = c0.inverse_transform_point(&self.camera_centre(cam).into());
             let t = -centre_in_cam0.coords;
             let mut kt = Matrix3x4::zeros();
@@ -138,13 +138,13 @@ impl CameraRig {
             kt.fixed_view_mut::<3, 1>(0, 3).copy_from(&(k * t));
             kt
         };
-        let velo_to_cam: Matrix4<f64> =
-            (self.vehicle_from_camera(0).inverse() * self.vehicle_from_velodyne()).to_homogeneous();
+        let cam_from_velo: Matrix4<f64> =
+            (self.vehicle_from_cam(0).inverse() * self.vehicle_from_velodyne()).to_homogeneous();
         let size = Some((self.intrinsics.width, self.intrinsics.height));
         KittiCalib {
             p_rect: [Some(p(0)), None, Some(p(2)), Some(p(3))],
             r_rect_00: Matrix3::identity(),
-            velo_to_cam,
+            cam_from_velo,
             image_size: [size, None, size, size],
             source: "synthetic rig".into(),
         }
@@ -166,8 +166,8 @@ mod tests {
         let calib = r.calibration();
         for cam in [2usize, 3] {
             // KITTI's camera-c frame from the written matrices equals the rig's pose.
-            let from_calib = calib.velo_to_rect_cam(cam).unwrap();
-            let from_rig = (r.vehicle_from_camera(cam).inverse() * r.vehicle_from_velodyne()).to_homogeneous();
+            let from_calib = calib.rect_cam_from_velo(cam).unwrap();
+            let from_rig = (r.vehicle_from_cam(cam).inverse() * r.vehicle_from_velodyne()).to_homogeneous();
             assert!((from_calib - from_rig).abs().max() < 1e-12, "cam {cam}");
         }
         // P_rect_02 has KITTI's structure: K·[I | (0.06, 0, 0)].
@@ -187,14 +187,14 @@ mod tests {
         assert!((groco.normal_cam - plane.normal_cam).norm() < 1e-12);
         assert!((groco.height_m - plane.height_m).abs() < 1e-12);
         // A camera point on the plane lands at vehicle z = 0.
-        let t = r.vehicle_from_camera(2);
+        let t = r.vehicle_from_cam(2);
         let x = plane.normal_cam * plane.height_m + plane.normal_cam.cross(&Vector3::x()) * 3.0;
         assert!((t.transform_point(&Point3::from(x)).z).abs() < 1e-12);
         // Yaw does not change the plane; pitch up tilts the normal backwards.
         let yawed = CameraRig { yaw_deg: 20.0, ..r }.ground_plane();
         assert!((yawed.normal_cam - plane.normal_cam).norm() < 1e-15);
         let camera_up = CameraRig { pitch_deg: 5.0, roll_deg: 0.0, ..r };
-        let axis = camera_up.vehicle_from_camera(2).rotation * Vector3::z();
+        let axis = camera_up.vehicle_from_cam(2).rotation * Vector3::z();
         assert!(axis.z > 0.08, "pitch > 0 must look up: {axis:?}");
     }
 }

@@ -5,10 +5,10 @@
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 
-use groco_core::kitti::calib::raw_calib_texts;
 use groco_core::io::colormap::depth_to_magma_rgb;
 use groco_core::io::png::encode_rgb8_png;
 use groco_core::io::png::{encode_depth_png, encode_grey8_png};
+use groco_core::kitti::calib::raw_calib_texts;
 use nalgebra::Isometry3;
 use rayon::prelude::*;
 
@@ -43,9 +43,9 @@ pub struct SynthConfig {
     pub drives: usize,
     pub frames: usize,
     pub seed: u64,
-    pub height_range: Option<Range>,
-    pub pitch_range: Option<Range>,
-    pub roll_range: Option<Range>,
+    pub height_range_m: Option<Range>,
+    pub pitch_range_deg: Option<Range>,
+    pub roll_range_deg: Option<Range>,
     pub lidar: bool,
     pub stereo: bool,
     /// Template of the drives' scene parameters (seed and frames are set per drive).
@@ -140,7 +140,8 @@ impl SynthConfig {
             ));
         }
         self.rig.intrinsics.validate().map_err(|e| SynthError::Config(e.to_string()))?;
-        for (name, r) in [("camera-height", self.height_range), ("pitch", self.pitch_range), ("roll", self.roll_range)]
+        for (name, r) in
+            [("camera-height", self.height_range_m), ("pitch", self.pitch_range_deg), ("roll", self.roll_range_deg)]
         {
             if let Some((a, b)) = r {
                 if !(a.is_finite() && b.is_finite() && a <= b) {
@@ -148,12 +149,12 @@ impl SynthConfig {
                 }
             }
         }
-        let min_h = self.height_range.map(|r| r.0).unwrap_or(self.rig.height_m);
+        let min_h = self.height_range_m.map(|r| r.0).unwrap_or(self.rig.height_m);
         if !(min_h > 0.2) {
             return bad(format!("the camera height must be above 0.2 m, got {min_h}"));
         }
         for (name, r, v) in
-            [("pitch", self.pitch_range, self.rig.pitch_deg), ("roll", self.roll_range, self.rig.roll_deg)]
+            [("pitch", self.pitch_range_deg, self.rig.pitch_deg), ("roll", self.roll_range_deg, self.rig.roll_deg)]
         {
             let (lo, hi) = r.unwrap_or((v, v));
             if lo < -30.0 || hi > 30.0 {
@@ -168,13 +169,13 @@ impl SynthConfig {
         let mut state = self.seed ^ (i as u64).wrapping_mul(0xD1B5_4A32_D192_ED03);
         let drive_seed = splitmix(&mut state);
         let mut rig = self.rig;
-        if let Some(r) = self.height_range {
+        if let Some(r) = self.height_range_m {
             rig.height_m = uniform(&mut state, r);
         }
-        if let Some(r) = self.pitch_range {
+        if let Some(r) = self.pitch_range_deg {
             rig.pitch_deg = uniform(&mut state, r);
         }
-        if let Some(r) = self.roll_range {
+        if let Some(r) = self.roll_range_deg {
             rig.roll_deg = uniform(&mut state, r);
         }
         (rig, drive_seed)
@@ -271,7 +272,7 @@ fn write_tree(cfg: &SynthConfig, root: &Path, progress: &(dyn Fn(u64) + Sync)) -
                 let world_from_vehicle = drive.world_from_vehicle(f);
                 let mut keep = None;
                 for &cam in cams {
-                    let pose = world_from_vehicle * rig.vehicle_from_camera(cam);
+                    let pose = world_from_vehicle * rig.vehicle_from_cam(cam);
                     let r = drive.render(f, &pose, &k);
                     let p = dir.join(format!("image_0{cam}/data/{f:010}.png"));
                     write_file(&p, &encode_rgb8_png(&p, k.width, k.height, &r.rgb)?)?;
@@ -295,7 +296,7 @@ fn write_tree(cfg: &SynthConfig, root: &Path, progress: &(dyn Fn(u64) + Sync)) -
             sheet.extend(kept.into_iter().flatten());
         }
         let poses: String = (0..cfg.frames)
-            .map(|f| pose_line(&(drive.world_from_vehicle(f) * rig.vehicle_from_camera(2))) + "\n")
+            .map(|f| pose_line(&(drive.world_from_vehicle(f) * rig.vehicle_from_cam(2))) + "\n")
             .collect();
         write_file(&dir.join("poses.txt"), poses.as_bytes())?;
 

@@ -5,11 +5,11 @@
 
 use std::path::{Path, PathBuf};
 
-use groco_core::kitti::calib::KittiCalib;
 use groco_core::geometry::camera_file::CameraFile;
 use groco_core::geometry::ground::{ground_prior, plane_ground_form, GroundOptions};
-use groco_core::kitti::gt::{velodyne_depth_map, DepthSource, GtMode};
 use groco_core::io::png::read_depth_png;
+use groco_core::kitti::calib::KittiCalib;
+use groco_core::kitti::gt::{velodyne_depth_map, DepthSource, GtMode};
 use groco_core::kitti::{neighbours, read_split, read_velodyne, CalibCache};
 use groco_synth::rig::{CameraRig, Preset};
 use groco_synth::world::{Drive, DriveParams, SurfaceClass};
@@ -28,9 +28,9 @@ fn config(lidar: bool) -> SynthConfig {
         drives: 3,
         frames: 4,
         seed: 11,
-        height_range: Some((1.4, 2.3)),
-        pitch_range: Some((-4.0, 2.0)),
-        roll_range: Some((-2.0, 2.0)),
+        height_range_m: Some((1.4, 2.3)),
+        pitch_range_deg: Some((-4.0, 2.0)),
+        roll_range_deg: Some((-2.0, 2.0)),
         lidar,
         stereo: false,
         drive_params: DriveParams::default(),
@@ -46,7 +46,7 @@ fn ground_depth_equals_the_prior_of_the_written_camera_toml() {
     {
         let rig = CameraRig { height_m: h, pitch_deg: p, roll_deg: r, yaw_deg: y, ..small_rig() };
         let drive = Drive::generate(&DriveParams { seed: 5 + i as u64, frames: 3, ..Default::default() });
-        let pose = drive.world_from_vehicle(1) * rig.vehicle_from_camera(2);
+        let pose = drive.world_from_vehicle(1) * rig.vehicle_from_cam(2);
         let frame = drive.render(1, &pose, &rig.intrinsics);
         // The camera.toml as written to disk, parsed back: an independent code path from the ray caster.
         let cam = CameraFile::parse(&rig.camera_file().to_toml_plane_form(), Path::new("camera.toml")).unwrap();
@@ -103,7 +103,7 @@ fn lidar_through_the_written_calibration_agrees_with_the_dense_depth() {
         let (w, h) = (dense.width, dense.height);
         // What `groco gt --mode exact` computes, on the written calibration.
         let lidar = velodyne_depth_map(&calib, &pts, 2, (w, h), GtMode::Exact, DepthSource::CameraZ).unwrap();
-        let cam_pose = drive.world_from_vehicle(f) * rig.vehicle_from_camera(2);
+        let cam_pose = drive.world_from_vehicle(f) * rig.vehicle_from_cam(2);
         let cam_centre = cam_pose.transform_point(&Point3::origin());
         for v in 1..h - 1 {
             for u in 1..w - 1 {

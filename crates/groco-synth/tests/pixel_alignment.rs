@@ -6,11 +6,11 @@
 
 use std::path::Path;
 
-use groco_core::geometry::camera_file::CameraFile;
 use groco_core::dataset::{DatasetOptions, GtSource, KittiDataset};
+use groco_core::eval::metrics::median_in_place;
+use groco_core::geometry::camera_file::CameraFile;
 use groco_core::geometry::ground::{ground_prior, plane_ground_form, GroundOptions};
 use groco_core::kitti::read_split;
-use groco_core::eval::metrics::median_in_place;
 use groco_core::{DepthMap, PixelAlignment};
 use groco_synth::rig::Preset;
 use groco_synth::world::DriveParams;
@@ -73,9 +73,9 @@ fn exact_alignment_removes_the_ground_priors_one_percent_bias() {
         drives: 2,
         frames: 4,
         seed: 21,
-        height_range: Some((1.4, 2.2)),
-        pitch_range: Some((-2.0, 2.0)),
-        roll_range: None,
+        height_range_m: Some((1.4, 2.2)),
+        pitch_range_deg: Some((-2.0, 2.0)),
+        roll_range_deg: None,
         lidar: false,
         stereo: false,
         drive_params: DriveParams::default(),

@@ -22,16 +22,16 @@ use std::path::{Path, PathBuf};
 use groco_core::ddad::{
     ground_prior_for, project_lidar, DdadCamera, DdadDataset, DdadError, DdadScene, DDAD_EVAL_CAMERAS, DDAD_EVAL_SIZE,
 };
-use groco_core::geometry::ground::{GroundOptions, GROCO_MAX_DEPTH_M};
-use groco_core::io::image::{read_image_rgb8, resize_rgb8_antialiased, ImageError};
-use groco_core::geometry::{ImageF32, Rgb8};
-use groco_core::eval::scale::mean_finite;
 use groco_core::eval::metrics::{
     evaluate_image, median_in_place, summarize, DepthMetrics, EvalOptions, EvalSummary, ImageEval, MetricsError,
 };
+use groco_core::eval::scale::mean_finite;
+use groco_core::geometry::ground::{GroundOptions, GROCO_MAX_DEPTH_M};
+use groco_core::geometry::{ImageF32, Rgb8};
+use groco_core::io::image::{read_image_rgb8, resize_rgb8_antialiased, ImageError};
 use groco_core::DepthMap;
-use serde::Serialize;
 use groco_nn::depth_net::{DEFAULT_MAX_DEPTH_M, DEFAULT_MIN_DEPTH_M};
+use serde::Serialize;
 use tch::{Kind, Tensor};
 
 use crate::model::{Model, ModelError};

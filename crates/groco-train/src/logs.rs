@@ -7,10 +7,10 @@ use std::fs::{File, OpenOptions};
 use std::io::Write;
 use std::path::Path;
 
-use groco_core::io::colormap::depth_to_magma_rgb;
 use groco_core::geometry::Rgb8;
-use groco_report::tensorboard::TensorBoardWriter;
+use groco_core::io::colormap::depth_to_magma_rgb;
 use groco_core::DepthMap;
+use groco_report::tensorboard::TensorBoardWriter;
 use serde_json::json;
 use tch::{Kind, Tensor};
 

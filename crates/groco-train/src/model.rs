@@ -347,7 +347,7 @@ impl Model {
 
     /// Stores every 4-D weight channels-last, makes [`Model::predict`] feed channels-last inputs,
     /// folds the encoder's BatchNorms into its convolutions and packs every depth-network convolution
-    /// for oneDNN (CPU; fused ReLUs and residual adds): faster CPU inference (README, "Speed"), same
+    /// for oneDNN (CPU; fused ReLUs and residual adds): faster CPU inference (docs/speed.md), same
     /// values to float rounding. Call after the weights are loaded, for evaluation and inference only
     /// (training ignores the folded and packed copies).
     pub fn prepare_for_inference(&mut self) {

@@ -5,11 +5,11 @@ use std::path::Path;
 use std::sync::Arc;
 
 use groco_core::dataset::KittiDataset;
-use groco_core::io::colormap::depth_to_magma_rgb;
-use groco_report::plot::{heatmap_rgb8, ImageGrid, LineChart, Series};
 use groco_core::geometry::Rgb8;
+use groco_core::io::colormap::depth_to_magma_rgb;
 use groco_core::DepthMap;
 use groco_nn::depth_net::{DEFAULT_MAX_DEPTH_M, DEFAULT_MIN_DEPTH_M};
+use groco_report::plot::{heatmap_rgb8, ImageGrid, LineChart, Series};
 use tch::{Kind, Tensor};
 
 use crate::logs::{grey_of, rgb_of};
@@ -195,7 +195,12 @@ pub fn write_prediction_grid(
         }
         for (label, model, median_scale) in models {
             let (pred, att) = model
-                .predict(&rgb.to_device(model.device()), &ground.to_device(model.device()), DEFAULT_MIN_DEPTH_M, DEFAULT_MAX_DEPTH_M)
+                .predict(
+                    &rgb.to_device(model.device()),
+                    &ground.to_device(model.device()),
+                    DEFAULT_MIN_DEPTH_M,
+                    DEFAULT_MAX_DEPTH_M,
+                )
                 .map_err(|e| ReportError::Other(e.to_string()))?;
             let mut p = tensor_map(&pred.get(0))?;
             if let (true, Some(g)) = (*median_scale, &gt_net) {

@@ -7,12 +7,12 @@
 use std::sync::Arc;
 
 use groco_core::dataset::{epoch_order, KittiDataset, Loader};
-use groco_core::kitti::SplitLine;
 use groco_core::eval::metrics::DepthMetrics;
 use groco_core::eval::scale::{image_scale, mean_finite, median_finite, ImageScale, ScaleOptions};
+use groco_core::kitti::SplitLine;
 use groco_core::DepthMap;
-use serde::Serialize;
 use groco_nn::depth_net::{DEFAULT_MAX_DEPTH_M, DEFAULT_MIN_DEPTH_M};
+use serde::Serialize;
 use tch::Tensor;
 
 use crate::model::{Model, ModelBatch, ModelError};

@@ -1,4 +1,4 @@
-//! Planar float images and torchvision's `ColorJitter` on them (spec §4.3).
+//! Planar float images and torchvision's `ColorJitter` on them (Monodepth2's `color_aug`).
 //!
 //! The operations follow torchvision's tensor implementation (`adjust_brightness`,
 //! `adjust_contrast`, `adjust_saturation`, `adjust_hue` on float images in `[0, 1]`), so the

@@ -1,13 +1,13 @@
-//! The KITTI training / evaluation data pipeline (spec §4.2–4.5, §7.1), tensor-free.
+//! The KITTI training / evaluation data pipeline (docs/training.md, Data), tensor-free.
 //!
 //! * [`KittiDataset`] opens a split of a KITTI raw tree (checking up front that every frame
 //!   exists) and turns an index and a seed into a [`Sample`]: the frames at network size
 //!   (decoded PNG/JPEG, resized with PIL's antialiased bilinear filter, as GroCo's torchvision
 //!   loader does), the colour-jittered copies, the analytic ground prior G, the network
 //!   intrinsics, τ and the camera height, optionally the native-resolution GT.
-//! * Augmentations (training only): horizontal flip (spec §4.4: frames and G mirrored,
-//!   `c_x ← W − c_x`), torchvision `ColorJitter` drawn once per sample for all frames (§4.3), GroCo's
-//!   rotation augmentation (§4.5: `RotationWarp` homography + symmetric crop + resize, intrinsics
+//! * Augmentations (training only): horizontal flip (Monodepth2's: frames and G mirrored,
+//!   `c_x ← W − c_x`), torchvision `ColorJitter` drawn once per sample for all frames, GroCo's
+//!   rotation augmentation (paper §3.3: `RotationWarp` homography + symmetric crop + resize, intrinsics
 //!   `k_out`, G recomputed analytically for the rotated camera).
 //! * [`Loader`] collates samples into [`Batch`]es on worker threads, in order.
 //!

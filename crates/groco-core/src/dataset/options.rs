@@ -39,18 +39,18 @@ pub struct DatasetOptions {
     /// Training mode: draw flips, colour jitter and rotations. `false` (evaluation) returns the
     /// plain resized frames.
     pub train: bool,
-    /// Probability of mirroring all frames of a sample left-right (spec §4.4).
+    /// Probability of mirroring all frames of a sample left-right (Monodepth2: 0.5).
     pub flip_prob: f64,
-    /// Photometric augmentation of the network-input copies (spec §4.3); `prob = 0` disables it.
+    /// Photometric augmentation of the network-input copies (Monodepth2's `color_aug`); `prob = 0` disables it.
     pub jitter: Option<ColorJitter>,
-    /// GroCo's rotation augmentation (spec §4.5); absent = none.
+    /// GroCo's rotation augmentation (paper §3.3); absent = none.
     pub rotation: Option<RotationAugmentation>,
     /// One fixed camera rotation applied to every sample when no augmentation is drawn (rotated
-    /// evaluation, spec §5.4: images warped, G recomputed, GT re-projected and cropped alike).
+    /// evaluation, GroCo's `--rotations`: images warped, G recomputed, GT re-projected and cropped alike).
     pub eval_rotation: Option<Rotation>,
     /// Where the ground plane of each drive comes from.
     pub ground: GroundSource,
-    /// Ground-prior values above this depth are set to 0 (GroCo zeroes beyond 100 m, spec §1.3).
+    /// Ground-prior values above this depth are set to 0 (GroCo zeroes beyond 100 m).
     pub max_ground_depth_m: f64,
     /// The ground-attention target proportion τ of each sample.
     pub tau: TauSetting,
@@ -65,7 +65,7 @@ pub struct DatasetOptions {
     /// Byte budget of that cache in MiB; frames beyond it are decoded every time.
     pub cache_max_mib: usize,
     /// Right-camera (`r`) lines use camera 3's calibration; `false` = camera 2 for both, as GroCo
-    /// does (the two rectified cameras share K and orientation, spec §1.2).
+    /// does (the two rectified cameras share K and orientation; GroCo's `get_ground` uses camera 2).
     pub side_uses_own_calib: bool,
     /// How the network-size intrinsics (ground prior, view synthesis) follow the image resize and
     /// flip: GroCo's convention (default, parity) or the exact one (no ~1 % ground bias).
@@ -171,7 +171,7 @@ impl DatasetOptions {
     }
 }
 
-/// torchvision `ColorJitter` (spec §4.3): with probability `prob`, brightness, contrast and
+/// torchvision `ColorJitter` (Monodepth2's `color_aug`): with probability `prob`, brightness, contrast and
 /// saturation factors drawn from `[max(0, 1−x), 1+x]`, a hue shift from `[−hue, hue]`, applied in
 /// a random order. One draw per sample, applied to all its frames.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
@@ -211,7 +211,7 @@ impl ColorJitter {
     }
 }
 
-/// GroCo's training rotations (spec §4.5): one axis with probability 1/3 each, its amplitude
+/// GroCo's training rotations (paper §3.3): one axis with probability 1/3 each, its amplitude
 /// (degrees) scaled by U(−1, 1).
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
@@ -250,7 +250,7 @@ pub enum GroundSource {
     /// the GroCo/KITTI mode with the 1.65 m offset.
     #[default]
     Auto,
-    /// GroCo/KITTI mode (spec §1.2): the plane `z_velo = −offset_below_lidar_m` of the date's calibration.
+    /// GroCo/KITTI mode (GroCo's `get_ground`): the plane `z_velo = −offset_below_lidar_m` of the date's calibration.
     Groco { offset_below_lidar_m: f64 },
     /// One `camera.toml` whose mount holds for every drive (its intrinsics are not used: they
     /// come from each date's calibration).
@@ -268,7 +268,7 @@ impl GroundSource {
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case", deny_unknown_fields)]
 pub enum TauSetting {
-    /// Paper §3.3: `τ = P_w·H / (4·h·W)` with the sample's camera height `h` and network size.
+    /// Paper §3.2: `τ = P_w·H / (4·h·W)` with the sample's camera height `h` and network size.
     Rule { pathway_width_m: f64 },
     /// The same τ for every sample.
     Fixed(f64),

@@ -102,7 +102,7 @@ impl ImageCache {
     }
 }
 
-/// A KITTI raw split (Monodepth2 layout, spec §7.1) ready to produce samples; cheap to share
+/// A KITTI raw split (Monodepth2 layout, docs/training.md) ready to produce samples; cheap to share
 /// between loader threads (`Arc<KittiDataset>`), every method takes `&self`.
 #[derive(Debug)]
 pub struct KittiDataset {
@@ -365,7 +365,7 @@ impl KittiDataset {
     }
 
     /// The frame resized to the network size with PIL's antialiased bilinear filter (what
-    /// GroCo's torchvision resize of a PIL image does, spec §4.2), through the cache.
+    /// GroCo's torchvision resize of a PIL image does), through the cache.
     fn read_resized(&self, path: &Path, k_native: &Intrinsics, line: &SplitLine) -> Result<Arc<Rgb8>, DatasetError> {
         if let Some(img) = self.cache.get(path) {
             return Ok(img);

@@ -1,5 +1,6 @@
-//! DDAD in TRI's DGP layout (spec §5.5, §7.2): the dataset index, scene and calibration JSON,
-//! LiDAR `.npz` sweeps, LiDAR → camera ground truth and the vehicle-frame ground prior.
+//! DDAD in TRI's DGP layout (paper §4.2, §4.5; sample scene: data/README.md): the dataset index,
+//! scene and calibration JSON, LiDAR `.npz` sweeps, LiDAR → camera ground truth and the
+//! vehicle-frame ground prior.
 //!
 //! Frames (`docs/conventions.md`): calibration extrinsics map sensor → vehicle,
 //! `X_vehicle = R·X_sensor + t`; the vehicle frame is x forward, y left, z up with its origin on
@@ -29,7 +30,8 @@ use crate::kitti::gt::{project_velodyne, DepthSource, GtError, GtMode};
 pub const DATASET_INDEX_NAMES: [&str; 2] = ["scene_dataset_v1.0.json", "ddad.json"];
 /// DDAD's native image size (width, height).
 pub const DDAD_NATIVE_SIZE: (usize, usize) = (1936, 1216);
-/// The evaluation size (width, height): height 192 (paper), width 320 (inferred) (spec §5.5).
+/// The evaluation size (width, height): height 192 (paper §4.5), width 320 inferred (a multiple of 32
+/// near DDAD's aspect, and the width at which the τ rule gives the paper's 0.5 for h = 1.65 m).
 pub const DDAD_EVAL_SIZE: (usize, usize) = (320, 192);
 /// The cameras GeDepth evaluates: front, front-left, front-right, back.
 pub const DDAD_EVAL_CAMERAS: [&str; 4] = ["CAMERA_01", "CAMERA_05", "CAMERA_06", "CAMERA_09"];
@@ -284,24 +286,24 @@ pub struct DdadCamera {
     pub name: String,
     /// Pinhole intrinsics at the native size given by the scene's image datums (1936×1216).
     pub intrinsics: Intrinsics,
-    /// Camera → vehicle: `X_vehicle = vehicle_from_camera · X_camera`.
-    pub vehicle_from_camera: Isometry3<f64>,
+    /// Camera → vehicle: `X_vehicle = vehicle_from_cam · X_camera`.
+    pub vehicle_from_cam: Isometry3<f64>,
 }
 
 impl DdadCamera {
-    /// Vehicle → camera, the inverse of [`DdadCamera::vehicle_from_camera`].
-    pub fn camera_from_vehicle(&self) -> Isometry3<f64> {
-        self.vehicle_from_camera.inverse()
+    /// Vehicle → camera, the inverse of [`DdadCamera::vehicle_from_cam`].
+    pub fn cam_from_vehicle(&self) -> Isometry3<f64> {
+        self.vehicle_from_cam.inverse()
     }
 
     /// The camera centre's height above the vehicle-frame ground `z = 0`.
     pub fn height_m(&self) -> f64 {
-        self.vehicle_from_camera.translation.vector.z
+        self.vehicle_from_cam.translation.vector.z
     }
 
     /// The optical axis (camera z) as a unit vector in the vehicle frame.
     pub fn optical_axis_vehicle(&self) -> Vector3<f64> {
-        self.vehicle_from_camera.rotation * Vector3::z()
+        self.vehicle_from_cam.rotation * Vector3::z()
     }
 
     /// This camera as a [`Camera`]: native intrinsics and the vehicle-frame ground `z = 0`.
@@ -330,7 +332,7 @@ pub struct DdadSample {
     /// Camera name → image file (not checked for existence until asked for).
     pub images: BTreeMap<String, PathBuf>,
     /// Camera name → the image datum's pose (camera → world), for datums that have one. In the
-    /// sample data `world_from_camera = world_from_lidar · vehicle_from_camera` exactly.
+    /// sample data `world_from_camera = world_from_lidar · vehicle_from_cam` exactly.
     pub world_from_camera: BTreeMap<String, Isometry3<f64>>,
     /// The scene JSON this sample comes from (for error messages).
     pub scene_path: PathBuf,
@@ -580,7 +582,7 @@ impl DdadScene {
                     key: key.clone(),
                     source,
                 })?;
-                cameras.insert(name.clone(), DdadCamera { name: name.clone(), intrinsics, vehicle_from_camera: *pose });
+                cameras.insert(name.clone(), DdadCamera { name: name.clone(), intrinsics, vehicle_from_cam: *pose });
             }
         }
         Ok(Self { path: path.to_path_buf(), dir, calibration_path, samples, cameras })
@@ -658,13 +660,13 @@ pub fn project_lidar(
 pub fn image_from_vehicle(camera: &DdadCamera, k: &Intrinsics) -> Matrix4<f64> {
     let mut kk = Matrix4::identity();
     kk.fixed_view_mut::<3, 3>(0, 0).copy_from(&k.matrix());
-    kk * camera.camera_from_vehicle().to_homogeneous()
+    kk * camera.cam_from_vehicle().to_homogeneous()
 }
 
 /// The vehicle-frame ground `z = 0` in `camera`'s frame: normal `R_cam←vehicle·(0, 0, −1)`
 /// (pointing down), height = the camera centre's vehicle z. Errors when the camera is not above it.
 pub fn ground_plane(camera: &DdadCamera) -> Result<GroundPlane> {
-    let normal = camera.vehicle_from_camera.rotation.inverse() * Vector3::new(0.0, 0.0, -1.0);
+    let normal = camera.vehicle_from_cam.rotation.inverse() * Vector3::new(0.0, 0.0, -1.0);
     GroundPlane::new(normal, camera.height_m())
         .map_err(|source| DdadError::Mount { camera: camera.name.clone(), source })
 }

@@ -143,7 +143,7 @@ pub fn export_kitti_layout(
             let calib = KittiCalib {
                 p_rect: [Some(p), None, Some(p), None],
                 r_rect_00: Matrix3::identity(),
-                velo_to_cam: cam.camera_from_vehicle().to_homogeneous(),
+                cam_from_velo: cam.cam_from_vehicle().to_homogeneous(),
                 image_size: [Some((k.width, k.height)), None, Some((k.width, k.height)), None],
                 source: scene_path.clone(),
             };

@@ -1,5 +1,5 @@
-//! Depth-evaluation metrics and the KITTI evaluation protocol (spec §5.1, §5.2), with the
-//! semantics of Monodepth2's / GroCo's `evaluate_depth.py`.
+//! Depth-evaluation metrics (Monodepth2's `compute_errors`) and the KITTI evaluation protocol, with
+//! the semantics of Monodepth2's / GroCo's `evaluate_depth.py`.
 //!
 //! Per image ([`evaluate_image`]):
 //! 1. the prediction is resized to the GT size, bilinearly with OpenCV pixel-centre semantics
@@ -80,7 +80,7 @@ impl MetricsError {
     }
 }
 
-/// The seven standard depth metrics (spec §5.2), in [`COLUMN_NAMES`] order.
+/// The seven standard depth metrics (Monodepth2's `compute_errors`), in [`COLUMN_NAMES`] order.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct DepthMetrics {
     pub abs_rel: f64,
@@ -286,9 +286,11 @@ impl fmt::Display for GtMask {
 #[serde(default, deny_unknown_fields)]
 pub struct EvalOptions {
     /// Lower GT bound of [`GtMask::Range`] and lower clamp of the prediction (m). Default 1e-3.
-    pub min_depth: f64,
+    #[serde(rename = "min_depth")]
+    pub min_depth_m: f64,
     /// Upper GT bound of [`GtMask::Range`] and upper clamp of the prediction (m). Default 80.
-    pub max_depth: f64,
+    #[serde(rename = "max_depth")]
+    pub max_depth_m: f64,
     /// GT validity rule. Default [`GtMask::Range`].
     pub gt_mask: GtMask,
     /// Intersect the mask with the Garg crop ([`garg_crop_mask`]). Default false.
@@ -299,7 +301,7 @@ pub struct EvalOptions {
 
 impl Default for EvalOptions {
     fn default() -> Self {
-        Self { min_depth: 1e-3, max_depth: 80.0, gt_mask: GtMask::Range, eigen_crop: false, median_scaling: false }
+        Self { min_depth_m: 1e-3, max_depth_m: 80.0, gt_mask: GtMask::Range, eigen_crop: false, median_scaling: false }
     }
 }
 
@@ -316,13 +318,16 @@ impl EvalOptions {
 
     /// `0 < min_depth < max_depth`, both finite.
     pub fn validate(&self) -> Result<(), MetricsError> {
-        if !(self.min_depth.is_finite() && self.min_depth > 0.0) {
-            return Err(MetricsError::InvalidOptions(format!("min_depth = {} must be finite and > 0", self.min_depth)));
+        if !(self.min_depth_m.is_finite() && self.min_depth_m > 0.0) {
+            return Err(MetricsError::InvalidOptions(format!(
+                "min_depth = {} must be finite and > 0",
+                self.min_depth_m
+            )));
         }
-        if !(self.max_depth.is_finite() && self.max_depth > self.min_depth) {
+        if !(self.max_depth_m.is_finite() && self.max_depth_m > self.min_depth_m) {
             return Err(MetricsError::InvalidOptions(format!(
                 "max_depth = {} must be finite and > min_depth = {}",
-                self.max_depth, self.min_depth
+                self.max_depth_m, self.min_depth_m
             )));
         }
         Ok(())
@@ -331,7 +336,7 @@ impl EvalOptions {
     /// Human-readable mask for messages, e.g. `0.001 < gt < 80 inside the Garg crop rows 153..371, cols 44..1197`.
     fn describe_mask(&self, height: usize, width: usize) -> String {
         let base = match self.gt_mask {
-            GtMask::Range => format!("{} < gt < {}", self.min_depth, self.max_depth),
+            GtMask::Range => format!("{} < gt < {}", self.min_depth_m, self.max_depth_m),
             GtMask::Positive => "gt > 0".to_string(),
         };
         if self.eigen_crop {
@@ -387,7 +392,7 @@ fn check_map(which: &'static str, m: &DepthMap) -> Result<(), MetricsError> {
     Ok(())
 }
 
-/// Evaluates one image (spec §5.1): resize `pred` to the GT size (bilinear, pixel-centre), mask,
+/// Evaluates one image (as GroCo's `evaluate_depth.py`): resize `pred` to the GT size (bilinear, pixel-centre), mask,
 /// optional median scaling, clamp `pred` to `[min_depth, max_depth]`, metrics.
 ///
 /// `pred` may have any non-empty size. Errors on invalid options, malformed maps, an empty
@@ -416,7 +421,7 @@ pub fn evaluate_image(gt: &DepthMap, pred: &DepthMap, opts: &EvalOptions) -> Res
     };
 
     let (r0, r1, c0, c1) = if opts.eigen_crop { garg_crop_mask(h, w) } else { (0, h, 0, w) };
-    let (min32, max32) = (opts.min_depth as f32, opts.max_depth as f32);
+    let (min32, max32) = (opts.min_depth_m as f32, opts.max_depth_m as f32);
     let keep = |g: f32| match opts.gt_mask {
         GtMask::Range => g > min32 && g < max32,
         GtMask::Positive => g > 0.0 && g.is_finite(),
@@ -453,7 +458,7 @@ pub fn evaluate_image(gt: &DepthMap, pred: &DepthMap, opts: &EvalOptions) -> Res
     } else {
         None
     };
-    pred_v.iter_mut().for_each(|p| *p = p.clamp(opts.min_depth, opts.max_depth));
+    pred_v.iter_mut().for_each(|p| *p = p.clamp(opts.min_depth_m, opts.max_depth_m));
     let metrics = compute_depth_metrics(&gt_v, &pred_v)?;
     Ok(ImageEval { metrics, ratio, valid_pixels: gt_v.len() })
 }
@@ -705,7 +710,7 @@ mod tests {
     fn options_validation_and_parsing() {
         assert!(EvalOptions::default().validate().is_ok());
         for (min, max) in [(0.0, 80.0), (-1.0, 80.0), (f64::NAN, 80.0), (1.0, 1.0), (1.0, 0.5), (1e-3, f64::INFINITY)] {
-            let o = EvalOptions { min_depth: min, max_depth: max, ..EvalOptions::default() };
+            let o = EvalOptions { min_depth_m: min, max_depth_m: max, ..EvalOptions::default() };
             assert!(matches!(o.validate(), Err(MetricsError::InvalidOptions(_))), "{min} {max}");
         }
         assert_eq!("range".parse::<GtMask>().unwrap(), GtMask::Range);

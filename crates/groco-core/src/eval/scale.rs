@@ -142,7 +142,8 @@ pub fn median_finite(v: impl IntoIterator<Item = f64>) -> f64 {
 mod tests {
     use super::*;
 
-    const O: ScaleOptions = ScaleOptions { min_depth_m: 1e-3, max_depth_m: 80.0, ground_tolerance: 0.05, trivial_constant_m: 20.0 };
+    const O: ScaleOptions =
+        ScaleOptions { min_depth_m: 1e-3, max_depth_m: 80.0, ground_tolerance: 0.05, trivial_constant_m: 20.0 };
 
     #[test]
     fn ratios_on_and_off_the_ground_are_known_values() {

@@ -17,7 +17,7 @@ use super::DepthMap;
 pub enum GroundModel {
     /// GroCo's `get_ground` (paper §3.1, KITTI mode): the plane `z_velo = −offset_below_lidar_m`,
     /// through `A0 = M⁻¹`, the image→LiDAR map of the calibration's camera with intrinsics `k_calib`.
-    Groco { image_to_velo: Matrix4<f64>, k_calib: Intrinsics, offset_below_lidar_m: f64 },
+    Groco { velo_from_image: Matrix4<f64>, k_calib: Intrinsics, offset_below_lidar_m: f64 },
     /// A plane in camera coordinates (`camera.toml`, DDAD extrinsics).
     Plane(GroundPlane),
 }
@@ -42,8 +42,8 @@ impl Camera {
 
     /// GroCo/KITTI mode: native intrinsics `k_calib` (from `P_rect`), its image→LiDAR map and the
     /// plane's offset below the LiDAR origin.
-    pub fn groco(k_calib: Intrinsics, image_to_velo: Matrix4<f64>, offset_below_lidar_m: f64) -> Self {
-        Self { intrinsics: k_calib, ground: GroundModel::Groco { image_to_velo, k_calib, offset_below_lidar_m } }
+    pub fn groco(k_calib: Intrinsics, velo_from_image: Matrix4<f64>, offset_below_lidar_m: f64) -> Self {
+        Self { intrinsics: k_calib, ground: GroundModel::Groco { velo_from_image, k_calib, offset_below_lidar_m } }
     }
 
     /// The same camera delivering its images resized to `width`×`height` (a pixel-area resize:
@@ -60,8 +60,8 @@ impl Camera {
     /// Height of the camera centre above the ground plane, metres (GroCo mode: `h_c = A0[2,3] + offset`).
     pub fn height_m(&self) -> f64 {
         match &self.ground {
-            GroundModel::Groco { image_to_velo, offset_below_lidar_m, .. } => {
-                groco_camera_height(image_to_velo, *offset_below_lidar_m)
+            GroundModel::Groco { velo_from_image, offset_below_lidar_m, .. } => {
+                groco_camera_height(velo_from_image, *offset_below_lidar_m)
             }
             GroundModel::Plane(p) => p.height_m,
         }
@@ -71,10 +71,10 @@ impl Camera {
     /// through `A0·K_calib`, i.e. `n·X = h` with `n ∝ −(A0[2,0..3]·K_calib)`.
     pub fn ground_plane(&self) -> Result<GroundPlane, super::CameraError> {
         match &self.ground {
-            GroundModel::Groco { image_to_velo, k_calib, offset_below_lidar_m } => {
-                let row = Vector3::new(image_to_velo[(2, 0)], image_to_velo[(2, 1)], image_to_velo[(2, 2)]);
+            GroundModel::Groco { velo_from_image, k_calib, offset_below_lidar_m } => {
+                let row = Vector3::new(velo_from_image[(2, 0)], velo_from_image[(2, 1)], velo_from_image[(2, 2)]);
                 let n = -(k_calib.matrix().transpose() * row);
-                let h = groco_camera_height(image_to_velo, *offset_below_lidar_m);
+                let h = groco_camera_height(velo_from_image, *offset_below_lidar_m);
                 GroundPlane::new(n, h / n.norm())
             }
             GroundModel::Plane(p) => Ok(*p),
@@ -85,8 +85,8 @@ impl Camera {
     /// by `r` (`X_orig = r·X_rot`; identity without rotation augmentation).
     pub fn ground_form(&self, k_net: &Intrinsics, r: &Matrix3<f64>) -> GroundForm {
         match &self.ground {
-            GroundModel::Groco { image_to_velo, k_calib, offset_below_lidar_m } => {
-                groco_ground_form(image_to_velo, k_calib, k_net, r, *offset_below_lidar_m)
+            GroundModel::Groco { velo_from_image, k_calib, offset_below_lidar_m } => {
+                groco_ground_form(velo_from_image, k_calib, k_net, r, *offset_below_lidar_m)
             }
             GroundModel::Plane(p) => plane_ground_form(p, k_net, r),
         }
@@ -109,7 +109,7 @@ impl Camera {
         self.ground_prior(&k_net, &Matrix3::identity(), &GroundOptions { max_depth_m, flip: false })
     }
 
-    /// τ rule (paper §3.3) for this camera's height at a `width`×`height` network input.
+    /// τ rule (paper §3.2) for this camera's height at a `width`×`height` network input.
     pub fn tau(&self, pathway_width_m: f64, width: usize, height: usize) -> f64 {
         tau_rule(pathway_width_m, self.height_m(), height, width)
     }

@@ -1,5 +1,5 @@
 //! The GroCo ground-depth prior G: for every pixel, the depth (metres, along the optical axis) at
-//! which its viewing ray meets the flat ground, 0 where the ray does not hit the ground (spec §1).
+//! which its viewing ray meets the flat ground, 0 where the ray does not hit the ground (paper §3.1, Eq. 2).
 
 use nalgebra::{Matrix3, Matrix4};
 use rayon::prelude::*;
@@ -9,7 +9,8 @@ use crate::geometry::{GroundPlane, Intrinsics};
 
 /// GroCo's plane offset: the ground is `z_velo = −1.65 m`, i.e. 1.65 m below the LiDAR origin.
 pub const GROCO_GROUND_OFFSET_BELOW_LIDAR_M: f64 = 1.65;
-/// The depth beyond which GroCo zeroes the prior before using it (spec §1.3).
+/// The depth beyond which GroCo zeroes the prior before using it (GroCo's `evaluate_depth.py`,
+/// `--max_depth` default).
 pub const GROCO_MAX_DEPTH_M: f64 = 100.0;
 /// Expected pathway width of the τ rule: two 2.75 m lanes.
 pub const PATHWAY_WIDTH_M: f64 = 5.5;
@@ -82,13 +83,13 @@ impl GroundForm {
     }
 }
 
-/// GroCo/KITTI mode (spec §1.2), exactly as GroCo's `get_ground`: with `A0 = M⁻¹` the
-/// image→velodyne map of the full-resolution camera (`KittiCalib::image_to_velo`), the native
+/// GroCo/KITTI mode (docs/conventions.md), exactly as GroCo's `get_ground`: with `A0 = M⁻¹` the
+/// image→velodyne map of the full-resolution camera (`KittiCalib::velo_from_image`), the native
 /// intrinsics `k_native` (from `P_rect_02`), the network-pixel intrinsics `k_net` (unflipped) and
 /// the rotation `r` of the network camera (`X_orig = r·X_rot`, identity without augmentation):
 /// `S = K_native·r·K_net⁻¹`, `A = A0·S`, `h_c = A[2,3] + offset`, `G = −h_c / (A[2,0]u + A[2,1]v + A[2,2])`.
 pub fn groco_ground_form(
-    image_to_velo: &Matrix4<f64>,
+    velo_from_image: &Matrix4<f64>,
     k_native: &Intrinsics,
     k_net: &Intrinsics,
     r: &Matrix3<f64>,
@@ -97,15 +98,15 @@ pub fn groco_ground_form(
     let s3 = k_native.matrix() * r * k_net.inverse_matrix();
     let mut s = Matrix4::identity();
     s.fixed_view_mut::<3, 3>(0, 0).copy_from(&s3);
-    let a = image_to_velo * s;
+    let a = velo_from_image * s;
     let h_c = a[(2, 3)] + offset_below_lidar_m;
     GroundForm { a: a[(2, 0)], b: a[(2, 1)], c: a[(2, 2)], numerator: -h_c }
 }
 
 /// GroCo's camera-height term `h_c = A0[2,3] + offset`: the height of the camera centre above the
 /// plane `z_velo = −offset` (≈ 1.578 m on KITTI 2011_09_26).
-pub fn groco_camera_height(image_to_velo: &Matrix4<f64>, offset_below_lidar_m: f64) -> f64 {
-    image_to_velo[(2, 3)] + offset_below_lidar_m
+pub fn groco_camera_height(velo_from_image: &Matrix4<f64>, offset_below_lidar_m: f64) -> f64 {
+    velo_from_image[(2, 3)] + offset_below_lidar_m
 }
 
 /// Camera mode: the prior of a camera with intrinsics `k_net` rotated by `r` (`X_orig = r·X_rot`)
@@ -158,7 +159,7 @@ pub fn ground_to_u8(map: &DepthMap, max_depth_m: f64) -> Vec<u8> {
         .collect()
 }
 
-/// τ rule (paper §3.3): the expected proportion of ground pixels, `τ = P_w·H / (4·h·W)`.
+/// τ rule (paper §3.2): the expected proportion of ground pixels, `τ = P_w·H / (4·h·W)`.
 pub fn tau_rule(pathway_width_m: f64, camera_height_m: f64, height_px: usize, width_px: usize) -> f64 {
     pathway_width_m * height_px as f64 / (4.0 * camera_height_m * width_px as f64)
 }

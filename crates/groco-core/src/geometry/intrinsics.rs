@@ -142,9 +142,9 @@ impl Intrinsics {
 ///
 /// `Groco` is GroCo's / Monodepth2's convention: rows of K scaled by `W'/W`, `H'/H` and a flip
 /// `c_x ← W − c_x`. Against the resize actually applied it is off by `0.5·(1 − H'/H)` rows
-/// (0.24 px at KITTI's 375 → 192), which puts the ground prior's horizon that much too low: the
-/// prior is too far on the road by 0.4 % for the median road pixel, 0.8 % at 20 m, 1.6 % at 40 m
-/// (1.2 % for the median pixel at 375 → 96 rows; test `pixel_alignment.rs`). `Exact` uses the resize's own counterpart
+/// (0.24 px at KITTI's 375 → 192), which puts the ground prior's horizon that much too low and the
+/// prior on the road ~1 % too far (measured by groco-synth's `pixel_alignment.rs`:
+/// docs/verification.md). `Exact` uses the resize's own counterpart
 /// ([`Intrinsics::resized_pixel_area`]) and `c_x ← W − 1 − c_x`.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
 #[serde(rename_all = "snake_case")]

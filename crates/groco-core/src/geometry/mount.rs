@@ -22,8 +22,9 @@ impl Rotation {
         self.pitch_deg == 0.0 && self.yaw_deg == 0.0 && self.roll_deg == 0.0
     }
 
-    /// `R = Rz(roll)·Ry(yaw)·Rx(pitch)` (spec §4.5). It maps coordinates in the rotated camera to
-    /// the original camera: `X_orig = R·X_rot`. Positive pitch: the camera looks up.
+    /// `R = Rz(roll)·Ry(yaw)·Rx(pitch)` (GroCo's `mono_dataset.py`; docs/conventions.md). It maps
+    /// coordinates in the rotated camera to the original camera: `X_orig = R·X_rot`. Positive
+    /// pitch: the camera looks up.
     pub fn matrix(&self) -> Matrix3<f64> {
         rot_z(self.roll_deg.to_radians()) * rot_y(self.yaw_deg.to_radians()) * rot_x(self.pitch_deg.to_radians())
     }

@@ -1,4 +1,4 @@
-//! GroCo's rotation augmentation (spec §4.5, §5.4): a synthetic rotation of the camera about its
+//! GroCo's rotation augmentation (paper §3.3): a synthetic rotation of the camera about its
 //! centre, applied to images as a pixel homography followed by a symmetric, aspect-preserving crop
 //! and a resize, and to ground-truth depth by re-projecting its points.
 //!
@@ -13,7 +13,7 @@
 //!   sub-pixel shift of the RGB input only.
 //! * Rounding: GroCo rounds with `torch.round`, which is round-half-to-even, so every rounding
 //!   here is [`f64::round_ties_even`]; the aspect-ratio step truncates (`.long()` of a
-//!   non-negative value = floor), as the spec says. Everything is computed in `f64` (GroCo mixes
+//!   non-negative value = floor), as GroCo's `warp_image` does. Everything is computed in `f64` (GroCo mixes
 //!   in `float32`), which can only matter at exact ties.
 
 use nalgebra::{Matrix3, Vector3};
@@ -160,12 +160,12 @@ impl RotationWarp {
 
     /// Native pixel → output pixel (the whole chain); equals `k_out.project(R⁻¹·X)` for any
     /// 3-D point `X` seen at that native pixel.
-    pub fn native_to_output(&self, u: f64, v: f64) -> Option<(f64, f64)> {
+    pub fn output_from_native(&self, u: f64, v: f64) -> Option<(f64, f64)> {
         self.warp_point(u, v).map(|(x, y)| self.to_output(x, y))
     }
 
     /// Output pixel → native pixel (the chain the image warp samples along).
-    pub fn output_to_native(&self, u: f64, v: f64) -> Option<(f64, f64)> {
+    pub fn native_from_output(&self, u: f64, v: f64) -> Option<(f64, f64)> {
         let (x, y) = self.from_output(u, v);
         self.unwarp_point(x, y)
     }
@@ -175,7 +175,7 @@ impl RotationWarp {
         (self.out_width as f64 / self.crop_width as f64, self.out_height as f64 / self.crop_height as f64)
     }
 
-    /// GT depth seen by the rotated camera, cropped like the image (spec §5.4), at native
+    /// GT depth seen by the rotated camera, cropped like the image (GroCo's `warp_depth`), at native
     /// resolution: `crop_width`×`crop_height`. See [`Self::warp_depth_uncropped`].
     pub fn warp_depth(&self, gt: &DepthMap) -> Result<DepthMap, RotationError> {
         let full = self.warp_depth_uncropped(gt)?;
@@ -243,7 +243,7 @@ impl RotationWarp {
         let mut out = vec![0u8; self.out_width * self.out_height * 3];
         for v in 0..self.out_height {
             for u in 0..self.out_width {
-                if let Some((x, y)) = self.output_to_native(u as f64, v as f64) {
+                if let Some((x, y)) = self.native_from_output(u as f64, v as f64) {
                     if let Some(px) = sample_bilinear_rgb(rgb, width, height, x, y) {
                         let o = (v * self.out_width + u) * 3;
                         out[o..o + 3].copy_from_slice(&px);
@@ -255,7 +255,7 @@ impl RotationWarp {
     }
 }
 
-/// GroCo's symmetric crop (spec §4.5 steps 4–5): the margins that remove the black borders of
+/// GroCo's symmetric crop (its `warp_image`): the margins that remove the black borders of
 /// the warped image while keeping the principal point centred, then widened on the too-long side
 /// to the output aspect ratio `out_h/out_w`.
 fn symmetric_crop(
@@ -336,8 +336,8 @@ fn sample_bilinear_rgb(rgb: &[u8], w: usize, h: usize, x: f64, y: f64) -> Option
     Some(px)
 }
 
-/// Random training rotations (spec §4.5): one axis drawn with probability 1/3 each, its
-/// amplitude scaled by U(−1, 1). Amplitudes in degrees.
+/// Random training rotations (paper §3.3; GroCo's `mono_dataset.py` draw): one axis drawn with
+/// probability 1/3 each, its amplitude scaled by U(−1, 1). Amplitudes in degrees.
 #[derive(Clone, Copy, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct RotationSampler {
     pub pitch_deg: f64,

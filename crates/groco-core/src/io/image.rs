@@ -3,10 +3,11 @@
 //!
 //! Which resize feeds the network: [`resize_rgb8_antialiased`]. It reproduces PIL's
 //! `Image.resize(..., BILINEAR)`, which is what GroCo's data loader ends up calling
-//! (torchvision's default bilinear on a PIL image, spec §4.2), and it averages over the whole
-//! footprint of an output pixel when downscaling (KITTI 1242→640 ≈ 1.9×, DDAD 1936→640 ≈ 3×,
-//! 1936→320 ≈ 6×), where plain bilinear sampling would alias. When upscaling the two are the same
-//! filter and agree to within one level of rounding; either may be used there.
+//! (its dataset asks for LANCZOS but never passes it, so torchvision's default bilinear on a PIL
+//! image applies), and it averages over the whole footprint of an output pixel when downscaling
+//! (KITTI 1242→640 ≈ 1.9×, DDAD 1936→640 ≈ 3×, 1936→320 ≈ 6×), where plain bilinear sampling
+//! would alias. When upscaling the two are the same filter and agree to within one level of
+//! rounding; either may be used there.
 //! [`resize_rgb8_bilinear`] is the plain 2×2 sample, the RGB twin of
 //! [`DepthMap::resized_bilinear`](crate::DepthMap::resized_bilinear).
 

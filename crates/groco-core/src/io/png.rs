@@ -30,7 +30,10 @@ fn decode_grey(path: &Path) -> Result<Grey, PngError> {
     let mut dec = png::Decoder::new(std::io::BufReader::new(file));
     dec.set_transformations(png::Transformations::IDENTITY);
     let mut reader = dec.read_info().map_err(|e| PngError::Decode { path: path.into(), reason: e.to_string() })?;
-    let mut buf = vec![0; reader.output_buffer_size()];
+    let size = reader
+        .output_buffer_size()
+        .ok_or_else(|| PngError::Decode { path: path.into(), reason: "image too large for memory".into() })?;
+    let mut buf = vec![0; size];
     let info =
         reader.next_frame(&mut buf).map_err(|e| PngError::Decode { path: path.into(), reason: e.to_string() })?;
     let (w, h) = (info.width as usize, info.height as usize);

@@ -166,7 +166,7 @@ pub struct KittiCalib {
     /// `R_rect_00` (raw) or `R0_rect` (object).
     pub r_rect_00: Matrix3<f64>,
     /// Velodyne → unrectified camera 0, `[R | T; 0 0 0 1]`.
-    pub velo_to_cam: Matrix4<f64>,
+    pub cam_from_velo: Matrix4<f64>,
     /// `S_rect_0c` as (width, height); absent in the object format.
     pub image_size: [Option<(usize, usize)>; 4],
     /// Where it was read from (directory or file), for messages.
@@ -195,7 +195,7 @@ impl KittiCalib {
     }
 
     /// From the parsed raw-data pair.
-    pub fn from_raw(cam_to_cam: &KeyValues, velo_to_cam: &KeyValues, source: &Path) -> Result<Self, CalibError> {
+    pub fn from_raw(cam_to_cam: &KeyValues, cam_from_velo: &KeyValues, source: &Path) -> Result<Self, CalibError> {
         let mut p_rect = [None; 4];
         let mut image_size = [None; 4];
         for c in 0..4 {
@@ -219,12 +219,12 @@ impl KittiCalib {
             }
         }
         let r_rect_00 = mat3(&cam_to_cam.numbers("R_rect_00", 9)?);
-        let r = mat3(&velo_to_cam.numbers("R", 9)?);
-        let t = velo_to_cam.numbers("T", 3)?;
+        let r = mat3(&cam_from_velo.numbers("R", 9)?);
+        let t = cam_from_velo.numbers("T", 3)?;
         let mut v = Matrix4::identity();
         v.fixed_view_mut::<3, 3>(0, 0).copy_from(&r);
         v.fixed_view_mut::<3, 1>(0, 3).copy_from(&Vector3::new(t[0], t[1], t[2]));
-        Ok(Self { p_rect, r_rect_00, velo_to_cam: v, image_size, source: source.into() })
+        Ok(Self { p_rect, r_rect_00, cam_from_velo: v, image_size, source: source.into() })
     }
 
     /// From a parsed object-benchmark file (`P0..P3`, `R0_rect`, `Tr_velo_to_cam`).
@@ -237,8 +237,8 @@ impl KittiCalib {
             }
         }
         let r_rect_00 = mat3(&kv.numbers("R0_rect", 9)?);
-        let velo_to_cam = pad34(&mat34(&kv.numbers("Tr_velo_to_cam", 12)?));
-        Ok(Self { p_rect, r_rect_00, velo_to_cam, image_size: [None; 4], source: source.into() })
+        let cam_from_velo = pad34(&mat34(&kv.numbers("Tr_velo_to_cam", 12)?));
+        Ok(Self { p_rect, r_rect_00, cam_from_velo, image_size: [None; 4], source: source.into() })
     }
 
     /// `P_rect_0cam` (3×4).
@@ -299,36 +299,36 @@ impl KittiCalib {
 
     /// `M = P_rect_0cam(4×4) · R_rect_00(4×4) · T_velo→cam`: maps a homogeneous velodyne point to
     /// `[u·z, v·z, z, 1]` in full-resolution rectified pixels of camera `cam`.
-    pub fn velo_to_image(&self, cam: usize) -> Result<Matrix4<f64>, CalibError> {
-        Ok(pad34(&self.p_rect(cam)?) * pad33(&self.r_rect_00) * self.velo_to_cam)
+    pub fn image_from_velo(&self, cam: usize) -> Result<Matrix4<f64>, CalibError> {
+        Ok(pad34(&self.p_rect(cam)?) * pad33(&self.r_rect_00) * self.cam_from_velo)
     }
     /// Camera `cam` at its native `size` in GroCo/KITTI mode: intrinsics from `P_rect_0cam`, the
     /// ground `offset_below_lidar_m` below the LiDAR origin.
     pub fn camera(&self, cam: usize, size: (usize, usize), offset_below_lidar_m: f64) -> Result<Camera, CalibError> {
-        Ok(Camera::groco(self.intrinsics(cam, size)?, self.image_to_velo(cam)?, offset_below_lidar_m))
+        Ok(Camera::groco(self.intrinsics(cam, size)?, self.velo_from_image(cam)?, offset_below_lidar_m))
     }
 
     /// GroCo's `cam_to_world`: `A0 = M⁻¹`, mapping `[u·z, v·z, z, 1]` to velodyne xyz1.
-    pub fn image_to_velo(&self, cam: usize) -> Result<Matrix4<f64>, CalibError> {
-        self.velo_to_image(cam)?.try_inverse().ok_or_else(|| CalibError::Singular { path: self.source.clone() })
+    pub fn velo_from_image(&self, cam: usize) -> Result<Matrix4<f64>, CalibError> {
+        self.image_from_velo(cam)?.try_inverse().ok_or_else(|| CalibError::Singular { path: self.source.clone() })
     }
 
     /// Transform velodyne → rectified camera-`cam` frame (metric, origin at that camera's centre).
     /// `P_rect_0c = K·[I | t]` gives `t = K⁻¹·P[:, 3]`.
-    pub fn velo_to_rect_cam(&self, cam: usize) -> Result<Matrix4<f64>, CalibError> {
+    pub fn rect_cam_from_velo(&self, cam: usize) -> Result<Matrix4<f64>, CalibError> {
         let p = self.p_rect(cam)?;
         let k: Matrix3<f64> = p.fixed_view::<3, 3>(0, 0).into_owned();
         let kinv = k.try_inverse().ok_or_else(|| CalibError::Singular { path: self.source.clone() })?;
         let t = kinv * p.fixed_view::<3, 1>(0, 3).into_owned();
         let mut shift = Matrix4::identity();
         shift.fixed_view_mut::<3, 1>(0, 3).copy_from(&t);
-        Ok(shift * pad33(&self.r_rect_00) * self.velo_to_cam)
+        Ok(shift * pad33(&self.r_rect_00) * self.cam_from_velo)
     }
 
     /// GroCo's ground plane `z_velo = −offset_below_lidar_m` expressed in rectified camera-`cam`
     /// coordinates (the [`GroundPlane`] form of `camera.toml`).
     pub fn ground_plane(&self, cam: usize, offset_below_lidar_m: f64) -> Result<GroundPlane, CalibError> {
-        let m = self.velo_to_rect_cam(cam)?;
+        let m = self.rect_cam_from_velo(cam)?;
         let r: Matrix3<f64> = m.fixed_view::<3, 3>(0, 0).into_owned();
         let t: Vector3<f64> = m.fixed_view::<3, 1>(0, 3).into_owned();
         // X_velo = Rᵀ(X_c − t); plane: (0,0,−1)·X_velo = offset  ⇒  n_c·X_c = offset + n_c·t.
@@ -386,8 +386,8 @@ pub fn raw_calib_texts(calib: &KittiCalib, calib_time: &str) -> (String, String)
         c2c.push_str(&format!("R_rect_0{c}: {}\n", fmt(&row_major3(&r_rect))));
         c2c.push_str(&format!("P_rect_0{c}: {}\n", fmt(p.transpose().as_slice())));
     }
-    let r: Matrix3<f64> = calib.velo_to_cam.fixed_view::<3, 3>(0, 0).into_owned();
-    let t: Vector3<f64> = calib.velo_to_cam.fixed_view::<3, 1>(0, 3).into_owned();
+    let r: Matrix3<f64> = calib.cam_from_velo.fixed_view::<3, 3>(0, 0).into_owned();
+    let t: Vector3<f64> = calib.cam_from_velo.fixed_view::<3, 1>(0, 3).into_owned();
     let v2c = format!(
         "calib_time: {calib_time}\nR: {}\nT: {}\ndelta_f: {}\ndelta_c: {}\n",
         fmt(r.transpose().as_slice()),
@@ -443,10 +443,7 @@ mod tests {
         assert_eq!((cam.intrinsics.width, cam.intrinsics.height), (12, 5));
         assert_eq!(cam, calib.camera(2, (12, 5), 1.65).unwrap());
         // calib/<id>.txt → image_<cam>/<id>.png
-        assert_eq!(
-            sibling_images(Path::new("obj/calib/000114.txt"), 3),
-            vec![PathBuf::from("obj/image_3/000114.png")]
-        );
+        assert_eq!(sibling_images(Path::new("obj/calib/000114.txt"), 3), vec![PathBuf::from("obj/image_3/000114.png")]);
     }
 
     #[test]
@@ -461,7 +458,7 @@ mod tests {
         let calib = KittiCalib {
             p_rect: [Some(p), None, Some(p), None],
             r_rect_00: Matrix3::identity(),
-            velo_to_cam: Matrix4::new(0., -1., 0., 0.1, 0., 0., -1., 0.2, 1., 0., 0., -0.3, 0., 0., 0., 1.),
+            cam_from_velo: Matrix4::new(0., -1., 0., 0.1, 0., 0., -1., 0.2, 1., 0., 0., -0.3, 0., 0., 0., 1.),
             image_size: [Some((1200, 360)), None, Some((1200, 360)), None],
             source: "mem".into(),
         };

@@ -1,4 +1,4 @@
-//! Velodyne → sparse depth map (spec §5.3): a bit-exact Monodepth2 `generate_depth_map` (with its
+//! Velodyne → sparse depth map: a bit-exact Monodepth2 `generate_depth_map` (with its
 //! MATLAB −1 offset and buggy duplicate index, for comparable Eigen numbers) and a corrected mode.
 
 use std::collections::HashMap;
@@ -44,7 +44,7 @@ pub enum DepthSource {
     VelodyneX,
 }
 
-/// Projects velodyne points of camera `cam` (via `calib.velo_to_image(cam)`) into a
+/// Projects velodyne points of camera `cam` (via `calib.image_from_velo(cam)`) into a
 /// `image_size = (width, height)` depth map (metres, 0 = no point).
 pub fn velodyne_depth_map(
     calib: &KittiCalib,
@@ -54,7 +54,7 @@ pub fn velodyne_depth_map(
     mode: GtMode,
     source: DepthSource,
 ) -> Result<DepthMap, GtError> {
-    let m = calib.velo_to_image(cam)?;
+    let m = calib.image_from_velo(cam)?;
     project_velodyne(&m, points, image_size, mode, source).map_err(|e| match e {
         GtError::ImageSize { width, height, .. } => {
             GtError::ImageSize { source_path: calib.source.clone(), width, height }
@@ -81,7 +81,7 @@ pub fn generate_depth_map(
 /// [`velodyne_depth_map`] with an explicit velodyne→image matrix `M` (`[u·z, v·z, z, 1]`, only
 /// its top three rows are used).
 pub fn project_velodyne(
-    velo_to_image: &Matrix4<f64>,
+    image_from_velo: &Matrix4<f64>,
     points: &[[f32; 4]],
     image_size: (usize, usize),
     mode: GtMode,
@@ -95,7 +95,7 @@ pub fn project_velodyne(
     let mut m = [0.0; 12];
     for r in 0..3 {
         for c in 0..4 {
-            m[r * 4 + c] = velo_to_image[(r, c)];
+            m[r * 4 + c] = image_from_velo[(r, c)];
         }
     }
     if w == 0 || h == 0 {

@@ -1,4 +1,4 @@
-//! KITTI raw layout (spec §7.1): Monodepth2 split lists, image / velodyne / ground-truth paths,
+//! KITTI raw layout (docs/training.md, Data): Monodepth2 split lists, image / velodyne / ground-truth paths,
 //! temporal neighbours, a per-date calibration cache and velodyne `.bin` reading.
 
 use std::collections::HashMap;
@@ -280,8 +280,7 @@ pub fn parse_velodyne(bytes: &[u8], path: &Path) -> Result<Vec<[f32; 4]>, KittiE
 }
 
 /// Reads a KITTI velodyne scan (`.bin`). Streams through a 64 KiB buffer into the one output
-/// allocation (reading the whole file first and then converting costs ~5x more, mostly in page
-/// faults of the second large buffer).
+/// allocation, so no second scan-sized buffer is allocated and faulted in (docs/speed.md).
 pub fn read_velodyne(path: &Path) -> Result<Vec<[f32; 4]>, KittiError> {
     use std::io::Read;
     let io = |source| KittiError::Io { path: path.into(), source };

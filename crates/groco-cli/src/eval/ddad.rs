@@ -1,38 +1,33 @@
-//! `groco eval --dataset ddad`: a trained model on DDAD cameras in TRI's DGP layout (spec §5.5):
+//! `groco eval --dataset ddad`: a trained model on DDAD cameras in TRI's DGP layout (paper §4.5):
 //! the per-camera table of the paper's Table 5 (metric, ≤ 80 m, height 192), the scale ratio and
 //! attention per camera. Cameras the data lack images for are warned about and left out.
 
-use anyhow::{bail, Context};
+use anyhow::Context;
 use groco_core::ddad::DDAD_EVAL_SIZE;
 use groco_core::eval::metrics::EvalOptions;
 use groco_train::checkpoint::load_model;
 use groco_train::ddad_eval::{camera_details, model_predictor, parse_camera_list, plan_ddad, table5, DdadEvalOptions};
 use indicatif::{ProgressBar, ProgressStyle};
 
-use crate::eval::EvalArgs;
+use super::shared::Shared;
 
-pub fn run(a: &EvalArgs, device: tch::Device) -> anyhow::Result<()> {
-    let kitti_only = [
-        (a.gt_dir.is_some(), "--gt-dir"),
-        (a.rotations.is_some(), "--rotations"),
-        (a.rotation_sweep, "--rotation-sweep"),
-        (a.camera.is_some(), "--camera"),
-        (a.grid.is_some(), "--grid"),
-        (a.save_pred.is_some(), "--save-pred"),
-        (a.eigen_crop, "--eigen-crop"),
-        (a.gt != crate::eval::GtChoice::Auto, "--gt (DDAD's GT is its LiDAR)"),
-    ];
-    if let Some((_, flag)) = kitti_only.iter().find(|(set, _)| *set) {
-        bail!("{flag} applies to KITTI-layout data, not to --dataset ddad");
-    }
+/// The DDAD part of `groco eval`'s arguments (see `EvalFlags`).
+pub struct DdadEval {
+    pub shared: Shared,
+    /// Camera list (`01,05` or `CAMERA_01`); default the paper's four.
+    pub cameras: Option<String>,
+}
+
+pub fn run(e: &DdadEval, device: tch::Device) -> anyhow::Result<()> {
+    let a = &e.shared;
     let opts = DdadEvalOptions {
-        cameras: parse_camera_list(a.cameras.as_deref().unwrap_or("01,05,06,09"))?,
+        cameras: parse_camera_list(e.cameras.as_deref().unwrap_or("01,05,06,09"))?,
         split: a.split.clone(),
         width: a.width.unwrap_or(DDAD_EVAL_SIZE.0),
         height: a.height.unwrap_or(DDAD_EVAL_SIZE.1),
         eval: EvalOptions {
-            min_depth: a.min_depth,
-            max_depth: a.max_depth,
+            min_depth_m: a.min_depth_m,
+            max_depth_m: a.max_depth_m,
             median_scaling: a.median_scaling,
             ..EvalOptions::default()
         },
@@ -57,8 +52,8 @@ pub fn run(a: &EvalArgs, device: tch::Device) -> anyhow::Result<()> {
         opts.cameras.join(","),
         opts.width,
         opts.height,
-        opts.eval.min_depth,
-        opts.eval.max_depth,
+        opts.eval.min_depth_m,
+        opts.eval.max_depth_m,
         if opts.eval.median_scaling { "median scaling" } else { "no scaling (metric)" }
     );
     let pb = ProgressBar::new(plan.images() as u64).with_style(

@@ -16,12 +16,12 @@ use groco_train::validate::{validate, ValOptions, ValReport};
 use groco_train::{train, Config, TrainOptions};
 use indicatif::{ProgressBar, ProgressStyle};
 
-use crate::demo::{DemoArgs, DEFAULT_MINUTES};
+use super::args::{DemoArgs, DEFAULT_MINUTES};
 use crate::train::{interrupt_flag, TrainProgress};
 
 /// The demo's GroCo and baseline configurations, compiled in so the binary runs from any directory.
-pub const DEMO_TOML: &str = include_str!("../../../configs/demo.toml");
-pub const DEMO_BASELINE_TOML: &str = include_str!("../../../configs/demo_baseline.toml");
+pub const DEMO_TOML: &str = include_str!("../../../../configs/demo.toml");
+pub const DEMO_BASELINE_TOML: &str = include_str!("../../../../configs/demo_baseline.toml");
 
 /// Mean camera displacement per frame of the drives listed in a split (from each drive's poses.txt).
 fn mean_translation_per_frame(world: &Path, split: &Path) -> Option<f64> {
@@ -95,9 +95,9 @@ pub fn train_and_report(a: &DemoArgs) -> Result<()> {
         drives: a.drives,
         frames: a.frames,
         seed: a.seed,
-        height_range: None,
-        pitch_range: None,
-        roll_range: None,
+        height_range_m: None,
+        pitch_range_deg: None,
+        roll_range_deg: None,
         lidar: false,
         stereo: false,
         drive_params: Default::default(),

@@ -1,18 +1,18 @@
-//! `groco eval`: a trained model on a KITTI-layout split (spec §5.1): the protocol's metric table
-//! (Monodepth2's column order, per-image values in the JSON), the scale ratios on and off the
-//! ground and the trivial "ground prior + constant" reference; rotated evaluation (§5.4) and the
-//! paper's rotation sweep (Table 2); DDAD in the DGP layout (§5.5, Table 5).
+//! `groco eval` on a KITTI-layout split: the protocol's metric table (Monodepth2's column order,
+//! per-image values in the JSON), the scale ratios on and off the ground and the trivial "ground
+//! prior + constant" reference; rotated evaluation (paper §3.3) and the paper's rotation sweep
+//! (§4.4, Table 2). Protocols: docs/cli.md.
 
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
 
 use anyhow::{bail, Context};
-use clap::{Args, ValueEnum};
-use groco_core::geometry::Rotation;
+use clap::ValueEnum;
 use groco_core::dataset::{GroundSource, GtSource, KittiDataset};
-use groco_core::io::npy::write_depth_npy;
-use groco_core::kitti::read_split;
 use groco_core::eval::metrics::{markdown_table, EvalOptions, EvalSummary, Evaluator, GtMask, MetricsError};
+use groco_core::geometry::Rotation;
+use groco_core::io::npy::write_depth_npy;
+use groco_core::kitti::{named_split, read_split, SplitLine, SPLIT_NAMES};
 use groco_train::checkpoint::load_model;
 use groco_train::config::Config;
 use groco_train::model::Model;
@@ -21,6 +21,8 @@ use groco_train::trainer::{detect_gt, val_options};
 use groco_train::validate::{predict_split, ValAccumulator, ValOptions, ValReport, ValidateError};
 use indicatif::{ProgressBar, ProgressStyle};
 use serde::Serialize;
+
+use super::shared::Shared;
 
 #[derive(Clone, Copy, Debug, PartialEq, Eq, ValueEnum, Serialize)]
 #[serde(rename_all = "snake_case")]
@@ -38,83 +40,18 @@ pub enum GtChoice {
     Velodyne,
 }
 
-#[derive(Clone, Copy, Debug, PartialEq, Eq, ValueEnum)]
-pub enum DatasetKind {
-    /// KITTI raw layout (real KITTI or `groco synth` output).
-    Kitti,
-    /// TRI's DGP layout (DDAD).
-    Ddad,
-}
-
-#[derive(Args)]
-pub struct EvalArgs {
-    /// A run directory (its weights.safetensors) or a weights file.
-    #[arg(long)]
-    pub weights: PathBuf,
-    /// Data root: KITTI-raw layout, or a DGP dataset (directory or index JSON) with --dataset ddad.
-    #[arg(long)]
-    pub data: PathBuf,
-    #[arg(long, value_enum, default_value = "kitti")]
-    pub dataset: DatasetKind,
-    /// Split file (Monodepth2 format); default <data>/splits/test_files.txt. DDAD: the DGP split
-    /// id ("0" train, "1" val, "2" test; default all scenes).
-    #[arg(long)]
-    pub split: Option<String>,
-    #[arg(long, value_enum, default_value = "auto")]
+/// The KITTI-layout part of `groco eval`'s arguments (see `EvalFlags`).
+pub struct KittiEval {
+    pub shared: Shared,
     pub gt: GtChoice,
-    /// A separate KITTI depth-benchmark tree holding the improved GT (`--gt improved`).
-    #[arg(long)]
     pub gt_dir: Option<PathBuf>,
-    /// Restrict the GT to the Garg crop (default: only with `--gt velodyne`).
-    #[arg(long, conflicts_with = "no_eigen_crop")]
     pub eigen_crop: bool,
-    /// Never apply the Garg crop.
-    #[arg(long)]
     pub no_eigen_crop: bool,
-    #[arg(long, default_value_t = 1e-3)]
-    pub min_depth: f64,
-    #[arg(long, default_value_t = 80.0)]
-    pub max_depth: f64,
-    /// Scale each prediction by median(gt)/median(pred) (for scale-ambiguous models).
-    #[arg(long)]
-    pub median_scaling: bool,
-    /// Rotate the camera (GroCo's `--rotations PITCH YAW ROLL`, degrees): images warped, the
-    /// ground prior recomputed, the GT re-projected and cropped alike (spec §5.4).
-    #[arg(long, num_args = 3, value_names = ["PITCH", "YAW", "ROLL"], allow_negative_numbers = true)]
     pub rotations: Option<Vec<f64>>,
-    /// Evaluate none / roll 5° / pitch −5° / yaw 5° / yaw 15° and print the paper's Table 2 layout.
-    #[arg(long, conflicts_with = "rotations")]
     pub rotation_sweep: bool,
-    /// One camera.toml whose mount holds for every drive (default: each drive's camera.toml,
-    /// else the KITTI calibration with GroCo's 1.65 m offset).
-    #[arg(long)]
     pub camera: Option<PathBuf>,
-    /// DDAD cameras, e.g. 01,05,06,09 (default) or CAMERA_01.
-    #[arg(long)]
-    pub cameras: Option<String>,
-    /// Network input height (px, a multiple of 32). Default: the size the model was trained at;
-    /// DDAD: 192, the paper's.
-    #[arg(long)]
-    pub height: Option<usize>,
-    /// Network input width (px, a multiple of 32). Default: the training size; DDAD: 320.
-    #[arg(long)]
-    pub width: Option<usize>,
-    /// Evaluate only the first N lines (0 = all).
-    #[arg(long, default_value_t = 0)]
-    pub max_images: usize,
-    #[arg(long, default_value_t = 8)]
-    pub batch: usize,
-    /// Write the report, with per-image values, as JSON.
-    #[arg(long)]
-    pub json: Option<PathBuf>,
-    /// Write one float32 .npy per split line, at the GT resolution (`%06d.npy`, list order).
-    #[arg(long)]
     pub save_pred: Option<PathBuf>,
-    /// Write a PNG grid of 4 frames (image, GT, depth, attention, error).
-    #[arg(long)]
     pub grid: Option<PathBuf>,
-    #[arg(long, default_value = "cpu")]
-    pub device: String,
 }
 
 /// The paper's Table 2 rotations: (label, rotation); `None` = no rotation at all.
@@ -135,7 +72,7 @@ struct Protocol {
     eval: EvalOptions,
 }
 
-fn protocol(a: &EvalArgs, root: &Path, lines: &[groco_core::kitti::SplitLine]) -> anyhow::Result<Protocol> {
+fn protocol(a: &KittiEval, root: &Path, lines: &[groco_core::kitti::SplitLine]) -> anyhow::Result<Protocol> {
     let choice = match a.gt {
         GtChoice::Auto if a.gt_dir.is_some() => GtChoice::Improved,
         GtChoice::Auto => match detect_gt(root, lines) {
@@ -165,11 +102,11 @@ fn protocol(a: &EvalArgs, root: &Path, lines: &[groco_core::kitti::SplitLine]) -
         crop
     };
     let eval = EvalOptions {
-        min_depth: a.min_depth,
-        max_depth: a.max_depth,
+        min_depth_m: a.shared.min_depth_m,
+        max_depth_m: a.shared.max_depth_m,
         gt_mask,
         eigen_crop,
-        median_scaling: a.median_scaling,
+        median_scaling: a.shared.median_scaling,
     };
     eval.validate()?;
     Ok(Protocol { gt, gt_name, eval })
@@ -188,24 +125,40 @@ pub struct EvalRun {
     pub skipped: Vec<String>,
 }
 
-pub fn run(a: EvalArgs) -> anyhow::Result<()> {
-    let device = crate::train::parse_device(&a.device)?;
-    if a.dataset == DatasetKind::Ddad {
-        return crate::eval_ddad::run(&a, device);
-    }
-    if a.cameras.is_some() {
-        bail!("--cameras chooses DDAD cameras: it needs --dataset ddad (KITTI-layout data have one camera per drive)");
-    }
+/// The split to evaluate: a split file, else one of Monodepth2's lists built into groco by name
+/// (`eigen`, `eigen_benchmark`), else `<data>/splits/test_files.txt`.
+fn split_lines(split: Option<&str>, data: &Path) -> anyhow::Result<(PathBuf, Vec<SplitLine>)> {
+    let path = match split {
+        None => data.join("splits/test_files.txt"),
+        Some(s) if Path::new(s).is_file() => PathBuf::from(s),
+        Some(name) => match named_split(name, "test_files.txt") {
+            Some(lines) => return Ok((PathBuf::from(format!("{name} (Monodepth2's list, built in)")), lines?)),
+            None => bail!(
+                "--split {name}: no such file, and not a built-in test split (built in: {})",
+                SPLIT_NAMES
+                    .iter()
+                    .filter(|n| named_split(n, "test_files.txt").is_some())
+                    .copied()
+                    .collect::<Vec<_>>()
+                    .join(", ")
+            ),
+        },
+    };
+    let lines = read_split(&path)?;
+    Ok((path, lines))
+}
+
+pub fn run(a: &KittiEval, device: tch::Device) -> anyhow::Result<()> {
+    let s = &a.shared;
     let (mut model, cfg) =
-        load_model(&a.weights, device).with_context(|| format!("loading {}", a.weights.display()))?;
+        load_model(&s.weights, device).with_context(|| format!("loading {}", s.weights.display()))?;
     model.prepare_for_inference();
-    let split = a.split.clone().map(PathBuf::from).unwrap_or_else(|| a.data.join("splits/test_files.txt"));
-    let lines = read_split(&split)?;
+    let (split, lines) = split_lines(s.split.as_deref(), &s.data)?;
     if lines.is_empty() {
         bail!("{}: the split lists no frame", split.display());
     }
-    let proto = protocol(&a, &a.data, &lines)?;
-    let (width, height) = network_size(&a, &cfg);
+    let proto = protocol(a, &s.data, &lines)?;
+    let (width, height) = network_size(s, &cfg);
     crate::common::check_network_size(width, height)?;
     let configs: Vec<(String, Option<Rotation>)> = if a.rotation_sweep {
         rotation_sweep().into_iter().map(|(l, r)| (l.to_string(), r)).collect()
@@ -216,10 +169,10 @@ pub fn run(a: EvalArgs) -> anyhow::Result<()> {
         vec![("none".to_string(), None)]
     };
     let name = format!("{:?}", cfg.model.kind).to_lowercase();
-    let n_eval = if a.max_images > 0 { lines.len().min(a.max_images) } else { lines.len() };
+    let n_eval = if s.max_images > 0 { lines.len().min(s.max_images) } else { lines.len() };
     println!(
         "groco eval: {name} model {} on {} ({n_eval} of {} lines) at {width}x{height}; GT {}; {}",
-        a.weights.display(),
+        s.weights.display(),
         split.display(),
         lines.len(),
         proto.gt_name,
@@ -227,16 +180,16 @@ pub fn run(a: EvalArgs) -> anyhow::Result<()> {
     );
     let mut runs = Vec::new();
     for (i, (label, rotation)) in configs.iter().enumerate() {
-        let ds = Arc::new(open_dataset(&a, &cfg, &lines, &proto, *rotation)?);
+        let ds = Arc::new(open_dataset(a, &cfg, &lines, &proto, *rotation)?);
         let save_dir =
             a.save_pred.as_ref().map(|d| if configs.len() > 1 { d.join(format!("rot{i}")) } else { d.clone() });
-        let run = evaluate_split(&model, &ds, &a, &proto, label, *rotation, save_dir.as_deref())?;
+        let run = evaluate_split(&model, &ds, s, &proto, label, *rotation, save_dir.as_deref())?;
         if configs.len() == 1 {
             print_run(&name, &run);
         }
         if i == 0 {
             if let Some(p) = &a.grid {
-                let n = ds.len().min(if a.max_images > 0 { a.max_images } else { usize::MAX });
+                let n = ds.len().min(if s.max_images > 0 { s.max_images } else { usize::MAX });
                 let picks: Vec<usize> = (0..4).map(|k| (k * n / 4 + n / 8).min(n - 1)).collect();
                 write_prediction_grid(p, &ds, &picks, &[("model", &model, false)])?;
                 println!("grid: {}", p.display());
@@ -247,7 +200,7 @@ pub fn run(a: EvalArgs) -> anyhow::Result<()> {
     if configs.len() > 1 {
         println!("{}", sweep_table(&runs));
     }
-    if let Some(p) = &a.json {
+    if let Some(p) = &s.json {
         #[derive(Serialize)]
         struct Out<'a> {
             weights: String,
@@ -257,7 +210,7 @@ pub fn run(a: EvalArgs) -> anyhow::Result<()> {
             runs: &'a [EvalRun],
         }
         let out = Out {
-            weights: a.weights.display().to_string(),
+            weights: s.weights.display().to_string(),
             model: &name,
             split: split.display().to_string(),
             gt: proto.gt_name,
@@ -272,33 +225,33 @@ pub fn run(a: EvalArgs) -> anyhow::Result<()> {
 
 fn describe(o: &EvalOptions) -> String {
     let mask = match o.gt_mask {
-        GtMask::Range => format!("{} < gt < {} m", o.min_depth, o.max_depth),
+        GtMask::Range => format!("{} < gt < {} m", o.min_depth_m, o.max_depth_m),
         GtMask::Positive => "gt > 0".to_string(),
     };
     format!(
         "mask {mask}{}, prediction clamped to [{}, {}] m, {}",
         if o.eigen_crop { " in the Garg crop" } else { "" },
-        o.min_depth,
-        o.max_depth,
+        o.min_depth_m,
+        o.max_depth_m,
         if o.median_scaling { "median scaling" } else { "no scaling (metric)" }
     )
 }
 
 /// The network input size of a KITTI-layout evaluation: `--width`/`--height` where given, else the
 /// size the model was trained at.
-fn network_size(a: &EvalArgs, cfg: &Config) -> (usize, usize) {
+fn network_size(a: &Shared, cfg: &Config) -> (usize, usize) {
     (a.width.unwrap_or(cfg.data.dataset.width), a.height.unwrap_or(cfg.data.dataset.height))
 }
 
 fn open_dataset(
-    a: &EvalArgs,
+    a: &KittiEval,
     cfg: &Config,
     lines: &[groco_core::kitti::SplitLine],
     proto: &Protocol,
     rotation: Option<Rotation>,
 ) -> anyhow::Result<KittiDataset> {
     let mut o = val_options(&cfg.data.dataset, proto.gt);
-    let (width, height) = network_size(a, cfg);
+    let (width, height) = network_size(&a.shared, cfg);
     (o.width, o.height) = (width, height);
     o.frame_offsets = vec![0];
     o.cache_images = false;
@@ -307,13 +260,13 @@ fn open_dataset(
     if let Some(c) = &a.camera {
         o.ground = GroundSource::Camera { path: c.clone() };
     }
-    Ok(KittiDataset::open(&a.data, lines.to_vec(), o)?)
+    Ok(KittiDataset::open(&a.shared.data, lines.to_vec(), o)?)
 }
 
 fn evaluate_split(
     model: &Model,
     ds: &Arc<KittiDataset>,
-    a: &EvalArgs,
+    a: &Shared,
     proto: &Protocol,
     label: &str,
     rotation: Option<Rotation>,
@@ -329,7 +282,7 @@ fn evaluate_split(
             .progress_chars("=> "),
     );
     pb.set_prefix(format!("eval {label}"));
-    let vo = ValOptions { min_depth_m: a.min_depth, max_depth_m: a.max_depth, ..ValOptions::default() };
+    let vo = ValOptions { min_depth_m: a.min_depth_m, max_depth_m: a.max_depth_m, ..ValOptions::default() };
     let mut evaluator = Evaluator::new(proto.eval)?;
     let mut acc = ValAccumulator::default();
     let mut skipped = Vec::new();
@@ -391,4 +344,25 @@ pub fn sweep_table(runs: &[EvalRun]) -> String {
     s.push_str("\nscale ratio median(gt)/median(pred) per rotation: ");
     s.push_str(&runs.iter().map(|r| format!("{} {:.3}", r.label, r.groco.ratio_all)).collect::<Vec<_>>().join(", "));
     s
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn split_is_a_file_a_built_in_name_or_the_data_roots_default() {
+        let dir = tempfile::tempdir().unwrap();
+        let (name, lines) = split_lines(Some("eigen"), dir.path()).unwrap();
+        assert_eq!(lines.len(), 697);
+        assert!(name.display().to_string().contains("built in"));
+        assert_eq!(split_lines(Some("eigen_benchmark"), dir.path()).unwrap().1.len(), 652);
+        let file = dir.path().join("mine.txt");
+        std::fs::write(&file, "2011_09_26/2011_09_26_drive_0002_sync 0000000069 l\n").unwrap();
+        assert_eq!(split_lines(Some(file.to_str().unwrap()), dir.path()).unwrap(), (file, lines[..1].to_vec()));
+        let e = split_lines(Some("eigen_zhou"), dir.path()).unwrap_err().to_string();
+        assert!(e.contains("--split eigen_zhou") && e.contains("built in: eigen, eigen_benchmark"), "{e}");
+        let e = format!("{:#}", split_lines(None, dir.path()).unwrap_err());
+        assert!(e.contains("splits/test_files.txt"), "{e}");
+    }
 }

@@ -1,73 +1,22 @@
-//! `groco demo`: what groco computes today, on the shared real KITTI sample — the GroCo ground
-//! prior (checked against GroCo's released one), the LiDAR ground truth, and how well the prior
-//! alone predicts metric depth where it is valid. Writes PNGs and a contact sheet.
+//! `groco demo`, part 1, on the real KITTI reference sample: the GroCo ground prior (checked
+//! against GroCo's released one), the LiDAR ground truth, and how well the prior alone predicts
+//! metric depth where it is valid. Writes PNGs and a contact sheet.
 
-use std::path::{Path, PathBuf};
+use std::path::Path;
 
 use anyhow::{Context, Result};
-use clap::Args;
-use groco_core::kitti::calib::KittiCalib;
+use groco_core::eval::metrics::{compute_depth_metrics, DepthMetrics};
 use groco_core::geometry::ground::*;
-use groco_core::kitti::gt::{velodyne_depth_map, DepthSource, GtMode};
 use groco_core::io::colormap::depth_to_magma_rgb;
-use groco_core::io::png::write_rgb8_png;
-use groco_core::io::png::{read_grey8_png, write_depth_png, write_grey8_png};
 use groco_core::io::image::read_image_rgb8;
 use groco_core::io::npy::write_depth_npy;
+use groco_core::io::png::write_rgb8_png;
+use groco_core::io::png::{read_grey8_png, write_depth_png, write_grey8_png};
+use groco_core::kitti::calib::KittiCalib;
+use groco_core::kitti::gt::{velodyne_depth_map, DepthSource, GtMode};
 use groco_core::kitti::read_velodyne;
-use groco_core::eval::metrics::{compute_depth_metrics, DepthMetrics};
 use groco_core::{DepthMap, PixelAlignment};
 use nalgebra::Matrix3;
-
-use crate::demo_train::train_and_report;
-
-#[derive(Args, Debug)]
-pub struct DemoArgs {
-    /// Output directory.
-    #[arg(long, default_value = "out/demo")]
-    pub out: PathBuf,
-    /// The real reference samples (default: $GROCO_SHARED_DATA, else the repository's data/
-    /// folder); part 1 is skipped when they are absent.
-    #[arg(long)]
-    pub data: Option<PathBuf>,
-    /// Wall-clock budget of the whole demo in minutes (world + both trainings + evaluation).
-    #[arg(long, default_value_t = DEFAULT_MINUTES)]
-    pub minutes: f64,
-    /// Synthetic drives (the last 20% are the held-out test drives) and frames per drive.
-    #[arg(long, default_value_t = 10)]
-    pub drives: usize,
-    #[arg(long, default_value_t = 50)]
-    pub frames: usize,
-    /// World seed.
-    #[arg(long, default_value_t = 1)]
-    pub seed: u64,
-    /// libtorch threads (0 = default).
-    #[arg(long, default_value_t = 0)]
-    pub threads: usize,
-    /// Write into a non-empty --out that holds something other than an earlier demo.
-    #[arg(long)]
-    pub force: bool,
-}
-
-/// The demo's default budget (minutes): what its report's checks are set for on 2 cores.
-pub const DEFAULT_MINUTES: f64 = 25.0;
-
-fn data_dir(a: &DemoArgs) -> PathBuf {
-    a.data
-        .clone()
-        .or_else(|| std::env::var_os("GROCO_SHARED_DATA").map(PathBuf::from))
-        .unwrap_or_else(repository_data)
-}
-
-/// The repository's `data/` folder: where this binary was built from, else `./data`.
-fn repository_data() -> PathBuf {
-    let built = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../data");
-    if built.join("kitti_raw").is_dir() {
-        built
-    } else {
-        PathBuf::from("data")
-    }
-}
 
 /// Grows each valid LiDAR pixel into a (2r+1)² square so sparse GT is visible in a preview.
 fn dilate(map: &DepthMap, r: usize) -> DepthMap {
@@ -101,7 +50,7 @@ fn print_metrics(title: &str, m: &DepthMetrics, n: usize) {
 }
 
 /// Part 1: the ground prior and LiDAR GT of the shared real KITTI sample.
-fn kitti_sample(data: &Path, out: &Path) -> Result<()> {
+pub fn kitti_sample(data: &Path, out: &Path) -> Result<()> {
     let calib_dir = data.join("kitti_raw/2011_09_26");
     let sample = data.join("kitti_object_000114");
     std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
@@ -160,7 +109,7 @@ fn kitti_sample(data: &Path, out: &Path) -> Result<()> {
         "  {:.1}% of those LiDAR points are within 10% of the prior: the road; the rest are cars, walls, poles —",
         100.0 * near.len() as f64 / gv.len() as f64
     );
-    println!("  what the depth network must learn (issue #4).");
+    println!("  what the depth network must learn.");
 
     // 4. Pictures.
     let img = read_image_rgb8(&sample.join("000114_image.png"))?;
@@ -189,23 +138,4 @@ fn kitti_sample(data: &Path, out: &Path) -> Result<()> {
         out.display()
     );
     Ok(())
-}
-
-pub fn run(a: DemoArgs) -> Result<()> {
-    let data = data_dir(&a);
-    let out: &Path = &a.out;
-    // A previous demo's output is replaced; anything else in a non-empty directory is protected.
-    let previous_demo =
-        ["report.md", "world", "groco", "monodepth2", "kitti_sample"].iter().any(|f| out.join(f).exists());
-    let non_empty = std::fs::read_dir(out).map(|mut d| d.next().is_some()).unwrap_or(false);
-    if non_empty && !previous_demo && !a.force {
-        anyhow::bail!("{} is not empty and holds no earlier demo; pass --force or another --out", out.display());
-    }
-    std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
-    if data.join("kitti_raw").is_dir() {
-        kitti_sample(&data, &out.join("kitti_sample"))?;
-    } else {
-        println!("(KITTI reference sample not found at {}: part 1 skipped)", data.display());
-    }
-    train_and_report(&a)
 }

@@ -1,0 +1,48 @@
+//! `groco demo`: (1) the GroCo prior and LiDAR ground truth on the real KITTI reference sample,
+//! (2) a synthetic world, GroCo and the monodepth2 baseline trained on it within the budget, both
+//! evaluated on the held-out drives, and `report.md`.
+
+mod args;
+mod kitti_sample;
+mod world_training;
+
+use std::path::{Path, PathBuf};
+
+use anyhow::{Context, Result};
+
+pub use args::DemoArgs;
+use kitti_sample::kitti_sample;
+use world_training::train_and_report;
+
+fn data_dir(a: &DemoArgs) -> PathBuf {
+    a.data.clone().or_else(|| std::env::var_os("GROCO_SHARED_DATA").map(PathBuf::from)).unwrap_or_else(repository_data)
+}
+
+/// The repository's `data/` folder: where this binary was built from, else `./data`.
+fn repository_data() -> PathBuf {
+    let built = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../data");
+    if built.join("kitti_raw").is_dir() {
+        built
+    } else {
+        PathBuf::from("data")
+    }
+}
+
+pub fn run(a: DemoArgs) -> Result<()> {
+    let data = data_dir(&a);
+    let out: &Path = &a.out;
+    // A previous demo's output is replaced; anything else in a non-empty directory is protected.
+    let previous_demo =
+        ["report.md", "world", "groco", "monodepth2", "kitti_sample"].iter().any(|f| out.join(f).exists());
+    let non_empty = std::fs::read_dir(out).map(|mut d| d.next().is_some()).unwrap_or(false);
+    if non_empty && !previous_demo && !a.force {
+        anyhow::bail!("{} is not empty and holds no earlier demo; pass --force or another --out", out.display());
+    }
+    std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
+    if data.join("kitti_raw").is_dir() {
+        kitti_sample(&data, &out.join("kitti_sample"))?;
+    } else {
+        println!("(KITTI reference sample not found at {}: part 1 skipped)", data.display());
+    }
+    train_and_report(&a)
+}
