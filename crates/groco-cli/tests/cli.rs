@@ -422,6 +422,10 @@ fn train_resume_and_eval_through_the_cli() {
     let run0 = &v["runs"][0];
     assert!(run0["groco"]["images"].as_u64().unwrap() >= 1 && run0["groco"]["ratio_ground"].as_f64().unwrap() > 0.5);
     assert!(printed.contains("abs_rel |   sq_rel |"), "the Monodepth2 table: {printed}");
+    // The synthetic world has class maps: the attention is measured against its true ground.
+    assert!(printed.contains("ground attention (a' > 0.5) vs the true ground (class maps,"), "{printed}");
+    assert_eq!(run0["groco"]["attention_images"], run0["groco"]["images"], "{v}");
+    assert!(run0["groco"]["attention"]["iou"].as_f64().is_some_and(|x| (0.0..=1.0).contains(&x)), "{v}");
     let test_lines: Vec<String> = std::fs::read_to_string(world.join("splits/test_files.txt"))
         .unwrap()
         .lines()

@@ -564,3 +564,36 @@ fn options_from_toml() {
     let bad = DatasetOptions { jitter: Some(ColorJitter { hue: 0.7, ..Default::default() }), ..Default::default() };
     assert!(bad.validate().unwrap_err().contains("hue"));
 }
+
+#[test]
+fn ground_mask_is_the_class_maps_ground_at_network_size_and_follows_the_flip() {
+    let dir = small_tree();
+    let root = dir.path();
+    // Frame 2 of drive B: by column, car (6) | road (1) | curb (4) | sidewalk (3).
+    let class_of = |u: usize| match u {
+        0..=39 => 6u8,
+        40..=79 => 1,
+        80..=119 => 4,
+        _ => 3,
+    };
+    let classes: Vec<u8> = (0..NATIVE_H).flat_map(|_| (0..NATIVE_W).map(class_of)).collect();
+    let class_dir = root.join(DRIVE_B).join("class/image_02");
+    std::fs::create_dir_all(&class_dir).unwrap();
+    groco_core::io::png::write_grey8_png(&class_dir.join("0000000002.png"), NATIVE_W, NATIVE_H, &classes).unwrap();
+    let two = lines(&format!("{DRIVE_B} 2 l\n{DRIVE_B} 3 l\n"));
+    let base = DatasetOptions { jitter: None, flip_prob: 0.0, ground_mask: true, ..opts(24, 80) };
+    let ds = open(root, two.clone(), base.clone());
+    let mask = ds.get(0, 1).unwrap().ground_mask.expect("a class map exists");
+    // Network pixel u samples native column 2u + 1 (its centre): ground = road or sidewalk.
+    let expect: Vec<u8> =
+        (0..24).flat_map(|_| (0..80).map(|u| u8::from(matches!(class_of(2 * u + 1), 1 | 3)))).collect();
+    assert_eq!(mask, expect);
+    // No class map for frame 3; none asked for; mirrored with the frames.
+    assert!(ds.get(1, 1).unwrap().ground_mask.is_none());
+    let off = open(root, two.clone(), DatasetOptions { ground_mask: false, ..base.clone() });
+    assert!(off.get(0, 1).unwrap().ground_mask.is_none());
+    let flipped = open(root, two, DatasetOptions { flip_prob: 1.0, ..base }).get(0, 1).unwrap();
+    assert!(flipped.flipped);
+    let mirrored: Vec<u8> = expect.chunks(80).flat_map(|r| r.iter().rev().copied()).collect();
+    assert_eq!(flipped.ground_mask.unwrap(), mirrored);
+}

@@ -108,6 +108,17 @@ impl RunLogger {
                 ("val/trivial_abs_rel", r.trivial_abs_rel),
             ],
         );
+        if let Some(a) = &r.attention {
+            self.scalars(
+                step,
+                &[
+                    ("val/attention_iou", a.iou),
+                    ("val/attention_precision", a.precision),
+                    ("val/attention_recall", a.recall),
+                    ("val/attention_near_rejected", a.near_rejected),
+                ],
+            );
+        }
         if let Some(tb) = &mut self.tb {
             let _ = tb.flush();
         }

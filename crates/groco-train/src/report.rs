@@ -44,6 +44,10 @@ pub struct RunCurves {
     pub val_abs_rel: Vec<(f64, f64)>,
     pub val_abs_rel_scaled: Vec<(f64, f64)>,
     pub val_trivial: Vec<(f64, f64)>,
+    /// The attention against the true ground (validation frames with class maps).
+    pub val_attention_iou: Vec<(f64, f64)>,
+    pub val_attention_precision: Vec<(f64, f64)>,
+    pub val_attention_near_rejected: Vec<(f64, f64)>,
 }
 
 /// Reads `RUN/log.jsonl`.
@@ -71,6 +75,12 @@ pub fn read_curves(run: &Path) -> Result<RunCurves, ReportError> {
                 c.val_abs_rel.push((step, f(&r["metric"]["abs_rel"])));
                 c.val_abs_rel_scaled.push((step, f(&r["median_scaled"]["abs_rel"])));
                 c.val_trivial.push((step, f(&r["trivial_abs_rel"])));
+                let a = &r["attention"];
+                if a.is_object() {
+                    c.val_attention_iou.push((step, f(&a["iou"])));
+                    c.val_attention_precision.push((step, f(&a["precision"])));
+                    c.val_attention_near_rejected.push((step, f(&a["near_rejected"])));
+                }
             }
             _ => {}
         }
@@ -122,7 +132,8 @@ fn vstack(images: &[Rgb8]) -> Rgb8 {
 
 /// The learning curves of a run as one PNG (2×2 charts): scale ratios (whole image and off the
 /// ground, target 1), AbsRel (metric, median-scaled, trivial), pose |t| (with `true_t_m` when
-/// known) and θ, and the training loss.
+/// known) and θ, and the training loss; a third row with the attention against the true ground
+/// (IoU, precision, near non-ground rejected) and the mean attention when validation measured it.
 pub fn write_curves_png(run: &Path, out_png: &Path, true_t_m: Option<f64>) -> Result<RunCurves, ReportError> {
     let c = read_curves(run)?;
     let mut ratio = chart(
@@ -151,9 +162,21 @@ pub fn write_curves_png(run: &Path, out_png: &Path, true_t_m: Option<f64>) -> Re
     let mut loss =
         chart("training loss", "loss", vec![("total", &c.loss, BLUE), ("photometric", &c.photometric, ORANGE)]);
     loss.log_y = true;
-    let top = hstack(&[ratio.render(), absrel.render()]);
-    let bottom = hstack(&[pose.render(), loss.render()]);
-    let img = vstack(&[top, bottom]);
+    let mut rows = vec![hstack(&[ratio.render(), absrel.render()]), hstack(&[pose.render(), loss.render()])];
+    if !c.val_attention_iou.is_empty() {
+        let attention = chart(
+            "ground attention vs the true ground (a' > 0.5)",
+            "share",
+            vec![
+                ("IoU", &c.val_attention_iou, BLUE),
+                ("precision", &c.val_attention_precision, GREEN),
+                ("near non-ground rejected", &c.val_attention_near_rejected, ORANGE),
+            ],
+        );
+        let mean = chart("mean attention (training)", "a'", vec![("mean a'", &c.attention, BLUE)]);
+        rows.push(hstack(&[attention.render(), mean.render()]));
+    }
+    let img = vstack(&rows);
     groco_core::io::png::write_rgb8_png(out_png, img.width, img.height, &img.data)
         .map_err(|e| ReportError::Other(e.to_string()))?;
     Ok(c)

@@ -168,11 +168,13 @@ pub fn detect_gt(root: &Path, lines: &[SplitLine]) -> GtSource {
     }
 }
 
-/// Validation dataset options derived from the training ones (no augmentation, with GT).
+/// Validation dataset options derived from the training ones (no augmentation, with GT, and the
+/// true ground mask where the data has class maps).
 pub fn val_options(train: &DatasetOptions, gt: GtSource) -> DatasetOptions {
     let mut o = train.clone();
     o.train = false;
     o.gt = gt;
+    o.ground_mask = true;
     o
 }
 

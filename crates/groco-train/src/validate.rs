@@ -7,6 +7,7 @@
 use std::sync::Arc;
 
 use groco_core::dataset::{epoch_order, KittiDataset, Loader};
+use groco_core::eval::attention::{AttentionCounts, AttentionScores};
 use groco_core::eval::metrics::DepthMetrics;
 use groco_core::eval::scale::{image_scale, mean_finite, median_finite, ImageScale, ScaleOptions};
 use groco_core::kitti::SplitLine;
@@ -78,6 +79,11 @@ pub struct ValReport {
     pub mean_attention: f64,
     /// Fraction of GT pixels that are off the ground.
     pub off_ground_fraction: f64,
+    /// The attention against the true ground, pooled over the frames with a class map
+    /// ([`groco_core::eval::attention`]); `None` without class maps or attention.
+    pub attention: Option<AttentionScores>,
+    /// Frames that had a class map.
+    pub attention_images: usize,
 }
 
 /// The per-image comparison of [`ValOptions`]' depth range, ground tolerance and trivial constant.
@@ -108,6 +114,8 @@ pub struct Prediction<'a> {
     pub ground_gt_res: DepthMap,
     /// The ground truth (native size, or rotated and cropped with an evaluation rotation).
     pub gt: &'a DepthMap,
+    /// The true ground at network size (1 = ground), where the data has class maps.
+    pub ground_mask_net: Option<&'a [u8]>,
 }
 
 /// Runs the model over the first `max_images` lines of `dataset` (0 = all; the dataset must load
@@ -149,6 +157,7 @@ pub fn predict_split(
                 ground_net,
                 ground_gt_res,
                 gt,
+                ground_mask_net: batch.ground_mask[b].as_deref(),
             })?;
         }
     }
@@ -161,6 +170,8 @@ pub struct ValAccumulator {
     vals: Vec<ImageScale>,
     att_sum: f64,
     att_n: usize,
+    att_counts: AttentionCounts,
+    att_masked: usize,
 }
 
 impl ValAccumulator {
@@ -169,6 +180,12 @@ impl ValAccumulator {
         if let Some(a) = p.attention_net {
             self.att_sum += a.mean(tch::Kind::Float).double_value(&[]);
             self.att_n += 1;
+            if let (Some(mask), Ok(map)) = (p.ground_mask_net, groco_nn::tensor_to_depth_map(a)) {
+                if let Some(c) = AttentionCounts::of_image(&map.data_m, mask, map.width, map.height) {
+                    self.att_counts.add(&c);
+                    self.att_masked += 1;
+                }
+            }
         }
         if let Some(v) = image_vals(p.gt, &p.depth_gt_res, &p.ground_gt_res, opts) {
             self.vals.push(v);
@@ -199,6 +216,8 @@ impl ValAccumulator {
             trivial_abs_rel_off_ground: mean_finite(vals.iter().map(|v| v.trivial_off)),
             mean_attention: if self.att_n > 0 { self.att_sum / self.att_n as f64 } else { f64::NAN },
             off_ground_fraction: mean_finite(vals.iter().map(|v| v.off_fraction)),
+            attention: (self.att_masked > 0).then(|| self.att_counts.scores()),
+            attention_images: self.att_masked,
         }
     }
 }
@@ -238,8 +257,14 @@ impl ValReport {
     pub fn summary_line(&self) -> String {
         let m = self.metric.as_ref().map(|m| m.abs_rel).unwrap_or(f64::NAN);
         let s = self.median_scaled.as_ref().map(|m| m.abs_rel).unwrap_or(f64::NAN);
+        let attention = match &self.attention {
+            Some(a) => {
+                format!(" attention IoU={:.3} precision={:.3} near rejected={:.3}", a.iou, a.precision, a.near_rejected)
+            }
+            None => String::new(),
+        };
         format!(
-            "val n={} abs_rel={m:.3} (trivial {:.3}) med-scaled abs_rel={s:.3} ratio={:.3} off-ground ratio={:.3} ground ratio={:.3}",
+            "val n={} abs_rel={m:.3} (trivial {:.3}) med-scaled abs_rel={s:.3} ratio={:.3} off-ground ratio={:.3} ground ratio={:.3}{attention}",
             self.images, self.trivial_abs_rel, self.ratio_all, self.ratio_off_ground, self.ratio_ground
         )
     }

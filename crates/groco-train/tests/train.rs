@@ -108,12 +108,22 @@ fn overfit_run_lowers_the_loss_and_writes_a_loadable_checkpoint() {
     assert_eq!(cfg.data.dataset.width, 192);
     // The reloaded θ equals the logged final θ.
     let theta = model.depth.theta().unwrap().double_value(&[0, 0, 0, 0]);
-    let logged: f64 = meta["theta"].parse().unwrap();
-    assert!((theta - logged).abs() < 1e-6);
+    let logged_theta: f64 = meta["theta"].parse().unwrap();
+    assert!((theta - logged_theta).abs() < 1e-6);
     // TensorBoard scalars were written.
     let tb = std::fs::read_dir(run.join("tensorboard")).unwrap().next().unwrap().unwrap().path();
     let events = groco_report::tensorboard::read_events(&tb).unwrap();
     assert!(!groco_report::tensorboard::scalar_series(&events, "loss/total").is_empty());
+    // Validation measured the attention against the world's true ground (its class maps).
+    let (_, report) = logged(&run, "val", |v| v["report"].clone()).pop().expect("a validation");
+    assert_eq!(report["attention_images"], report["images"], "{report}");
+    let share = |k: &str| report["attention"][k].as_f64();
+    for k in ["recall", "iou", "near_rejected", "coverage"] {
+        assert!(share(k).is_some_and(|x| (0.0..=1.0).contains(&x)), "{k}: {report}");
+    }
+    assert!(share("precision").is_none_or(|x| (0.0..=1.0).contains(&x)), "{report}");
+    assert!(share("ground_fraction").is_some_and(|x| (0.1..0.9).contains(&x)), "{report}");
+    assert!(!groco_report::tensorboard::scalar_series(&events, "val/attention_iou").is_empty());
     // An existing run directory is refused without --resume.
     let err = train(&options(overfit_config(2), &world, &run, false)).unwrap_err().to_string();
     assert!(err.contains("not empty"), "{err}");

@@ -205,8 +205,8 @@ fn write_report(
     s += &format!(
         "Evaluated on {} held-out frames, dense GT, 1e-3..80 m, prediction resized to the GT size. The held-out \
          drives are few: drives differ a lot (close moving cars above all), so the ratios move by several % with \
-         the drives held out and from run to run (README, \"How much these numbers owe to the two held-out \
-         drives\").\n\n",
+         the drives held out and from run to run (docs/results.md, \"How much the demo numbers owe to its two \
+         held-out drives\").\n\n",
         rg.images
     );
     let rows = vec![
@@ -231,6 +231,19 @@ fn write_report(
         rb.ratio_std,
         100.0 * rg.off_ground_fraction
     );
+    if let Some(att) = &rg.attention {
+        s += &format!(
+            "GroCo's ground attention (a' > 0.5) against the true ground of the held-out frames: precision {:.3}, \
+             recall {:.3}, IoU {:.3}; {:.0}% of the non-ground pixels in the bottom third (close vehicles, curbs, \
+             poles) rejected; it covers {:.0}% of the image, the ground {:.0}%.\n\n",
+            att.precision,
+            att.recall,
+            att.iou,
+            100.0 * att.near_rejected,
+            100.0 * att.coverage,
+            100.0 * att.ground_fraction
+        );
+    }
     if let Some(t) = true_t {
         s += &format!("True mean camera motion per frame in the training drives: {t:.3} m.\n\n");
     }

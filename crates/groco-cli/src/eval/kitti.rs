@@ -334,6 +334,18 @@ fn print_run(name: &str, run: &EvalRun) {
         run.summary.per_image.len(),
         if run.skipped.is_empty() { String::new() } else { format!(" ({} left out: no valid GT)", run.skipped.len()) }
     );
+    if let Some(a) = &r.attention {
+        println!("{}", attention_line(a, r.attention_images));
+    }
+}
+
+/// The attention against the true ground, one line.
+pub fn attention_line(a: &groco_core::eval::attention::AttentionScores, images: usize) -> String {
+    format!(
+        "ground attention (a' > 0.5) vs the true ground (class maps, {images} images): precision {:.3}, recall {:.3}, \
+         IoU {:.3}; near non-ground (bottom third) rejected {:.3}; attended {:.3} of the image, ground {:.3}",
+        a.precision, a.recall, a.iou, a.near_rejected, a.coverage, a.ground_fraction
+    )
 }
 
 /// The paper's Table 2 layout: one row per rotation, the protocol's metrics, plus the ratio.

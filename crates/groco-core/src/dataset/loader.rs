@@ -66,6 +66,8 @@ pub struct Batch {
     pub indices: Vec<usize>,
     /// Native-resolution ground truth per sample, if the dataset carries it.
     pub gt: Vec<Option<DepthMap>>,
+    /// The true ground at network size per sample (`Sample::ground_mask`).
+    pub ground_mask: Vec<Option<Vec<u8>>>,
 }
 
 impl Batch {
@@ -110,6 +112,7 @@ impl Batch {
             lines: vec![],
             indices: vec![],
             gt: vec![],
+            ground_mask: vec![],
         };
         for s in samples {
             out.ground_m.extend_from_slice(&s.ground_m);
@@ -118,6 +121,7 @@ impl Batch {
             out.lines.push(s.line);
             out.indices.push(s.index);
             out.gt.push(s.gt_depth_m);
+            out.ground_mask.push(s.ground_mask);
         }
         Ok(out)
     }

@@ -70,6 +70,10 @@ pub struct DatasetOptions {
     /// How the network-size intrinsics (ground prior, view synthesis) follow the image resize and
     /// flip: GroCo's convention (default, parity) or the exact one (no ~1 % ground bias).
     pub pixel_alignment: PixelAlignment,
+    /// Attach the true ground mask at network size where the drive has class maps
+    /// (`<drive>/class/image_0X/`, written by `groco synth`), to measure the attention against it;
+    /// frames without one, and rotated samples, get none.
+    pub ground_mask: bool,
 }
 
 impl Default for DatasetOptions {
@@ -93,6 +97,7 @@ impl Default for DatasetOptions {
             cache_max_mib: 4096,
             side_uses_own_calib: false,
             pixel_alignment: PixelAlignment::Groco,
+            ground_mask: false,
         }
     }
 }

@@ -17,10 +17,13 @@ use crate::geometry::rotation::RotationWarp;
 use crate::geometry::Rgb8;
 use crate::geometry::{Camera, ImageF32, Intrinsics, Rotation};
 use crate::io::image::{read_image_rgb8, resize_rgb8_antialiased};
-use crate::io::png::read_depth_png;
+use crate::io::png::{read_depth_png, read_grey8_png};
 use crate::kitti::calib::KittiCalib;
 use crate::kitti::gt::{velodyne_depth_map, DepthSource, GtMode};
-use crate::kitti::{benchmark_gt_path, depth_gt_path, neighbours, read_velodyne, velodyne_path, CalibCache, SplitLine};
+use crate::kitti::{
+    benchmark_gt_path, class_map_path, depth_gt_path, neighbours, read_velodyne, velodyne_path, CalibCache, SplitLine,
+    GROUND_CLASS_IDS,
+};
 use crate::DepthMap;
 
 /// How many missing files an open error lists.
@@ -54,6 +57,9 @@ pub struct Sample {
     /// Ground truth at native resolution (rotated and cropped through `RotationWarp::warp_depth`
     /// when the rotation path is used, mirrored when flipped), if requested.
     pub gt_depth_m: Option<DepthMap>,
+    /// The true ground at network size, H×W, 1 = ground (class map, nearest pixel centre),
+    /// mirrored when flipped; see `DatasetOptions::ground_mask`.
+    pub ground_mask: Option<Vec<u8>>,
 }
 
 /// A camera of the dataset: one per (date, calibration camera, drive with its own camera.toml).
@@ -72,6 +78,8 @@ struct Entry {
     frames: Vec<PathBuf>,
     camera: usize,
     gt_path: Option<PathBuf>,
+    /// The class map of the target frame, when ground masks are asked for and it exists.
+    class_path: Option<PathBuf>,
 }
 
 /// Decoded, resized un-augmented frames kept in memory, up to a byte budget.
@@ -195,7 +203,8 @@ impl KittiDataset {
                     cameras.len() - 1
                 }
             };
-            entries.push(Entry { line, frames, camera, gt_path });
+            let class_path = Some(class_map_path(root, &line)).filter(|p| opts.ground_mask && p.is_file());
+            entries.push(Entry { line, frames, camera, gt_path, class_path });
         }
         let budget_bytes = if opts.cache_images { opts.cache_max_mib.saturating_mul(1 << 20) } else { 0 };
         Ok(Self {
@@ -333,6 +342,14 @@ impl KittiDataset {
             }
         };
 
+        let ground_mask = match (&entry.class_path, &warp) {
+            (Some(p), None) => {
+                let mask = self.read_ground_mask(p, &cam.camera.intrinsics, &entry.line)?;
+                Some(if flipped { mirror_rows(mask, w) } else { mask })
+            }
+            _ => None,
+        };
+
         Ok(Sample {
             index,
             line: entry.line.clone(),
@@ -345,7 +362,35 @@ impl KittiDataset {
             flipped,
             rotation,
             gt_depth_m,
+            ground_mask,
         })
+    }
+
+    /// The ground mask of a class map at the network size: each network pixel takes the class of
+    /// the native pixel under its centre.
+    fn read_ground_mask(&self, path: &Path, k_native: &Intrinsics, line: &SplitLine) -> Result<Vec<u8>, DatasetError> {
+        let (width, height, classes) = read_grey8_png(path)?;
+        let (nw, nh) = (k_native.width, k_native.height);
+        if (width, height) != (nw, nh) {
+            return Err(DatasetError::ImageSize {
+                path: path.to_path_buf(),
+                line: line.to_string(),
+                width,
+                height,
+                expected_width: nw,
+                expected_height: nh,
+            });
+        }
+        let (w, h) = (self.opts.width, self.opts.height);
+        let mut mask = vec![0u8; w * h];
+        for v in 0..h {
+            let sv = (((v as f64 + 0.5) * nh as f64 / h as f64) as usize).min(nh - 1);
+            for u in 0..w {
+                let su = (((u as f64 + 0.5) * nw as f64 / w as f64) as usize).min(nw - 1);
+                mask[v * w + u] = u8::from(GROUND_CLASS_IDS.contains(&classes[sv * nw + su]));
+            }
+        }
+        Ok(mask)
     }
 
     /// Decodes a frame and checks it has the calibration's native size.
@@ -399,4 +444,12 @@ impl KittiDataset {
         }
         Ok(gt)
     }
+}
+
+/// Mirrors each `width`-long row of a mask.
+fn mirror_rows(mut mask: Vec<u8>, width: usize) -> Vec<u8> {
+    for row in mask.chunks_exact_mut(width.max(1)) {
+        row.reverse();
+    }
+    mask
 }

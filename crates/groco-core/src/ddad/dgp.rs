@@ -641,7 +641,7 @@ pub fn read_lidar_npz(path: &Path) -> Result<Vec<[f64; 3]>> {
 // Ground truth and ground prior
 
 /// Sparse depth GT: vehicle-frame points projected into `camera` at `width`×`height` (its native
-/// intrinsics scaled with [`Intrinsics::scaled_to`]). Camera z-depth, points with z ≤ 0 dropped,
+/// intrinsics resized with GroCo's convention, as the prior of [`ground_prior_for`]). Camera z-depth, points with z ≤ 0 dropped,
 /// pixel `round(u), round(v)` (integer pixel centres), nearest point per pixel — groco's
 /// corrected KITTI projection ([`GtMode::Exact`]).
 pub fn project_lidar(
@@ -650,7 +650,7 @@ pub fn project_lidar(
     width: usize,
     height: usize,
 ) -> Result<DepthMap> {
-    let k = camera.intrinsics.scaled_to(width, height);
+    let k = camera.intrinsics.resized(width, height, PixelAlignment::Groco);
     let m = image_from_vehicle(camera, &k);
     let pts: Vec<[f32; 4]> = points_vehicle.iter().map(|p| [p[0] as f32, p[1] as f32, p[2] as f32, 0.0]).collect();
     Ok(project_velodyne(&m, &pts, (width, height), GtMode::Exact, DepthSource::CameraZ)?)

@@ -188,6 +188,16 @@ pub fn depth_gt_path(root: &Path, line: &SplitLine) -> PathBuf {
         .join(format!("{:010}.png", line.frame))
 }
 
+/// groco's per-pixel surface classes beside a KITTI-layout drive (written by `groco synth`):
+/// `<root>/<drive>/class/image_0{2,3}/<%010d>.png`, 8-bit ids.
+pub fn class_map_path(root: &Path, line: &SplitLine) -> PathBuf {
+    root.join(&line.drive).join("class").join(line.side.image_dir()).join(format!("{:010}.png", line.frame))
+}
+
+/// The class ids of a class map that lie on the ground plane: road, lane marking, sidewalk
+/// (`groco_synth::world::SurfaceClass::is_ground`; curbs are raised and are not ground).
+pub const GROUND_CLASS_IDS: [u8; 3] = [1, 2, 3];
+
 /// The improved GT of `line` in a separate KITTI depth-benchmark tree `dir`: the first existing of
 /// `<dir>/<drive>/…`, `<dir>/train/<drive>/…`, `<dir>/val/<drive>/…`, `<dir>/<date>/<drive>/…`
 /// (`<drive>` = the drive folder name, `…` as in [`depth_gt_path`]); the first candidate when none

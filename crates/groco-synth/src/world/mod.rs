@@ -259,4 +259,9 @@ mod tests {
         assert_eq!(ground, [&SurfaceClass::Road, &SurfaceClass::LaneMarking, &SurfaceClass::Sidewalk]);
         assert_eq!(SurfaceClass::Sky as u8, 0);
     }
+    #[test]
+    fn the_ground_classes_are_the_ones_groco_core_measures_the_attention_against() {
+        let ground: Vec<u8> = SurfaceClass::ALL.iter().filter(|c| c.is_ground()).map(|&c| c as u8).collect();
+        assert_eq!(ground, groco_core::kitti::GROUND_CLASS_IDS);
+    }
 }
