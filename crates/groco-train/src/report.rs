@@ -165,7 +165,7 @@ pub fn write_curves_png(run: &Path, out_png: &Path, true_t_m: Option<f64>) -> Re
     let mut rows = vec![hstack(&[ratio.render(), absrel.render()]), hstack(&[pose.render(), loss.render()])];
     if !c.val_attention_iou.is_empty() {
         let attention = chart(
-            "ground attention vs the true ground (a' > 0.5)",
+            "attention vs the true ground",
             "share",
             vec![
                 ("IoU", &c.val_attention_iou, BLUE),
