@@ -596,4 +596,10 @@ fn ground_mask_is_the_class_maps_ground_at_network_size_and_follows_the_flip() {
     assert!(flipped.flipped);
     let mirrored: Vec<u8> = expect.chunks(80).flat_map(|r| r.iter().rev().copied()).collect();
     assert_eq!(flipped.ground_mask.unwrap(), mirrored);
+    // A class map of another size is an error naming the file, not a silently wrong mask.
+    let bad = class_dir.join("0000000003.png");
+    groco_core::io::png::write_grey8_png(&bad, 8, 4, &[1; 32]).unwrap();
+    let ds = open(root, lines(&format!("{DRIVE_B} 3 l\n")), DatasetOptions { ground_mask: true, ..opts(24, 80) });
+    let e = ds.get(0, 1).unwrap_err().to_string();
+    assert!(e.contains("0000000003.png") && e.contains("8x4"), "{e}");
 }
