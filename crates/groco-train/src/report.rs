@@ -14,7 +14,7 @@ use tch::{Kind, Tensor};
 
 use crate::logs::{grey_of, rgb_of};
 use crate::model::Model;
-use crate::validate::{resize_ground_nearest, ValReport};
+use crate::validate::ValReport;
 
 const BLUE: [u8; 3] = [31, 119, 180];
 const ORANGE: [u8; 3] = [255, 127, 14];
@@ -211,7 +211,7 @@ pub fn write_prediction_grid(
             &rgb_of(&rgb.get(0)),
             &format!("{} {}", s.line.drive.split('/').next_back().unwrap_or(""), s.line.frame),
         );
-        let gt_net = s.gt_depth_m.as_ref().map(|g| resize_ground_nearest(g, w, h));
+        let gt_net = s.gt_depth_m.as_ref().map(|g| g.resized_nearest(w, h));
         match &gt_net {
             Some(g) => grid.add(&depth_tile(g), "ground truth"),
             None => grid.add(&Rgb8 { width: w, height: h, data: vec![0; w * h * 3] }, "no GT"),

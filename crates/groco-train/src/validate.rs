@@ -147,7 +147,7 @@ pub fn predict_split(
             let pred_map = groco_nn::tensor_to_depth_map(&p_b).map_err(|e| ValidateError::Other(e.to_string()))?;
             let (h, w) = (batch.height, batch.width);
             let ground_net = DepthMap::from_vec(w, h, batch.ground_m[b * h * w..(b + 1) * h * w].to_vec());
-            let ground_gt_res = resize_ground_nearest(&ground_net, gt.width, gt.height);
+            let ground_gt_res = ground_net.resized_nearest(gt.width, gt.height);
             on_prediction(Prediction {
                 index: batch.indices[b],
                 line: &batch.lines[b],
@@ -237,19 +237,6 @@ pub fn validate(
         Ok(())
     })?;
     Ok(acc.finish())
-}
-
-/// Nearest-neighbour resize of the ground prior (keeps the 0 = invalid boundary sharp).
-pub fn resize_ground_nearest(g: &DepthMap, width: usize, height: usize) -> DepthMap {
-    let mut out = DepthMap::zeros(width, height);
-    for v in 0..height {
-        let sv = (((v as f64 + 0.5) * g.height as f64 / height as f64) as usize).min(g.height - 1);
-        for u in 0..width {
-            let su = (((u as f64 + 0.5) * g.width as f64 / width as f64) as usize).min(g.width - 1);
-            out.data_m[v * width + u] = g.data_m[sv * g.width + su];
-        }
-    }
-    out
 }
 
 impl ValReport {

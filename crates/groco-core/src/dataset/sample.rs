@@ -12,6 +12,7 @@ use super::augment::JitterParams;
 use super::options::{ColorJitter, DatasetOptions, GroundSource, GtSource, TauSetting};
 use super::DatasetError;
 use crate::geometry::camera_file::CameraFile;
+use crate::geometry::depth_map::nearest_source;
 use crate::geometry::ground::{GroundOptions, GROCO_GROUND_OFFSET_BELOW_LIDAR_M};
 use crate::geometry::rotation::RotationWarp;
 use crate::geometry::Rgb8;
@@ -384,9 +385,9 @@ impl KittiDataset {
         let (w, h) = (self.opts.width, self.opts.height);
         let mut mask = vec![0u8; w * h];
         for v in 0..h {
-            let sv = (((v as f64 + 0.5) * nh as f64 / h as f64) as usize).min(nh - 1);
+            let sv = nearest_source(v, h, nh);
             for u in 0..w {
-                let su = (((u as f64 + 0.5) * nw as f64 / w as f64) as usize).min(nw - 1);
+                let su = nearest_source(u, w, nw);
                 mask[v * w + u] = u8::from(GROUND_CLASS_IDS.contains(&classes[sv * nw + su]));
             }
         }

@@ -49,6 +49,19 @@ impl DepthMap {
         out
     }
 
+    /// Nearest-neighbour resize to `width`×`height`: each output pixel takes the source pixel under
+    /// its centre ([`nearest_source`]), which keeps the 0 = invalid boundary sharp.
+    pub fn resized_nearest(&self, width: usize, height: usize) -> Self {
+        let mut out = Self::zeros(width, height);
+        for v in 0..height {
+            let sv = nearest_source(v, height, self.height);
+            for u in 0..width {
+                out.data_m[v * width + u] = self.data_m[sv * self.width + nearest_source(u, width, self.width)];
+            }
+        }
+        out
+    }
+
     /// Bilinear resize to `width`×`height` with pixel-centre alignment (OpenCV `INTER_LINEAR`
     /// semantics: source coordinate `(x + 0.5)·sx − 0.5`, clamped to the border).
     pub fn resized_bilinear(&self, width: usize, height: usize) -> Self {
@@ -81,6 +94,15 @@ impl DepthMap {
 
 #[cfg(test)]
 mod tests {
+    #[test]
+    fn nearest_resize_takes_the_source_pixel_under_each_centre() {
+        assert_eq!((0..4).map(|i| nearest_source(i, 4, 8)).collect::<Vec<_>>(), [1, 3, 5, 7]);
+        assert_eq!((0..3).map(|i| nearest_source(i, 3, 2)).collect::<Vec<_>>(), [0, 1, 1]);
+        let m = DepthMap::from_vec(4, 2, vec![1.0, 2.0, 3.0, 4.0, 5.0, 6.0, 7.0, 8.0]);
+        assert_eq!(m.resized_nearest(2, 1).data_m, [6.0, 8.0]);
+        assert_eq!(m.resized_nearest(4, 2), m);
+    }
+
     use super::*;
 
     #[test]
@@ -103,4 +125,10 @@ mod tests {
         let c = DepthMap::from_vec(3, 3, vec![7.5; 9]).resized_bilinear(5, 2);
         assert!(c.data_m.iter().all(|&x| (x - 7.5).abs() < 1e-6));
     }
+}
+
+/// The source index under the centre of output index `i` when `n_src` samples are resized to
+/// `n_out`: `⌊(i + 0.5)·n_src / n_out⌋`, clamped to the last sample.
+pub fn nearest_source(i: usize, n_out: usize, n_src: usize) -> usize {
+    (((i as f64 + 0.5) * n_src as f64 / n_out as f64) as usize).min(n_src - 1)
 }
