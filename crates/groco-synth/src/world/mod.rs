@@ -23,6 +23,7 @@ mod objects;
 mod render;
 mod rng;
 mod road;
+pub mod style;
 mod texture;
 
 use groco_core::geometry::Intrinsics;
@@ -35,6 +36,8 @@ use objects::{CarModel, Object};
 use rng::Smooth;
 use road::{Layout, RoadCurve};
 use texture::Rgb;
+
+pub use style::{StylePreset, WorldStyle};
 
 /// Scene parameters of one drive. `Default` is a KITTI-like residential drive.
 #[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
@@ -51,6 +54,10 @@ pub struct DriveParams {
     pub object_density: f64,
     /// Number of moving cars; `None` = drawn from the seed (0..=4). At most 64 are used.
     pub moving_cars: Option<usize>,
+    /// The ranges traffic, people, scenery, road, light and sensor are drawn from
+    /// ([`WorldStyle::varied`] by default; [`WorldStyle::classic`] is the original world).
+    #[serde(default)]
+    pub style: WorldStyle,
 }
 
 impl Default for DriveParams {
@@ -63,6 +70,7 @@ impl Default for DriveParams {
             yaw_drift_deg: 1.0,
             object_density: 1.0,
             moving_cars: None,
+            style: WorldStyle::default(),
         }
     }
 }
@@ -80,10 +88,18 @@ pub enum SurfaceClass {
     Car = 6,
     Pole = 7,
     Sign = 8,
+    /// Trees and hedges.
+    Vegetation = 9,
+    /// Fences and low walls.
+    Wall = 10,
+    /// Overpass and bridge decks and their piers.
+    Bridge = 11,
+    /// Pedestrians and cyclists (with their bicycles).
+    Person = 12,
 }
 
 impl SurfaceClass {
-    pub const ALL: [SurfaceClass; 9] = [
+    pub const ALL: [SurfaceClass; 13] = [
         SurfaceClass::Sky,
         SurfaceClass::Road,
         SurfaceClass::LaneMarking,
@@ -93,6 +109,10 @@ impl SurfaceClass {
         SurfaceClass::Car,
         SurfaceClass::Pole,
         SurfaceClass::Sign,
+        SurfaceClass::Vegetation,
+        SurfaceClass::Wall,
+        SurfaceClass::Bridge,
+        SurfaceClass::Person,
     ];
 
     /// True exactly for surfaces lying on the plane z = 0 (road, markings, sidewalk and the
@@ -116,6 +136,10 @@ impl SurfaceClass {
             SurfaceClass::Car => "car",
             SurfaceClass::Pole => "pole",
             SurfaceClass::Sign => "sign",
+            SurfaceClass::Vegetation => "vegetation",
+            SurfaceClass::Wall => "wall",
+            SurfaceClass::Bridge => "bridge",
+            SurfaceClass::Person => "person",
         }
     }
 }
