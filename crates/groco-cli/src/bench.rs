@@ -60,7 +60,7 @@ macro_rules! display_as_value_name {
         }
     )*};
 }
-display_as_value_name!(EncoderArg, ModelArg);
+display_as_value_name!(EncoderArg, ModelArg, StyleArg);
 
 #[derive(Subcommand)]
 pub enum BenchCommand {
@@ -207,6 +207,28 @@ pub struct BenchSynthArgs {
     /// Seed of the timed drive (its road, buildings and cars), as `groco synth --seed`.
     #[arg(long, default_value_t = 0)]
     pub seed: u64,
+    /// World style of the timed drive (classic = the original look).
+    #[arg(long, value_enum, default_value_t = StyleArg::Varied)]
+    pub style: StyleArg,
+}
+
+/// `--style` of `bench synth`: a [`groco_synth::world::StylePreset`].
+#[derive(Clone, Copy, Debug, PartialEq, Eq, ValueEnum)]
+pub enum StyleArg {
+    Classic,
+    Varied,
+    Harsh,
+}
+
+impl StyleArg {
+    fn preset(self) -> groco_synth::world::StylePreset {
+        use groco_synth::world::StylePreset;
+        match self {
+            Self::Classic => StylePreset::Classic,
+            Self::Varied => StylePreset::Varied,
+            Self::Harsh => StylePreset::Harsh,
+        }
+    }
 }
 
 #[derive(Args)]
@@ -289,6 +311,7 @@ pub fn run(cmd: BenchCommand) -> Result<()> {
             let drive = groco_synth::world::Drive::generate(&groco_synth::world::DriveParams {
                 seed: a.seed,
                 frames: 64,
+                style: a.style.preset().style(),
                 ..Default::default()
             });
             let generate_ms = started.elapsed().as_secs_f64() * 1e3;
@@ -308,10 +331,11 @@ pub fn run(cmd: BenchCommand) -> Result<()> {
                 println!("lidar scan: {lms:.2} ms");
             }
             println!(
-                "synthetic frame {}x{} (image + dense depth + classes), seed={}, threads={}",
+                "synthetic frame {}x{} (image + dense depth + classes), seed={}, style={}, threads={}",
                 a.width,
                 a.height,
                 a.seed,
+                a.style,
                 rayon::current_num_threads()
             );
             println!("drive generation (64 frames): {generate_ms:.1} ms");

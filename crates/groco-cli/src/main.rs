@@ -14,6 +14,7 @@ mod infer;
 mod logger;
 mod synth;
 mod train;
+mod transfer;
 
 use clap::{Parser, Subcommand};
 
@@ -45,6 +46,9 @@ enum Command {
     Infer(infer::InferArgs),
     /// Evaluate predicted depth maps (.npy) against GT (.npy or KITTI PNG).
     EvalDepth(eval_depth::EvalDepthArgs),
+    /// The transfer protocol: a model on its training world, on unseen worlds of other styles and
+    /// cameras, and on the real KITTI frame; attention against the true ground, with pictures.
+    Transfer(transfer::TransferArgs),
     /// Draw the learning curves of a training run as a PNG.
     Curves(curves::CurvesArgs),
     /// Export DDAD (DGP layout) cameras as a KITTI-raw-layout tree for training and evaluation.
@@ -69,7 +73,7 @@ fn ensure_passive_omp_wait() {
     }
     let args: Vec<String> = std::env::args().skip(1).take(2).collect();
     let runs_networks = match args.first().map(String::as_str) {
-        Some("train" | "demo" | "eval" | "infer") => true,
+        Some("train" | "demo" | "eval" | "infer" | "transfer") => true,
         Some("bench") => args.get(1).is_some_and(|c| matches!(c.as_str(), "train" | "train-step" | "infer")),
         _ => false,
     };
@@ -95,6 +99,7 @@ fn main() {
         Command::Synth(a) => synth::run(a),
         Command::Train(a) => train::run(a),
         Command::Eval(a) => eval::run(a),
+        Command::Transfer(a) => transfer::run(a),
         Command::Infer(a) => infer::run(a),
         Command::Bench(c) => bench::run(c),
         Command::Demo(a) => demo::run(a),

@@ -1,14 +1,16 @@
 //! `groco synth`: the built-in synthetic driving world, written in KITTI raw layout.
 
+use std::fmt;
 use std::path::PathBuf;
 
-use anyhow::{bail, Result};
+use anyhow::{bail, Context, Result};
 use clap::{Args, ValueEnum};
 use groco_core::geometry::PixelAlignment;
 use groco_core::Intrinsics;
 use groco_synth::rig::Preset;
-use groco_synth::world::DriveParams;
-use groco_synth::writer::{write_world, SynthConfig};
+use groco_synth::style_file::{read_style, style_toml};
+use groco_synth::world::{DriveParams, StylePreset, WorldStyle};
+use groco_synth::writer::{write_world, ExplicitCamera, SynthConfig};
 use indicatif::{ProgressBar, ProgressStyle};
 
 #[derive(Copy, Clone, Debug, ValueEnum)]
@@ -21,11 +23,80 @@ pub enum PresetArg {
     Highcam,
 }
 
+/// A named world style (`groco_synth::world::StylePreset`).
+#[derive(Copy, Clone, Debug, PartialEq, Eq, ValueEnum)]
+pub enum StyleArg {
+    /// groco's original world: no close traffic, cars only, no people or trees, sunny, no shadows,
+    /// a clean sensor, the camera exactly as given.
+    Classic,
+    /// Broad domain randomisation of traffic, people, scenery, road, light, sensor and camera.
+    Varied,
+    /// Another broad distribution (denser heavy traffic, more bad weather and sensor degradation),
+    /// for evaluating transfer.
+    Harsh,
+}
+
+impl StyleArg {
+    pub fn preset(self) -> StylePreset {
+        match self {
+            StyleArg::Classic => StylePreset::Classic,
+            StyleArg::Varied => StylePreset::Varied,
+            StyleArg::Harsh => StylePreset::Harsh,
+        }
+    }
+}
+
+/// `--style`: a preset name or a TOML file of `WorldStyle`.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub enum StyleChoice {
+    Preset(StyleArg),
+    File(PathBuf),
+}
+
+impl fmt::Display for StyleChoice {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        match self {
+            StyleChoice::Preset(p) => write!(f, "{}", p.to_possible_value().expect("no skipped variants").get_name()),
+            StyleChoice::File(p) => write!(f, "{}", p.display()),
+        }
+    }
+}
+
+/// Parses `--style`: `classic`, `varied`, `harsh`, or a path ending in `.toml` (or an existing file).
+pub fn parse_style_choice(s: &str) -> Result<StyleChoice, String> {
+    if let Ok(p) = StyleArg::from_str(s, true) {
+        return Ok(StyleChoice::Preset(p));
+    }
+    let path = PathBuf::from(s);
+    if s.ends_with(".toml") || path.is_file() {
+        return Ok(StyleChoice::File(path));
+    }
+    Err(format!("expected a preset (classic, varied, harsh) or a .toml style file, got '{s}'"))
+}
+
+impl StyleChoice {
+    /// The style it names (a file is read and validated; errors name the file and the field).
+    pub fn style(&self) -> Result<WorldStyle> {
+        match self {
+            StyleChoice::Preset(p) => Ok(p.preset().style()),
+            StyleChoice::File(path) => Ok(read_style(path).context("--style")?),
+        }
+    }
+}
+
 #[derive(Args, Debug)]
 pub struct SynthArgs {
     /// Output directory (KITTI raw layout). Must be absent or empty unless --force.
-    #[arg(long)]
-    pub out: PathBuf,
+    #[arg(long, required_unless_present = "print_style")]
+    pub out: Option<PathBuf>,
+    /// World style: classic (groco's original world), varied (domain randomisation, the default),
+    /// harsh (another distribution, for transfer tests), or a TOML file of a WorldStyle (sections
+    /// [traffic] [people] [scenery] [road] [light] [sensor] [camera]; missing fields: varied).
+    #[arg(long, value_name = "classic|varied|harsh|FILE.toml", value_parser = parse_style_choice, default_value = "varied")]
+    pub style: StyleChoice,
+    /// Print a preset's style as TOML (to edit and pass back with --style FILE.toml) and exit.
+    #[arg(long, value_enum, value_name = "PRESET")]
+    pub print_style: Option<StyleArg>,
     #[arg(long, value_enum, default_value_t = PresetArg::Kitti)]
     pub preset: PresetArg,
     /// Number of drives (the last 20% are held out as the test split).
@@ -104,6 +175,12 @@ pub fn config(a: &SynthArgs) -> Result<SynthConfig> {
         k.width,
         k.height,
     )?;
+    let explicit = ExplicitCamera {
+        height: a.camera_height_m.is_some(),
+        pitch: a.pitch_deg.is_some(),
+        roll: a.roll_deg.is_some(),
+        intrinsics: a.fx.is_some() || a.fy.is_some() || a.cx.is_some() || a.cy.is_some(),
+    };
     rig.height_m = a.camera_height_m.unwrap_or(rig.height_m);
     rig.pitch_deg = a.pitch_deg.unwrap_or(rig.pitch_deg);
     rig.roll_deg = a.roll_deg.unwrap_or(rig.roll_deg);
@@ -117,13 +194,19 @@ pub fn config(a: &SynthArgs) -> Result<SynthConfig> {
         height_range_m: range(&a.camera_height_range_m),
         pitch_range_deg: range(&a.pitch_range_deg),
         roll_range_deg: range(&a.roll_range_deg),
+        explicit,
         lidar: a.lidar,
         stereo: a.stereo,
-        drive_params: DriveParams::default(),
+        drive_params: DriveParams { style: a.style.style()?, ..DriveParams::default() },
     })
 }
 
 pub fn run(a: SynthArgs) -> Result<()> {
+    if let Some(p) = a.print_style {
+        print!("{}", style_toml(&p.preset().style()));
+        return Ok(());
+    }
+    let Some(out) = a.out.clone() else { bail!("--out is required") };
     let cfg = config(&a)?;
     let total = (cfg.drives * cfg.frames) as u64;
     let bar = ProgressBar::new(total).with_style(
@@ -132,32 +215,42 @@ pub fn run(a: SynthArgs) -> Result<()> {
             .progress_chars("=> "),
     );
     let started = std::time::Instant::now();
-    let ext = write_world(&cfg, &a.out, a.force, &|done| bar.set_position(done))?;
+    let ext = write_world(&cfg, &out, a.force, &|done| bar.set_position(done))?;
     bar.finish_and_clear();
     let k = cfg.rig.intrinsics;
     println!(
-        "wrote {} drives x {} frames ({}x{}{}{}) to {} in {:.1} s",
+        "wrote {} drives x {} frames ({}x{}{}{}), style {}, to {} in {:.1} s",
         cfg.drives,
         cfg.frames,
         k.width,
         k.height,
         if cfg.lidar { ", LiDAR" } else { "" },
         if cfg.stereo { ", stereo" } else { "" },
-        a.out.display(),
+        a.style,
+        out.display(),
         started.elapsed().as_secs_f64()
     );
     for (name, d) in &ext.drives {
+        let i = d.intrinsics;
         println!(
-            "  {name}: {} split, camera {:.3} m, pitch {:.2}°, roll {:.2}°, yaw {:.2}°, {} moving car{}",
+            "  {name}: {} split, camera {:.3} m, pitch {:.2}°, roll {:.2}°, yaw {:.2}°, f {:.1} px, c ({:.1}, {:.1}), {} moving car{}, sensor: {}",
             d.split,
             d.camera_height_m,
             d.pitch_deg,
             d.roll_deg,
             d.yaw_deg,
+            i.fx,
+            i.cx,
+            i.cy,
             d.moving_cars,
-            if d.moving_cars == 1 { "" } else { "s" }
+            if d.moving_cars == 1 { "" } else { "s" },
+            d.sensor.summary()
         );
     }
-    println!("splits in {}/splits, per-drive camera.toml, extrinsics.json, contact_sheet.png", a.out.display());
+    let style_file = if cfg.drive_params.style == WorldStyle::classic() { "" } else { ", style.toml" };
+    println!(
+        "splits in {}/splits, per-drive camera.toml, extrinsics.json, contact_sheet.png{style_file}",
+        out.display()
+    );
     Ok(())
 }

@@ -316,9 +316,11 @@ fn synth_world_runs_through_ground_gt_and_eval_depth() {
         "--lidar",
         "--preset",
         "highcam",
+        "--style",
+        "classic",
     ];
     let printed = ok(&args);
-    assert!(printed.contains("wrote 2 drives x 3 frames (320x96, LiDAR)"), "{printed}");
+    assert!(printed.contains("wrote 2 drives x 3 frames (320x96, LiDAR), style classic"), "{printed}");
     // Existing output is protected.
     let e = fails(&args);
     assert!(e.contains("not empty"), "{e}");
@@ -362,6 +364,55 @@ fn synth_world_runs_through_ground_gt_and_eval_depth() {
     ok(&["eval-depth", "--pred", s(&dense), "--gt", s(&lidar_gt), "--json", s(&json)]);
     let v: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
     assert!(v["mean"]["a1"].as_f64().unwrap() > 0.97, "{v}");
+}
+
+#[test]
+fn synth_style_presets_files_and_their_errors() {
+    use groco_synth::style_file::parse_style;
+    use groco_synth::world::WorldStyle;
+    let dir = tempfile::tempdir().unwrap();
+    // --print-style prints a complete style that reads back as the preset.
+    for (name, style) in [("classic", WorldStyle::classic()), ("harsh", WorldStyle::harsh())] {
+        let text = ok(&["synth", "--print-style", name]);
+        assert_eq!(parse_style(&text, Path::new("printed")).unwrap(), style, "{text}");
+    }
+    // A partial file: the rest are the varied defaults; the world records its style.
+    let file = dir.path().join("my_style.toml");
+    std::fs::write(&file, "[sensor]\njpeg_prob = 1.0\njpeg_quality = [70, 70]\n").unwrap();
+    let world = dir.path().join("w");
+    let small = ["--drives", "2", "--frames", "3", "--width", "160", "--height", "48"];
+    let mut args = vec!["synth", "--out", s(&world), "--style", s(&file), "--camera-height", "1.8", "--fx", "200"];
+    args.extend(small);
+    let printed = ok(&args);
+    assert!(
+        printed.contains("style ") && printed.contains("my_style.toml") && printed.contains("JPEG q70"),
+        "{printed}"
+    );
+    let mut want = WorldStyle::varied();
+    (want.sensor.jpeg_prob, want.sensor.jpeg_quality) = (1.0, (70, 70));
+    let written = std::fs::read_to_string(world.join("style.toml")).unwrap();
+    assert_eq!(parse_style(&written, Path::new("style.toml")).unwrap(), want);
+    // Explicit --camera-height and --fx are kept as given under the varied camera jitter.
+    let ext: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(world.join("extrinsics.json")).unwrap()).unwrap();
+    for d in ext["drives"].as_object().unwrap().values() {
+        assert_eq!((d["camera_height_m"].as_f64(), d["intrinsics"]["fx"].as_f64()), (Some(1.8), Some(200.0)), "{d}");
+        assert_eq!(d["sensor"]["jpeg_quality"], 70, "{d}");
+    }
+    // Errors name the file and the field; an unknown preset lists the presets.
+    let out = dir.path().join("never");
+    for (text, field) in
+        [("[sensor]\nnoise_sigma = [5, 1]\n", "sensor.noise_sigma"), ("[traffic]\nheavy = 1\n", "heavy")]
+    {
+        std::fs::write(&file, text).unwrap();
+        let mut args = vec!["synth", "--out", s(&out), "--style", s(&file)];
+        args.extend(small);
+        let e = fails(&args);
+        assert!(e.contains("my_style.toml") && e.contains(field), "{e}");
+    }
+    let e = fails(&["synth", "--out", s(&out), "--style", "sunny"]);
+    assert!(e.contains("classic, varied, harsh"), "{e}");
+    assert!(!out.exists());
 }
 
 /// The mean metrics of a plain `groco eval` of `run` on `world` (written to `json`).
@@ -426,6 +477,44 @@ fn train_resume_and_eval_through_the_cli() {
     assert!(printed.contains("ground attention (a' > 0.5) vs the true ground (class maps,"), "{printed}");
     assert_eq!(run0["groco"]["attention_images"], run0["groco"]["images"], "{v}");
     assert!(run0["groco"]["attention"]["iou"].as_f64().is_some_and(|x| (0.0..=1.0).contains(&x)), "{v}");
+    // The transfer protocol: the training world's held-out drives, two generated unseen worlds of
+    // other styles and cameras, and the real KITTI frame; a table, JSON and attention pictures.
+    let tdir = dir.path().join("transfer");
+    let data = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../data");
+    let printed = ok(&[
+        "transfer",
+        "--weights",
+        s(&run),
+        "--train-world",
+        s(&world),
+        "--out",
+        s(&tdir),
+        "--drives",
+        "1",
+        "--frames",
+        "4",
+        "--data",
+        s(&data),
+        "--pictures",
+        "2",
+    ]);
+    assert!(printed.contains("| evaluated on | frames | metric AbsRel"), "{printed}");
+    let t: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(tdir.join("transfer.json")).unwrap()).unwrap();
+    let rows = t["rows"].as_array().unwrap();
+    let names: Vec<&str> = rows.iter().map(|r| r["name"].as_str().unwrap()).collect();
+    assert_eq!(names, ["A_training_world_test", "B_kitti_varied", "C_highcam_harsh", "real_kitti_000114"], "{t}");
+    for r in rows {
+        assert!(r["ratio"].as_f64().is_some_and(|x| x > 0.0) && r["abs_rel"].as_f64().is_some_and(|x| x > 0.0), "{r}");
+    }
+    for r in &rows[..3] {
+        assert!(r["attention_iou"].as_f64().is_some_and(|x| (0.0..=1.0).contains(&x)), "{r}");
+        let png = std::fs::read(tdir.join(r["attention_picture"].as_str().unwrap())).unwrap();
+        assert_eq!(&png[1..4], b"PNG");
+    }
+    assert!(rows[3]["ground_failure_warnings"].as_u64().is_some(), "{}", rows[3]);
+    assert!(tdir.join("worlds/C_highcam_harsh/extrinsics.json").is_file());
+    assert!(std::fs::read_to_string(tdir.join("transfer.md")).unwrap().contains("--preset highcam --style harsh"));
     let test_lines: Vec<String> = std::fs::read_to_string(world.join("splits/test_files.txt"))
         .unwrap()
         .lines()
@@ -550,7 +639,11 @@ fn train_resume_and_eval_through_the_cli() {
     assert_eq!(ply.payload["vertex"].len(), 320 * 96);
     let meta: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(inf.join("0000000002.json")).unwrap()).unwrap();
-    assert!((meta["camera_height_m"].as_f64().unwrap() - 1.65).abs() < 1e-6, "{meta}");
+    // The drive's own (style-jittered) camera height, from its camera.toml.
+    let ext: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(world.join("extrinsics.json")).unwrap()).unwrap();
+    let height = ext["drives"]["2026_01_01/2026_01_01_drive_0001_sync"]["camera_height_m"].as_f64().unwrap();
+    assert!((meta["camera_height_m"].as_f64().unwrap() - height).abs() < 1e-6, "{meta} vs {height}");
     for f in ["viz.png", "attn.png", "ground.png"] {
         assert!(inf.join(format!("0000000002.{f}")).is_file(), "{f}");
     }
@@ -682,6 +775,9 @@ fn demo_runs_end_to_end_within_a_small_budget() {
         assert!(report.contains(row), "missing {row} in\n{report}");
     }
     assert_eq!(report.matches("PASS:").count() + report.matches("FAIL:").count(), 4, "{report}");
+    // The attention on the hardest held-out frames and the transfer rows (unseen world, real frame).
+    assert!(report.contains("![attention](attention.png)"), "{report}");
+    assert!(report.contains("| B_kitti_varied |") && report.contains("| real_kitti_000114 |"), "{report}");
     // A failed check under a small budget comes with the note that the checks need the default one.
     let note = "The checks are set for the default budget (25 min";
     assert_eq!(report.contains("FAIL:"), report.contains(note), "{report}");
@@ -689,6 +785,8 @@ fn demo_runs_end_to_end_within_a_small_budget() {
         "groco_curves.png",
         "monodepth2_curves.png",
         "predictions.png",
+        "attention.png",
+        "transfer/B_kitti_varied/extrinsics.json",
         "groco/weights.safetensors",
         "monodepth2/weights.safetensors",
     ] {

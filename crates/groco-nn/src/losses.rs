@@ -288,6 +288,38 @@ pub fn loss_const(attention_masked: &Tensor, depth_raw_m: &Tensor, ground_m: &Te
     Ok((attention_masked * attention_masked * (depth - ground).abs()).mean(None::<Kind>))
 }
 
+/// groco variant of the ground constraint, relative: `(1/N) Σ_i α'_i²·|D̂_i − G_i| / G_i` where the
+/// prior is valid (`G > 0`; 0 elsewhere, where α' is 0 anyway). The paper's absolute form weighs a
+/// metre of disagreement the same at 5 m and at 50 m, so the cheapest attended pixels are the
+/// nearest rows whatever stands on them; relative, a car at 5 m on ground the prior puts at 8 m
+/// costs as much as one at 50 m on ground at 80 m. `tolerance` ≥ 0 is a dead zone: a relative
+/// disagreement up to it costs nothing (`max(0, |D̂ − G|/G − tolerance)`), so attention on ground the
+/// depth already agrees with is left to the photometric loss. Shapes and gradients as [`loss_const`].
+pub fn loss_const_relative(
+    attention_masked: &Tensor,
+    depth_raw_m: &Tensor,
+    ground_m: &Tensor,
+    tolerance: f64,
+) -> Result<Tensor, LossError> {
+    let s = check_same("loss_const_relative (attention_masked, ground_m)", attention_masked, ground_m)?;
+    if s[1] != 1 {
+        return Err(mismatch("loss_const_relative", format!("attention_masked must be B×1×H×W, got {s:?}")));
+    }
+    let ds =
+        check_shape("loss_const_relative depth_raw_m", depth_raw_m, &[Some(s[0]), Some(1), None, None], "B×1×h×w")?;
+    let depth = if ds[2] != s[2] || ds[3] != s[3] {
+        upsample_to(depth_raw_m, s[2], s[3])?
+    } else {
+        depth_raw_m.shallow_clone()
+    };
+    let ground = ground_m.detach().to_kind(depth.kind());
+    let valid = ground.gt(0.0).to_kind(depth.kind());
+    let inv_ground = valid / ground.clamp_min(1e-3);
+    let rel = (depth - &ground).abs() * inv_ground;
+    let rel = if tolerance > 0.0 { (rel - tolerance).relu() } else { rel };
+    Ok((attention_masked * attention_masked * rel).mean(None::<Kind>))
+}
+
 /// Disparity of a depth map, `1/D` (GroCo predicts metric depth directly, paper §4.1).
 pub fn disp_from_depth(depth_m: &Tensor) -> Tensor {
     depth_m.reciprocal()

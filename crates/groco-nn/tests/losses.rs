@@ -2,9 +2,9 @@
 //! the PyTorch reference (`tools/ref/losses_ref.py`, fixtures `tests/fixtures/loss_*.safetensors`).
 
 use groco_nn::losses::{
-    depth_from_disp, disp_from_depth, edge_aware_smoothness, identity_noise_like, loss_const, loss_reg, mean_normalise,
-    min_reprojection, photometric_error, photometric_error_to, smoothness, ssim_loss, upsample_to, PhotometricTarget,
-    SSIM_WEIGHT,
+    depth_from_disp, disp_from_depth, edge_aware_smoothness, identity_noise_like, loss_const, loss_const_relative,
+    loss_reg, mean_normalise, min_reprojection, photometric_error, photometric_error_to, smoothness, ssim_loss,
+    upsample_to, PhotometricTarget, SSIM_WEIGHT,
 };
 use tch::{Device, Kind, Tensor};
 
@@ -94,6 +94,15 @@ fn ground_losses_known_values() {
     let d_low = Tensor::full([2, 1, 2, 2], 12.0, F64);
     assert!((scalar(&loss_const(&att, &d_low, &g).unwrap()) - 0.37).abs() < 1e-12);
     assert!(loss_const(&att, &Tensor::full([1, 1, 2, 2], 12.0, F64), &g).is_err());
+    // Relative: |D̂ − G|/G = 0.2 → (0.01·0.2 + 0.36·0.2)/2 = 0.037; no prior (G = 0) costs nothing.
+    assert!((scalar(&loss_const_relative(&att, &d, &g, 0.0).unwrap()) - 0.037).abs() < 1e-12);
+    let g0 =
+        Tensor::cat(&[Tensor::full([1, 1, 3, 4], 10.0, F64), Tensor::zeros([1, 1, 3, 4], (F64, tch::Device::Cpu))], 0);
+    assert!((scalar(&loss_const_relative(&att, &d, &g0, 0.0).unwrap()) - 0.001).abs() < 1e-12);
+    // A dead zone of 0.05: only 0.15 of the 0.2 counts; one of 0.25 leaves nothing.
+    assert!((scalar(&loss_const_relative(&att, &d, &g, 0.05).unwrap()) - 0.02775).abs() < 1e-12);
+    assert_eq!(scalar(&loss_const_relative(&att, &d, &g, 0.25).unwrap()), 0.0);
+    assert!(loss_const_relative(&att, &Tensor::full([1, 1, 2, 2], 12.0, F64), &g, 0.0).is_err());
     // Disparity helpers, mean normalisation and upsampling.
     let depth = Tensor::from_slice(&[2.0, 4.0, 0.5, 10.0]).view([1, 1, 2, 2]);
     assert_eq!(to_vec(&disp_from_depth(&depth)), vec![0.5, 0.25, 2.0, 0.1]);
@@ -279,4 +288,11 @@ fn loss_const_gradients_reach_both_attention_and_depth() {
     loss_const(&a, &depth, &gv).unwrap().backward();
     assert!(!gv.grad().defined(), "ground_m must get no gradient");
     assert!(a.grad().defined());
+    // The relative form: the same gradient checks.
+    let f = |a: &Tensor| loss_const_relative(a, &depth, &ground, 0.0).unwrap();
+    let ga = grad_check("d loss_const_relative / d α'", &f, &att, &ground_px, 1e-6);
+    assert!(ga.iter().all(|x| x.abs() > 1e-8), "α' gradient must be non-zero: {ga:?}");
+    let f = |d: &Tensor| loss_const_relative(&att, d, &ground, 0.0).unwrap();
+    let gd = grad_check("d loss_const_relative / d D̂", &f, &depth, &dpx, 1e-6);
+    assert!(gd.iter().all(|x| x.abs() > 1e-8), "D̂ gradient must be non-zero: {gd:?}");
 }

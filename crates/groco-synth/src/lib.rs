@@ -9,6 +9,8 @@
 
 pub mod lidar;
 pub mod rig;
+pub mod sensor;
+pub mod style_file;
 pub mod world;
 pub mod writer;
 

@@ -1,6 +1,10 @@
 //! Writes a synthetic world in the exact KITTI raw on-disk layout (plus dense GT, poses, per-drive
-//! `camera.toml`, `extrinsics.json` and Monodepth2 split files), so that groco's KITTI reader,
-//! trainer and evaluator run on it unchanged.
+//! `camera.toml`, `extrinsics.json`, Monodepth2 split files and the world's `style.toml`), so that
+//! groco's KITTI reader, trainer and evaluator run on it unchanged.
+//!
+//! The writer applies the style's camera jitter ([`crate::world::style::CameraStyle`], per drive,
+//! described exactly by the written calibration, `camera.toml` and `extrinsics.json`) and its
+//! sensor pipeline ([`crate::sensor`], to the written images only).
 
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
@@ -14,7 +18,10 @@ use rayon::prelude::*;
 
 use crate::lidar::{encode_bin, scan, LidarSpec};
 use crate::rig::CameraRig;
-use crate::world::{Drive, DriveParams};
+use crate::sensor::{SensorError, SensorParams};
+use crate::style_file::style_toml;
+use crate::world::style::CameraStyle;
+use crate::world::{Drive, DriveParams, WorldStyle};
 
 #[derive(Debug, thiserror::Error)]
 pub enum SynthError {
@@ -26,6 +33,8 @@ pub enum SynthError {
     Config(String),
     #[error(transparent)]
     Png(#[from] groco_core::io::png::PngError),
+    #[error(transparent)]
+    Sensor(#[from] SensorError),
 }
 
 fn io_err(path: &Path) -> impl FnOnce(std::io::Error) -> SynthError + '_ {
@@ -38,7 +47,8 @@ pub type Range = (f64, f64);
 /// What `groco synth` generates.
 #[derive(Clone, Debug)]
 pub struct SynthConfig {
-    /// The camera of every drive (its height, pitch and roll replaced by draws from the ranges).
+    /// The camera of every drive: its height, pitch and roll replaced by draws from the ranges when
+    /// given, else offset by the style's camera jitter unless `explicit` says they were given.
     pub rig: CameraRig,
     pub drives: usize,
     pub frames: usize,
@@ -46,10 +56,84 @@ pub struct SynthConfig {
     pub height_range_m: Option<Range>,
     pub pitch_range_deg: Option<Range>,
     pub roll_range_deg: Option<Range>,
+    /// Which rig values the user gave explicitly: the style's camera jitter leaves those as given.
+    pub explicit: ExplicitCamera,
     pub lidar: bool,
     pub stereo: bool,
-    /// Template of the drives' scene parameters (seed and frames are set per drive).
+    /// Template of the drives' scene parameters (seed and frames are set per drive); its `style`
+    /// is the world's style (the world's ranges, the camera jitter and the sensor).
     pub drive_params: DriveParams,
+}
+
+/// Rig values given explicitly (`groco synth --camera-height`, `--pitch`, `--roll`, any of
+/// `--fx --fy --cx --cy`): the style's camera jitter does not touch them. A range
+/// (`SynthConfig::*_range_*`) replaces the jitter of its parameter too.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub struct ExplicitCamera {
+    pub height: bool,
+    pub pitch: bool,
+    pub roll: bool,
+    /// fx, fy, cx and cy: no focal or principal-point jitter.
+    pub intrinsics: bool,
+}
+
+/// A drive's draw from [`CameraStyle`]: offsets added to the rig's mount and a change of intrinsics.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct CameraJitter {
+    pub height_offset_m: f64,
+    pub pitch_offset_deg: f64,
+    pub roll_offset_deg: f64,
+    /// Multiplies fx and fy.
+    pub focal_scale: f64,
+    /// Principal-point offsets as fractions of the image width (cx) and height (cy).
+    pub cx_offset: f64,
+    pub cy_offset: f64,
+}
+
+/// Stream constant of the camera jitter (apart from the world's and the sensor's streams).
+const CAMERA_STREAM: u64 = 0xCA4E_7A11_D3B9_6E2B;
+
+impl CameraJitter {
+    /// The jitter of the drive with seed `drive_seed` (one draw per value, in a fixed order).
+    pub fn draw(style: &CameraStyle, drive_seed: u64) -> Self {
+        let mut state = drive_seed ^ CAMERA_STREAM;
+        Self {
+            height_offset_m: uniform(&mut state, style.height_offset_m),
+            pitch_offset_deg: uniform(&mut state, style.pitch_offset_deg),
+            roll_offset_deg: uniform(&mut state, style.roll_offset_deg),
+            focal_scale: uniform(&mut state, style.focal_scale),
+            cx_offset: uniform(&mut state, style.principal_offset),
+            cy_offset: uniform(&mut state, style.principal_offset),
+        }
+    }
+
+    /// Applies the jitter to `rig`, except where `skip` says a value is the user's. Zero offsets and
+    /// a unit scale leave the rig bit-identical.
+    fn apply(&self, rig: &mut CameraRig, skip: ExplicitCamera) {
+        let add = |v: &mut f64, d: f64| {
+            if d != 0.0 {
+                *v += d;
+            }
+        };
+        if !skip.height {
+            add(&mut rig.height_m, self.height_offset_m);
+        }
+        if !skip.pitch {
+            add(&mut rig.pitch_deg, self.pitch_offset_deg);
+        }
+        if !skip.roll {
+            add(&mut rig.roll_deg, self.roll_offset_deg);
+        }
+        if !skip.intrinsics {
+            let k = &mut rig.intrinsics;
+            if self.focal_scale != 1.0 {
+                k.fx *= self.focal_scale;
+                k.fy *= self.focal_scale;
+            }
+            add(&mut k.cx, self.cx_offset * k.width as f64);
+            add(&mut k.cy, self.cy_offset * k.height as f64);
+        }
+    }
 }
 
 /// One written drive, as recorded in `extrinsics.json`.
@@ -71,6 +155,9 @@ pub struct DriveRecord {
     pub moving_cars: usize,
     /// Train / val / test.
     pub split: String,
+    /// The drive's sensor pipeline as drawn from the style (omitted when clean).
+    #[serde(default, skip_serializing_if = "SensorParams::is_identity")]
+    pub sensor: SensorParams,
 }
 
 /// `extrinsics.json`: per drive, keyed by the split-file drive name.
@@ -140,6 +227,8 @@ impl SynthConfig {
             ));
         }
         self.rig.intrinsics.validate().map_err(|e| SynthError::Config(e.to_string()))?;
+        let style = &self.drive_params.style;
+        style.validate().map_err(|e| SynthError::Config(format!("style: {e}")))?;
         for (name, r) in
             [("camera-height", self.height_range_m), ("pitch", self.pitch_range_deg), ("roll", self.roll_range_deg)]
         {
@@ -149,22 +238,44 @@ impl SynthConfig {
                 }
             }
         }
-        let min_h = self.height_range_m.map(|r| r.0).unwrap_or(self.rig.height_m);
+        // The extremes a drive can reach: a range, else the rig's value plus the style's jitter.
+        let reach = |range: Option<Range>, v: f64, explicit: bool, jitter: Range| {
+            range.unwrap_or(if explicit { (v, v) } else { (v + jitter.0, v + jitter.1) })
+        };
+        let cam = &style.camera;
+        let e = self.explicit;
+        let min_h = reach(self.height_range_m, self.rig.height_m, e.height, cam.height_offset_m).0;
         if !(min_h > 0.2) {
-            return bad(format!("the camera height must be above 0.2 m, got {min_h}"));
+            return bad(format!("the camera height must be above 0.2 m, got {min_h} (with the style's camera jitter)"));
         }
-        for (name, r, v) in
-            [("pitch", self.pitch_range_deg, self.rig.pitch_deg), ("roll", self.roll_range_deg, self.rig.roll_deg)]
-        {
-            let (lo, hi) = r.unwrap_or((v, v));
+        for (name, r, v, explicit, jitter) in [
+            ("pitch", self.pitch_range_deg, self.rig.pitch_deg, e.pitch, cam.pitch_offset_deg),
+            ("roll", self.roll_range_deg, self.rig.roll_deg, e.roll, cam.roll_offset_deg),
+        ] {
+            let (lo, hi) = reach(r, v, explicit, jitter);
             if lo < -30.0 || hi > 30.0 {
-                return bad(format!("{name} must stay within ±30°, got {lo}..{hi}"));
+                return bad(format!("{name} must stay within ±30°, got {lo}..{hi} (with the style's camera jitter)"));
+            }
+        }
+        if !e.intrinsics {
+            let k = self.rig.intrinsics;
+            let (s, o) = (cam.focal_scale, cam.principal_offset);
+            for (fs, po) in [(s.0, o.0), (s.1, o.1)] {
+                let j = groco_core::Intrinsics {
+                    fx: k.fx * fs,
+                    fy: k.fy * fs,
+                    cx: k.cx + po * k.width as f64,
+                    cy: k.cy + po * k.height as f64,
+                    ..k
+                };
+                j.validate().map_err(|err| SynthError::Config(format!("the style's intrinsics jitter: {err}")))?;
             }
         }
         Ok(())
     }
 
-    /// The rig and drive seed of drive `i` (deterministic in the configuration).
+    /// The rig and drive seed of drive `i` (deterministic in the configuration): the ranges' draws,
+    /// then the style's camera jitter on the values neither a range nor `explicit` fixes.
     pub fn drive_rig(&self, i: usize) -> (CameraRig, u64) {
         let mut state = self.seed ^ (i as u64).wrapping_mul(0xD1B5_4A32_D192_ED03);
         let drive_seed = splitmix(&mut state);
@@ -178,9 +289,26 @@ impl SynthConfig {
         if let Some(r) = self.roll_range_deg {
             rig.roll_deg = uniform(&mut state, r);
         }
+        let e = self.explicit;
+        let skip = ExplicitCamera {
+            height: e.height || self.height_range_m.is_some(),
+            pitch: e.pitch || self.pitch_range_deg.is_some(),
+            roll: e.roll || self.roll_range_deg.is_some(),
+            intrinsics: e.intrinsics,
+        };
+        CameraJitter::draw(&self.drive_params.style.camera, drive_seed).apply(&mut rig, skip);
         (rig, drive_seed)
     }
+
+    /// The sensor of the drive with seed `drive_seed` (from [`SynthConfig::drive_rig`]).
+    pub fn drive_sensor(&self, drive_seed: u64) -> SensorParams {
+        SensorParams::draw(&self.drive_params.style.sensor, drive_seed)
+    }
 }
+
+/// The first lines of a world's `style.toml`.
+const STYLE_TOML_HEADER: &str =
+    "# The world style this world was generated with (`groco synth --style style.toml` draws from it again).\n\n";
 
 /// Writes a file of the tree under construction. No per-file fsync or rename: the whole tree is
 /// built in a temporary directory and renamed into place when complete.
@@ -263,6 +391,7 @@ fn write_tree(cfg: &SynthConfig, root: &Path, progress: &(dyn Fn(u64) + Sync)) -
 
         let params = DriveParams { seed, frames: cfg.frames, ..cfg.drive_params.clone() };
         let drive = Drive::generate(&params);
+        let sensor = cfg.drive_sensor(seed);
         let k = rig.intrinsics;
         let cams: &[usize] = if cfg.stereo { &[2, 3] } else { &[2] };
         let lidar = LidarSpec::default();
@@ -273,7 +402,8 @@ fn write_tree(cfg: &SynthConfig, root: &Path, progress: &(dyn Fn(u64) + Sync)) -
                 let mut keep = None;
                 for &cam in cams {
                     let pose = world_from_vehicle * rig.vehicle_from_cam(cam);
-                    let r = drive.render(f, &pose, &k);
+                    let mut r = drive.render(f, &pose, &k);
+                    sensor.apply(&mut r.rgb, k.width, k.height, seed, f, cam)?;
                     let p = dir.join(format!("image_0{cam}/data/{f:010}.png"));
                     write_file(&p, &encode_rgb8_png(&p, k.width, k.height, &r.rgb)?)?;
                     let p = dir.join(format!("proj_depth/groundtruth/image_0{cam}/{f:010}.png"));
@@ -339,6 +469,7 @@ fn write_tree(cfg: &SynthConfig, root: &Path, progress: &(dyn Fn(u64) + Sync)) -
                 lidar_height_m: rig.lidar_height_m(),
                 moving_cars: drive.moving_car_count(),
                 split: split.to_string(),
+                sensor,
             },
         );
     }
@@ -350,6 +481,13 @@ fn write_tree(cfg: &SynthConfig, root: &Path, progress: &(dyn Fn(u64) + Sync)) -
     let ext = Extrinsics { drives };
     let json = serde_json::to_string_pretty(&ext).expect("serialisable");
     write_file(&root.join("extrinsics.json"), json.as_bytes())?;
+    // How the world was made, readable back by `groco synth --style style.toml`. None for the
+    // classic style (as every world written before styles), so a classic world is unchanged.
+    let style = &cfg.drive_params.style;
+    if *style != WorldStyle::classic() {
+        let text = format!("{STYLE_TOML_HEADER}{}", style_toml(style));
+        write_file(&root.join("style.toml"), text.as_bytes())?;
+    }
     write_contact_sheet(&root.join("contact_sheet.png"), &sheet)?;
     Ok(ext)
 }

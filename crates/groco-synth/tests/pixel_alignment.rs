@@ -60,7 +60,8 @@ fn road_ratio(world: &Path, alignment: PixelAlignment, height: usize, width: usi
             }
         }
     }
-    assert!(ratios.len() > 50_000, "only {} road pixels", ratios.len());
+    // Close traffic of the varied style hides part of the road in some frames.
+    assert!(ratios.len() > 30_000, "only {} road pixels", ratios.len());
     (median_in_place(&mut ratios).unwrap(), median_in_place(&mut predicted).unwrap())
 }
 
@@ -76,6 +77,7 @@ fn exact_alignment_removes_the_ground_priors_one_percent_bias() {
         height_range_m: Some((1.4, 2.2)),
         pitch_range_deg: Some((-2.0, 2.0)),
         roll_range_deg: None,
+        explicit: Default::default(),
         lidar: false,
         stereo: false,
         drive_params: DriveParams::default(),

@@ -3,6 +3,7 @@
 //! agreement of the renderer with the single-ray casts.
 
 use groco_core::geometry::{rot_x, rot_z, Intrinsics};
+use groco_synth::world::WorldStyle;
 use groco_synth::{Drive, DriveParams, SurfaceClass};
 use nalgebra::{Isometry3, Matrix3, Point3, Rotation3, Translation3, UnitQuaternion, Vector3};
 
@@ -27,6 +28,11 @@ fn vehicle_from_cam(h: f64, pitch_deg: f64, roll_deg: f64) -> Isometry3<f64> {
 
 fn drive(seed: u64, frames: usize) -> Drive {
     Drive::generate(&DriveParams { seed, frames, ..Default::default() })
+}
+
+/// The classic world (no style traffic, people or scenery; its original light and road).
+fn classic(seed: u64, frames: usize) -> DriveParams {
+    DriveParams { seed, frames, style: WorldStyle::classic(), ..Default::default() }
 }
 
 #[test]
@@ -56,7 +62,16 @@ fn generation_and_rendering_are_deterministic() {
 
 #[test]
 fn ground_depth_is_the_exact_plane_intersection() {
-    let d = drive(1, 10);
+    // The classic world and both randomised styles (heavy traffic, people, scenery on the ground
+    // plane); close traffic hides more of the ground there.
+    for (style, share) in [(WorldStyle::classic(), 5), (WorldStyle::varied(), 8), (WorldStyle::harsh(), 8)] {
+        let d = Drive::generate(&DriveParams { seed: 1, frames: 10, style, ..Default::default() });
+        ground_depth_is_exact(&d, share);
+    }
+}
+
+/// Ground pixels' depth is the plane's; at least `1/share` of the pixels are ground.
+fn ground_depth_is_exact(d: &Drive, share: usize) {
     let h = 1.65;
     let k = KITTI;
     let pose = d.world_from_vehicle(4) * vehicle_from_cam(h, 0.0, 0.0);
@@ -73,7 +88,7 @@ fn ground_depth_is_the_exact_plane_intersection() {
             n += 1;
         }
     }
-    assert!(n > 500, "only {n} ground samples");
+    assert!(n > 2500 / share, "only {n} ground samples");
     // The rendered (f32) map agrees to f32 precision.
     let r = d.render(4, &pose, &k);
     let mut m = 0;
@@ -87,7 +102,7 @@ fn ground_depth_is_the_exact_plane_intersection() {
             }
         }
     }
-    assert!(m > 1242 * 375 / 5, "only {m} ground pixels");
+    assert!(m > 1242 * 375 / share, "only {m} ground pixels");
     // Pitched and rolled cameras: the ground pixel's 3-D point is on z = 0.
     for (pitch, roll, hh) in [(-3.0, 0.0, 2.2), (2.0, -2.5, 1.45), (-1.0, 4.0, 1.7)] {
         let pose = d.world_from_vehicle(2) * vehicle_from_cam(hh, pitch, roll);
@@ -106,7 +121,7 @@ fn ground_depth_is_the_exact_plane_intersection() {
                 n += 1;
             }
         }
-        assert!(n > 100);
+        assert!(n > 500 / share);
     }
 }
 
@@ -128,7 +143,7 @@ fn sky_has_no_depth_and_everything_else_has() {
     }
     assert!(sky > 200, "only {sky} sky pixels");
     // Every class value is a valid SurfaceClass, and the street has its parts.
-    let mut seen = [0usize; 9];
+    let mut seen = [0usize; SurfaceClass::ALL.len()];
     for &c in &r.class {
         seen[SurfaceClass::from_u8(c).expect("valid class") as usize] += 1;
     }
@@ -143,12 +158,13 @@ fn grey(rgb: &[u8], i: usize) -> f64 {
 
 #[test]
 fn surfaces_have_gradients_and_distant_road_does_not_shimmer() {
+    // The classic world's textures and light.
     let k = KITTI;
     let (w, h) = (k.width, k.height);
     let (mut road_g, mut road_n, mut bld_g, mut bld_n) = (0.0, 0usize, 0.0, 0usize);
     let (mut near_var, mut far_var) = (Vec::new(), Vec::new());
     for seed in [1u64, 6] {
-        let d = drive(seed, 30);
+        let d = Drive::generate(&classic(seed, 30));
         let pose = d.world_from_vehicle(10) * vehicle_from_cam(1.65, 0.0, 0.0);
         let r = d.render(10, &pose, &k);
         let road = |i: usize| r.class[i] == SurfaceClass::Road as u8;
@@ -194,12 +210,13 @@ fn surfaces_have_gradients_and_distant_road_does_not_shimmer() {
     }
 }
 
-/// Points inside the bounding boxes of the moving cars are found by casting down onto them.
+/// Points inside the bounding boxes of the moving cars are found by casting down onto them (the
+/// classic traffic: exactly `moving_cars` cars; the style's traffic is tested in traffic_and_people.rs).
 #[test]
 fn moving_cars_move() {
     let mut checked = 0;
     for seed in 0..6 {
-        let d = Drive::generate(&DriveParams { seed, frames: 60, moving_cars: Some(3), ..Default::default() });
+        let d = Drive::generate(&DriveParams { moving_cars: Some(3), ..classic(seed, 60) });
         assert_eq!(d.moving_car_count(), 3);
         for i in 0..3 {
             let (p0, _) = d.moving_car_position(10, i);
@@ -218,14 +235,16 @@ fn moving_cars_move() {
     }
     assert_eq!(checked, 18);
     // Drawn from the seed when not given.
-    let counts: Vec<usize> = (0..20).map(|s| drive(s, 5).moving_car_count()).collect();
+    let counts: Vec<usize> = (0..20).map(|s| Drive::generate(&classic(s, 5)).moving_car_count()).collect();
     assert!(counts.iter().all(|&c| c <= 4) && counts.iter().any(|&c| c > 0), "{counts:?}");
 }
 
 #[test]
 fn the_ego_path_is_free_and_speeds_stay_in_range() {
+    // 15 m ahead free: the classic traffic (the style's close lead follows at 3–10 m; the ego's box
+    // stays free there too, see traffic_and_people.rs).
     for seed in 0..8 {
-        let p = DriveParams { seed, frames: 120, moving_cars: Some(4), ..Default::default() };
+        let p = DriveParams { moving_cars: Some(4), ..classic(seed, 120) };
         let d = Drive::generate(&p);
         assert_eq!(d.num_frames(), 120);
         for f in 0..d.num_frames() {
@@ -332,14 +351,9 @@ fn drives_honour_their_parameters() {
         }
     }
     assert!(turned >= 3, "only {turned} of 10 drives curve");
-    // Object density 0: no parked cars, poles or signs; buildings still there.
-    let d = Drive::generate(&DriveParams {
-        seed: 3,
-        frames: 10,
-        object_density: 0.0,
-        moving_cars: Some(0),
-        ..Default::default()
-    });
+    // Object density 0: no parked cars, poles or signs; buildings still there (the classic world:
+    // the style's traffic comes on top of `moving_cars`).
+    let d = Drive::generate(&DriveParams { object_density: 0.0, moving_cars: Some(0), ..classic(3, 10) });
     let r = d.render(0, &(d.world_from_vehicle(0) * vehicle_from_cam(1.65, 0.0, 0.0)), &small());
     for c in [SurfaceClass::Car, SurfaceClass::Pole, SurfaceClass::Sign] {
         assert!(!r.class.contains(&(c as u8)), "{c:?} present at density 0");

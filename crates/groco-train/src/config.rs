@@ -113,6 +113,16 @@ pub enum SmoothOn {
     Native,
 }
 
+/// The form of the ground constraint L_const.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum ConstForm {
+    /// `α'²·|D̂ − G|` (paper eq. (6)).
+    Absolute,
+    /// `α'²·|D̂ − G|/G` (groco variant: every distance weighs the same; `groco_nn::losses::loss_const_relative`).
+    Relative,
+}
+
 /// `[loss]`.
 #[derive(Clone, Debug, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
@@ -126,6 +136,12 @@ pub struct LossConfig {
     pub lambda_reg: f64,
     /// Compute L_const at every scale (averaged) instead of only at scale 0.
     pub const_per_scale: bool,
+    pub const_form: ConstForm,
+    /// With `const_form = "relative"`: relative disagreement |D̂ − G|/G that costs nothing (0 = none).
+    pub const_tolerance: f64,
+    /// groco variant: L_const trains the attention only (D̂ detached in it), so D̂ is not pulled
+    /// towards the prior where the attention wrongly covers an object (false = paper).
+    pub const_detach_depth: bool,
     /// Clamp the warped depth to this range before back-projection (numerical safety).
     pub warp_min_depth_m: f64,
     pub warp_max_depth_m: f64,
@@ -153,6 +169,9 @@ impl Default for LossConfig {
             lambda_const: 0.1,
             lambda_reg: 0.1,
             const_per_scale: true,
+            const_form: ConstForm::Absolute,
+            const_tolerance: 0.0,
+            const_detach_depth: false,
             warp_min_depth_m: 0.1,
             warp_max_depth_m: 100.0,
             ground_warp: 0.0,
@@ -361,6 +380,15 @@ impl Config {
         }
         if !(0.0..=1.0).contains(&l.ssim_weight) {
             return bad(format!("loss.ssim_weight = {} must be in [0, 1]", l.ssim_weight));
+        }
+        if !(0.0..1.0).contains(&l.const_tolerance) {
+            return bad(format!("loss.const_tolerance = {} must be in [0, 1)", l.const_tolerance));
+        }
+        if l.const_tolerance > 0.0 && l.const_form != ConstForm::Relative {
+            return bad(format!(
+                "loss.const_tolerance = {} needs loss.const_form = \"relative\" (a relative dead zone)",
+                l.const_tolerance
+            ));
         }
         for (k, v) in [
             ("loss.smoothness", l.smoothness),

@@ -9,15 +9,16 @@
 use groco_nn::depth_net::{DepthNet, DepthNetConfig, DepthOutputKind, DepthOutputs, THETA_GROUP};
 use groco_nn::geometry::{intrinsics_tensor, inv_intrinsics_tensor, transformation_from_parameters};
 use groco_nn::losses::{
-    disp_from_depth, edge_aware_smoothness, edge_aware_smoothness_with, identity_noise_like, loss_const, loss_reg,
-    min_reprojection, photometric_error_to, upsample_to, LossError, PhotometricTarget, SmoothnessWeights,
+    disp_from_depth, edge_aware_smoothness, edge_aware_smoothness_with, identity_noise_like, loss_const,
+    loss_const_relative, loss_reg, min_reprojection, photometric_error_to, upsample_to, LossError, PhotometricTarget,
+    SmoothnessWeights,
 };
 use groco_nn::photometric_fused::{min_reprojection_loss_fused, photometric_error_fused, FusedTarget};
 use groco_nn::pose_net::{PoseNet, PoseNetConfig};
 use groco_nn::warp::warp_image;
 use tch::{nn, Device, Kind, Tensor};
 
-use crate::config::{LossConfig, ModelConfig, ModelKind, SmoothOn};
+use crate::config::{ConstForm, LossConfig, ModelConfig, ModelKind, SmoothOn};
 
 /// Parameter group of the pose network (θ is [`THETA_GROUP`], everything else group 0).
 pub const POSE_GROUP: usize = 2;
@@ -489,7 +490,13 @@ impl Model {
             smooth_sum = smooth_sum + sm * scale_w;
             if let Some(a) = &alpha_m {
                 if lc.const_per_scale || s == 0 {
-                    let c = loss_const(a, &out.depth_m[s], &batch.ground_m).map_err(op("loss_const"))?;
+                    let d =
+                        if lc.const_detach_depth { out.depth_m[s].detach() } else { out.depth_m[s].shallow_clone() };
+                    let c = match lc.const_form {
+                        ConstForm::Absolute => loss_const(a, &d, &batch.ground_m),
+                        ConstForm::Relative => loss_const_relative(a, &d, &batch.ground_m, lc.const_tolerance),
+                    }
+                    .map_err(op("loss_const"))?;
                     const_sum = const_sum + c;
                 }
             }

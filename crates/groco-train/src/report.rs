@@ -285,3 +285,92 @@ pub fn metrics_table(rows: &[(String, &ValReport, bool)]) -> String {
     }
     s
 }
+
+/// The frames of `ds` with the most non-ground pixels in the bottom third of the true ground mask
+/// (close vehicles, people, walls): the hardest for a ground attention. At most `k`, hardest first;
+/// frames without a class map are skipped.
+pub fn hardest_attention_frames(
+    ds: &Arc<KittiDataset>,
+    k: usize,
+    max_images: usize,
+) -> Result<Vec<usize>, ReportError> {
+    let (w, h) = (ds.options().width, ds.options().height);
+    let n = if max_images > 0 { ds.len().min(max_images) } else { ds.len() };
+    let mut scored = Vec::new();
+    for idx in 0..n {
+        let s = ds.get(idx, 0).map_err(|e| ReportError::Other(e.to_string()))?;
+        if let Some(mask) = &s.ground_mask {
+            let near = mask[(h - h / 3) * w..].iter().filter(|&&g| g == 0).count();
+            scored.push((near, idx));
+        }
+    }
+    scored.sort_by(|a, b| b.0.cmp(&a.0).then(a.1.cmp(&b.1)));
+    Ok(scored.into_iter().take(k).map(|(_, i)| i).collect())
+}
+
+/// One row per listed frame: image, true ground, the model's attention, and the attention against
+/// the true ground over the image (green: ground attended, red: non-ground attended, blue: ground
+/// missed), labelled with the frame's precision and IoU. Needs a model with an attention and a
+/// dataset opened with `ground_mask`.
+pub fn write_attention_grid(
+    out_png: &Path,
+    ds: &Arc<KittiDataset>,
+    indices: &[usize],
+    model: &Model,
+) -> Result<(), ReportError> {
+    use groco_core::eval::attention::{AttentionCounts, ATTENTION_THRESHOLD};
+    let (h, w) = (ds.options().height, ds.options().width);
+    let mut grid = ImageGrid::new(4, w, h, 12);
+    let t0 = ds.options().frame_offsets.iter().position(|&o| o == 0).unwrap_or(0);
+    for &idx in indices {
+        let s = ds.get(idx, 0).map_err(|e| ReportError::Other(e.to_string()))?;
+        let Some(mask) = &s.ground_mask else { continue };
+        let rgb = Tensor::from_slice(&s.images[t0].data).view([1, 3, h as i64, w as i64]);
+        let ground = Tensor::from_slice(&s.ground_m).view([1, 1, h as i64, w as i64]);
+        let (_, att) = model
+            .predict(
+                &rgb.to_device(model.device()),
+                &ground.to_device(model.device()),
+                DEFAULT_MIN_DEPTH_M,
+                DEFAULT_MAX_DEPTH_M,
+            )
+            .map_err(|e| ReportError::Other(e.to_string()))?;
+        let Some(att) = att else {
+            return Err(ReportError::Other("the model has no ground attention (a monodepth2 model?)".into()));
+        };
+        let att_map = tensor_map(&att.get(0).to_kind(Kind::Float))?;
+        let image = rgb_of(&rgb.get(0));
+        let truth: Vec<u8> = mask.iter().flat_map(|&g| if g > 0 { [230, 230, 230] } else { [25, 25, 25] }).collect();
+        let mut overlay = image.clone();
+        for (i, (&a, &g)) in att_map.data_m.iter().zip(mask).enumerate() {
+            let tint = match (g > 0, a > ATTENTION_THRESHOLD) {
+                (true, true) => Some(GREEN),
+                (false, true) => Some(RED),
+                (true, false) => Some(BLUE),
+                (false, false) => None,
+            };
+            if let Some(c) = tint {
+                for ch in 0..3 {
+                    let p = &mut overlay.data[3 * i + ch];
+                    *p = ((*p as u16 + 2 * c[ch] as u16) / 3) as u8;
+                }
+            }
+        }
+        let sc = AttentionCounts::of_image(&att_map.data_m, mask, w, h).map(|c| c.scores());
+        let drive = s.line.drive.split('/').next_back().unwrap_or("");
+        grid.add(&image, &format!("{drive} {}", s.line.frame));
+        grid.add(&Rgb8 { width: w, height: h, data: truth }, "true ground");
+        grid.add(&grey_of(&att.get(0).to_kind(Kind::Float), 1.0), "attention");
+        let label = match sc {
+            Some(sc) => format!("vs truth: precision {:.2} IoU {:.2}", sc.precision, sc.iou),
+            None => "vs truth".to_string(),
+        };
+        grid.add(&overlay, &label);
+    }
+    if grid.is_empty() {
+        return Err(ReportError::Other("no listed frame has a class map (true ground)".into()));
+    }
+    let img = grid.render();
+    groco_core::io::png::write_rgb8_png(out_png, img.width, img.height, &img.data)
+        .map_err(|e| ReportError::Other(e.to_string()))
+}

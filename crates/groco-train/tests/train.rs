@@ -35,6 +35,7 @@ fn tiny_world(dir: &Path) {
         height_range_m: None,
         pitch_range_deg: None,
         roll_range_deg: None,
+        explicit: Default::default(),
         lidar: false,
         stereo: false,
         drive_params: Default::default(),

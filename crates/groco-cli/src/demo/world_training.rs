@@ -10,7 +10,10 @@ use groco_core::dataset::{GtSource, KittiDataset};
 use groco_core::kitti::read_split;
 use groco_synth::writer::{write_world, SynthConfig};
 use groco_train::checkpoint::load_model;
-use groco_train::report::{metrics_table, write_curves_png, write_prediction_grid};
+use groco_train::model::Model;
+use groco_train::report::{
+    hardest_attention_frames, metrics_table, write_attention_grid, write_curves_png, write_prediction_grid,
+};
 use groco_train::trainer::val_options;
 use groco_train::validate::{validate, ValOptions, ValReport};
 use groco_train::{train, Config, TrainOptions};
@@ -18,6 +21,7 @@ use indicatif::{ProgressBar, ProgressStyle};
 
 use super::args::{DemoArgs, DEFAULT_MINUTES};
 use crate::train::{interrupt_flag, TrainProgress};
+use crate::transfer::{all_lines, evaluate_world, generated_world, real_frame, TransferRow, WorldEval, DEFAULT_WORLDS};
 
 /// The demo's GroCo and baseline configurations, compiled in so the binary runs from any directory.
 pub const DEMO_TOML: &str = include_str!("../../../../configs/demo.toml");
@@ -98,9 +102,15 @@ pub fn train_and_report(a: &DemoArgs) -> Result<()> {
         height_range_m: None,
         pitch_range_deg: None,
         roll_range_deg: None,
+        explicit: Default::default(),
         lidar: false,
         stereo: false,
-        drive_params: Default::default(),
+        // The original world for now (its results are the documented ones); a varied demo world
+        // waits for measurements.
+        drive_params: groco_synth::world::DriveParams {
+            style: groco_synth::world::WorldStyle::classic(),
+            ..Default::default()
+        },
     };
     println!("\n== Synthetic world: {} drives x {} frames (KITTI camera) -> {}", a.drives, a.frames, world.display());
     let total = (a.drives * a.frames) as u64;
@@ -146,10 +156,34 @@ pub fn train_and_report(a: &DemoArgs) -> Result<()> {
         &[("GroCo", &groco, false), ("md2", &base, true)],
     )?;
 
-    let report = write_report(out, a, &rg, &rb, true_t, t0.elapsed().as_secs_f64())?;
+    let hardest = hardest_attention_frames(&ds, 4, 0)?;
+    if !hardest.is_empty() {
+        write_attention_grid(&out.join("attention.png"), &ds, &hardest, &groco)?;
+    }
+    let transfer = transfer_rows(out, a, &groco, &groco_cfg)?;
+
+    let report = write_report(out, a, &rg, &rb, &transfer, true_t, t0.elapsed().as_secs_f64())?;
     println!("{report}");
     println!("report: {}", out.join("report.md").display());
     Ok(())
+}
+
+/// GroCo on a small world it never saw (the transfer protocol's world B, `groco transfer`) and on
+/// the real KITTI frame when the samples are there.
+fn transfer_rows(out: &Path, a: &DemoArgs, groco: &Model, cfg: &Config) -> Result<Vec<TransferRow>> {
+    println!("\n== Transfer: an unseen world of another seed and style, and the real KITTI frame");
+    let dir = out.join("transfer");
+    let (name, args) = DEFAULT_WORLDS[0];
+    let world = dir.join(name);
+    let src = generated_world(name, args, &world, 2, a.frames.clamp(3, 20))?;
+    let e = WorldEval { out: out.as_ref(), max_images: 0, pictures: 0 };
+    let (r, _) = evaluate_world(&e, groco, cfg, name, &world, all_lines(&world)?)?;
+    let mut rows = vec![TransferRow::of_report(name, src, &r, None)];
+    let data = a.data.clone().unwrap_or_else(groco_core::testing::shared_data);
+    if data.join("kitti_object_000114").is_dir() {
+        rows.push(real_frame(groco, cfg, &data)?);
+    }
+    Ok(rows)
 }
 
 fn write_report(
@@ -157,6 +191,7 @@ fn write_report(
     a: &DemoArgs,
     rg: &ValReport,
     rb: &ValReport,
+    transfer: &[TransferRow],
     true_t: Option<f64>,
     secs: f64,
 ) -> Result<String> {
@@ -247,6 +282,15 @@ fn write_report(
     if let Some(t) = true_t {
         s += &format!("True mean camera motion per frame in the training drives: {t:.3} m.\n\n");
     }
+    if !transfer.is_empty() {
+        s += "Transfer (`groco transfer` runs the whole protocol): GroCo on data it never saw —\n\n";
+        s += &crate::transfer::table(transfer);
+        s += "\n";
+        for r in transfer {
+            s += &format!("- {}: {}\n", r.name, r.source);
+        }
+        s += "\n";
+    }
     s += "## Checks\n\n";
     for (text, ok) in &checks {
         s += &format!("- {}: {text}\n", fmt_check(*ok));
@@ -261,7 +305,10 @@ fn write_report(
     }
     s += "\n## Pictures\n\n";
     s += "- Learning curves: ![GroCo](groco_curves.png) ![monodepth2](monodepth2_curves.png)\n";
-    s += "- Held-out frames (image, GT, GroCo depth / attention / error, baseline depth median-scaled / error): ![predictions](predictions.png)\n\n";
+    s += "- Held-out frames (image, GT, GroCo depth / attention / error, baseline depth median-scaled / error): ![predictions](predictions.png)\n";
+    s += "- GroCo's attention on the held-out frames with the most non-ground near the camera (image, true ground, \
+          attention, against the truth: green ground attended, red non-ground attended, blue ground missed): \
+          ![attention](attention.png)\n\n";
     s += "Runs: `groco/` and `monodepth2/` (weights.safetensors, log.jsonl, tensorboard/); world: `world/`.\n";
     let path: PathBuf = out.join("report.md");
     groco_core::io::write_atomic(&path, s.as_bytes()).with_context(|| format!("writing {}", path.display()))?;

@@ -6,7 +6,9 @@
 //! curbs, sidewalks, terrain beyond), building facades on both sides (windows, doors, shops,
 //! bricks/panels/plaster, gaps, a second row behind), parked cars, street lamps, signs, and moving
 //! cars whose positions depend on the frame. The vehicle drives along its lane with a smoothly
-//! varying speed.
+//! varying speed. Styled drives add heavy vehicles, close traffic (a following lead, queues,
+//! vehicles beside), pedestrians and cyclists (`vehicles.rs`, `people.rs`), and trees, hedges,
+//! fences / low walls and overpasses (`scenery.rs`).
 //!
 //! Frames (`docs/conventions.md`): world W and vehicle V are x forward, y left, z up (metres; the
 //! ground is z = 0; V's origin is on the ground and its rotation a pure yaw); cameras are x right,
@@ -14,17 +16,23 @@
 //! camera, 0 for sky.
 //!
 //! `generate.rs` builds a drive ([`Drive::generate`]); `render.rs` ray-casts it
-//! ([`Drive::render`], [`Drive::cast_pixel`], [`Drive::cast`]).
+//! ([`Drive::render`], [`Drive::cast_pixel`], [`Drive::cast`]). `lighting.rs` draws the sun, sky
+//! and weather (sun shadows, overcast, fog, dusk); `road.rs` the road surface (cobbles, repair
+//! patches, puddles, asphalt tone, roads without markings) — colours only, never geometry.
 
 mod generate;
 mod geom;
 mod grid;
+mod lighting;
 mod objects;
+mod people;
 mod render;
 mod rng;
 mod road;
+mod scenery;
 pub mod style;
 mod texture;
+mod vehicles;
 
 use groco_core::geometry::Intrinsics;
 use groco_core::DepthMap;
@@ -32,10 +40,10 @@ use nalgebra::{Isometry3, Point3, Vector3};
 
 use geom::Frame2;
 use grid::Grid;
-use objects::{CarModel, Object};
+use objects::Object;
 use rng::Smooth;
 use road::{Layout, RoadCurve};
-use texture::Rgb;
+use vehicles::VehicleModel;
 
 pub use style::{StylePreset, WorldStyle};
 
@@ -52,7 +60,9 @@ pub struct DriveParams {
     pub yaw_drift_deg: f64,
     /// Multiplier for parked cars, poles, signs and building gaps.
     pub object_density: f64,
-    /// Number of moving cars; `None` = drawn from the seed (0..=4). At most 64 are used.
+    /// Number of moving cars of the classic traffic; `None` = drawn from the seed (0..=4). The
+    /// style's traffic (close lead, queue, vehicles beside, extra movers) comes on top; at most 64
+    /// movers in all.
     pub moving_cars: Option<usize>,
     /// The ranges traffic, people, scenery, road, light and sensor are drawn from
     /// ([`WorldStyle::varied`] by default; [`WorldStyle::classic`] is the original world).
@@ -184,23 +194,25 @@ enum Motion {
     Lead { base: f64, amp: f64, g: Smooth },
 }
 
-/// A moving car: its model, lateral offset from the centre line, direction and motion.
+/// Why a mover is there (the classic traffic or one of the style's features).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+enum MoverRole {
+    Classic,
+    CloseLead,
+    Queue,
+    Beside,
+    Extra,
+}
+
+/// A moving vehicle: its model, lateral offset from the centre line, direction and motion.
 #[derive(Clone, Debug)]
 struct Mover {
-    model: CarModel,
+    model: VehicleModel,
     d: f64,
     /// +1 drives towards +s, −1 oncoming.
     dir: f64,
     motion: Motion,
-}
-
-/// The sky of a drive: horizon and zenith colours of the gradient and the cloud layer.
-#[derive(Clone, Debug)]
-struct Sky {
-    horizon: Rgb,
-    zenith: Rgb,
-    cloud_cover: f32,
-    seed: u32,
+    role: MoverRole,
 }
 
 /// A generated drive: the static world, the vehicle's trajectory, moving cars and illumination.
@@ -218,11 +230,8 @@ pub struct Drive {
     movers: Vec<Mover>,
     /// `mover_frames[f·movers + i]`: pose of mover i at frame f.
     mover_frames: Vec<Frame2>,
-    sun: [f64; 3],
-    ambient: f32,
-    sun_k: f32,
-    illum: Vec<f32>,
-    sky: Sky,
+    /// Sun, ambient light, per-frame brightness, sky, fog and shadow casters.
+    light: lighting::Lighting,
 }
 
 impl Drive {
@@ -254,9 +263,26 @@ impl Drive {
         (Point3::new(fr.cx, fr.cy, 0.0), fr.s.atan2(fr.c))
     }
 
+    /// Length, width and height (m) of moving vehicle `i`.
+    pub fn moving_car_size_m(&self, i: usize) -> [f64; 3] {
+        let m = &self.movers[i].model;
+        [m.len, m.wid, m.height()]
+    }
+
+    /// Whether moving vehicle `i` is a heavy vehicle (van, box truck, bus, tractor-trailer).
+    pub fn moving_car_is_heavy(&self, i: usize) -> bool {
+        self.movers[i].model.heavy_kind().is_some()
+    }
+
+    /// The mover following close ahead in the ego lane (the style's stop-and-go lead), if any.
+    pub fn close_lead(&self) -> Option<usize> {
+        self.movers.iter().position(|m| m.role == MoverRole::CloseLead)
+    }
+
     /// Unit vector towards the sun (world frame).
     pub fn sun_direction(&self) -> Vector3<f64> {
-        Vector3::new(self.sun[0], self.sun[1], self.sun[2])
+        let s = &self.light.sun;
+        Vector3::new(s[0], s[1], s[2])
     }
 
     /// Lane width and the ego lane's lateral offset from the centre line (m, left positive).

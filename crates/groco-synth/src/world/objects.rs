@@ -3,11 +3,14 @@
 
 use super::geom::{cylinder_hit, face_normal, Aabb, Frame2, Ray};
 use super::grid::Footprint;
+use super::people::Person;
 use super::rng::Rng;
+use super::scenery::{BoxSet, Tree};
 use super::texture::{
     detail, ffloor, filtered_box, filtered_disc, filtered_pulse, filtered_rect, hash2f, mix, scale, Periodic, Rgb,
 };
 use super::texture::{pmax, pmin};
+use super::vehicles::VehicleModel;
 use super::SurfaceClass;
 
 /// Where a ray met an object, as found by the intersection tests.
@@ -43,7 +46,7 @@ impl ObjHit {
 /// Footprints (m) along the two tangent axes of box face `face`, for a footprint `w` across the
 /// ray: `w·√(1 + (dₐ/dₙ)²)` (the ray's ellipse on the face).
 #[inline]
-fn face_ext(w: f64, dir: &[f64; 3], face: u8) -> [f64; 3] {
+pub(super) fn face_ext(w: f64, dir: &[f64; 3], face: u8) -> [f64; 3] {
     let n = (face >> 1) as usize;
     let inv_dn = 1.0 / pmax(dir[n].abs(), 0.02);
     let mut e = [w; 3];
@@ -690,11 +693,11 @@ impl CarModel {
     }
 }
 
-/// A parked car (static).
+/// A parked vehicle (static): a car or a heavy vehicle (vehicles.rs).
 #[derive(Clone, Debug)]
 pub struct Car {
     pub frame: Frame2,
-    pub model: CarModel,
+    pub model: VehicleModel,
 }
 
 // ---------------------------------------------------------------------------------------------
@@ -947,6 +950,13 @@ pub enum Object {
     Car(Car),
     Pole(Pole),
     Sign(Sign),
+    /// A pedestrian or cyclist (people.rs).
+    Person(Person),
+    /// Scenery (scenery.rs): trees and hedges (vegetation), fences and low walls, overpass parts.
+    Tree(Tree),
+    Hedge(BoxSet),
+    Fence(BoxSet),
+    Bridge(BoxSet),
 }
 
 impl Object {
@@ -954,6 +964,7 @@ impl Object {
         match self {
             Object::Building(_) => SurfaceClass::Building,
             Object::Car(_) => SurfaceClass::Car,
+            Object::Person(_) => SurfaceClass::Person,
             Object::Pole(_) => SurfaceClass::Pole,
             Object::Sign(_) => {
                 if part == 1 {
@@ -962,6 +973,9 @@ impl Object {
                     SurfaceClass::Pole
                 }
             }
+            Object::Tree(_) | Object::Hedge(_) => SurfaceClass::Vegetation,
+            Object::Fence(_) => SurfaceClass::Wall,
+            Object::Bridge(_) => SurfaceClass::Bridge,
         }
     }
 
@@ -978,8 +992,11 @@ impl Object {
         match self {
             Object::Building(b) => obb(&b.frame, &b.aabb()),
             Object::Car(c) => obb(&c.frame, &c.model.bound),
+            Object::Person(p) => obb(&p.frame, &p.bound),
             Object::Pole(p) => p.aabb_xy(),
             Object::Sign(s) => s.aabb_xy(),
+            Object::Tree(t) => t.aabb_xy(),
+            Object::Hedge(p) | Object::Fence(p) | Object::Bridge(p) => obb(&p.frame, &p.bound),
         }
     }
 
@@ -988,10 +1005,13 @@ impl Object {
         match self {
             Object::Building(b) => (b.frame, b.aabb()),
             Object::Car(c) => (c.frame, c.model.bound),
+            Object::Person(p) => (p.frame, p.bound),
             Object::Pole(_) | Object::Sign(_) => {
                 let (x0, x1, y0, y1) = self.aabb_xy();
                 (Frame2::new(0.0, 0.0, 0.0), Aabb::new([x0, y0, 0.0], [x1, y1, self.zmax()]))
             }
+            Object::Tree(t) => t.bound(),
+            Object::Hedge(p) | Object::Fence(p) | Object::Bridge(p) => (p.frame, p.bound),
         }
     }
 
@@ -1004,6 +1024,8 @@ impl Object {
         let poly = match self {
             Object::Building(b) => Some(quad(&b.frame, &b.aabb())),
             Object::Car(c) => Some(quad(&c.frame, &c.model.bound)),
+            Object::Person(p) => Some(quad(&p.frame, &p.bound)),
+            Object::Hedge(p) | Object::Fence(p) | Object::Bridge(p) => Some(quad(&p.frame, &p.bound)),
             _ => None,
         };
         let (x0, x1, y0, y1) = self.aabb_xy();
@@ -1014,8 +1036,11 @@ impl Object {
         match self {
             Object::Building(b) => b.h,
             Object::Car(c) => c.model.height(),
+            Object::Person(p) => p.height(),
             Object::Pole(p) => p.h,
             Object::Sign(s) => pmax(s.plate.hi[2], s.pole.h),
+            Object::Tree(t) => t.zmax(),
+            Object::Hedge(p) | Object::Fence(p) | Object::Bridge(p) => p.zmax(),
         }
     }
 
@@ -1024,8 +1049,11 @@ impl Object {
         match self {
             Object::Building(b) => b.intersect(r, tmin, tmax),
             Object::Car(c) => c.model.intersect_local(&c.frame.local_ray(r), tmin, tmax),
+            Object::Person(p) => p.intersect(r, tmin, tmax),
             Object::Pole(p) => p.intersect(r, tmin, tmax),
             Object::Sign(s) => s.intersect(r, tmin, tmax),
+            Object::Tree(t) => t.intersect(r, tmin, tmax),
+            Object::Hedge(p) | Object::Fence(p) | Object::Bridge(p) => p.intersect(r, tmin, tmax),
         }
     }
 
@@ -1040,6 +1068,9 @@ impl Object {
             }
             Object::Pole(p) => p.shade(r, h, w),
             Object::Sign(s) => s.shade(r, h, w),
+            Object::Person(p) => p.shade(r, h, w),
+            Object::Tree(t) => t.shade(r, h, w),
+            Object::Hedge(p) | Object::Fence(p) | Object::Bridge(p) => p.shade(r, h, w),
         }
     }
 }

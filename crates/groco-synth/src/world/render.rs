@@ -11,7 +11,9 @@
 //! the frame shares (the camera centre in each candidate's frame, building boxes relative to it) is
 //! prepared with the lists, and boxes are tested on the unnormalised pixel ray. [`Drive::cast`]
 //! walks a 2-D uniform grid over x–y with a DDA (empty-space skipping, per-cell heights) up to the
-//! ground hit. Only the nearest hit is shaded, with footprint-filtered textures (`texture.rs`).
+//! ground hit. Only the nearest hit is shaded, with footprint-filtered textures (`texture.rs`);
+//! with sun shadows on, a surface facing the sun also casts one any-hit ray towards it
+//! (`lighting.rs`: one lookup of the objects whose ground shadow covers the point's sun-ray foot).
 //! Rows are rendered in parallel with rayon, by an AVX2 build of the row renderer where the CPU
 //! has one (bit-identical to the baseline build); every pixel is a pure function of the drive,
 //! frame, pose and intrinsics.
@@ -20,9 +22,10 @@ use nalgebra::{Isometry3, Point3, Vector3};
 use rayon::prelude::*;
 
 use super::geom::{self, Frame2, Ray};
-use super::objects::{self, CarModel, Object, RawHit};
+use super::objects::{self, Object, RawHit};
 use super::road::{self, curb_hit};
-use super::texture::{detail, mix, pmax, pmin, smoothstep, Rgb};
+use super::texture::{detail, exp_neg, mix, pmax, pmin, scale, smoothstep, Rgb};
+use super::vehicles::VehicleModel;
 use super::{DepthMap, Drive, Hit, Intrinsics, PixelHit, RenderedFrame, SurfaceClass};
 
 /// Per-frame state used while tracing.
@@ -90,8 +93,8 @@ struct RawDir {
 enum Shape<'a> {
     /// A building's box, as bounds relative to the camera centre in the local frame.
     Box { lo: [f64; 3], hi: [f64; 3] },
-    /// A car (parked or moving) in its local frame.
-    Car(&'a CarModel),
+    /// A vehicle (parked or moving) in its local frame.
+    Car(&'a VehicleModel),
     /// Anything else: tested by [`Object::intersect`] on the world ray.
     Other,
 }
@@ -181,7 +184,7 @@ impl Drive {
     fn frame_ctx(&self, frame: usize) -> FrameCtx<'_> {
         let f = self.check_frame(frame);
         let n = self.movers.len();
-        FrameCtx { movers: &self.mover_frames[f * n..(f + 1) * n], illum: self.illum[f] }
+        FrameCtx { movers: &self.mover_frames[f * n..(f + 1) * n], illum: self.light.illum[f] }
     }
 
     /// Nearest surface along the ray `origin_w + t·dir_w` (dir normalised here) at `frame`, for
@@ -260,15 +263,26 @@ impl Drive {
         let mut depth = vec![0f32; w * h];
         let mut class = vec![0u8; w * h];
         let wide = allow_wide && has_wide_isa();
+        let fx = self.light.effects();
         rgb.par_chunks_mut(w * 3).zip(depth.par_chunks_mut(w)).zip(class.par_chunks_mut(w)).enumerate().for_each(
             |(v, ((rgb_row, depth_row), class_row))| {
                 let out = (rgb_row, depth_row, class_row);
                 #[cfg(target_arch = "x86_64")]
                 if wide {
                     // SAFETY: `has_wide_isa` checked that the CPU has every feature the function enables.
-                    return unsafe { self.render_row_wide(&fc, &cam, &bins, v, out) };
+                    return unsafe {
+                        if fx {
+                            self.render_row_wide::<true>(&fc, &cam, &bins, v, out)
+                        } else {
+                            self.render_row_wide::<false>(&fc, &cam, &bins, v, out)
+                        }
+                    };
                 }
-                self.render_row(&fc, &cam, &bins, v, out)
+                if fx {
+                    self.render_row::<true>(&fc, &cam, &bins, v, out)
+                } else {
+                    self.render_row::<false>(&fc, &cam, &bins, v, out)
+                }
             },
         );
         RenderedFrame { rgb, depth: DepthMap::from_vec(w, h, depth), class }
@@ -283,13 +297,28 @@ impl Drive {
     /// The CPU must support the enabled features (see [`has_wide_isa`]).
     #[cfg(target_arch = "x86_64")]
     #[target_feature(enable = "avx2,bmi1,bmi2,lzcnt,popcnt")]
-    unsafe fn render_row_wide(&self, fc: &FrameCtx, cam: &CamSetup, bins: &Bins, v: usize, out: RowOut) {
-        self.render_row(fc, cam, bins, v, out)
+    unsafe fn render_row_wide<const FX: bool>(
+        &self,
+        fc: &FrameCtx,
+        cam: &CamSetup,
+        bins: &Bins,
+        v: usize,
+        out: RowOut,
+    ) {
+        self.render_row::<FX>(fc, cam, bins, v, out)
     }
 
-    /// Row `v` of [`Drive::render`] into `out`.
+    /// Row `v` of [`Drive::render`] into `out`. `FX`: the drive has shadows or fog; those drives
+    /// have their own build of the row loop, so that the plain one stays as lean as without them.
     #[inline(always)]
-    fn render_row(&self, fc: &FrameCtx, cam: &CamSetup, bins: &Bins, v: usize, (rgb, depth, class): RowOut) {
+    fn render_row<const FX: bool>(
+        &self,
+        fc: &FrameCtx,
+        cam: &CamSetup,
+        bins: &Bins,
+        v: usize,
+        (rgb, depth, class): RowOut,
+    ) {
         let w = cam.k.width;
         let fc = *fc;
         let row = cam.row(v as u32 as f64);
@@ -300,9 +329,9 @@ impl Drive {
             let d = ray.d;
             let fp = cam.inv_f * inv_n;
             let src = Source::Cands { list: bins.tile(u, v), prep: &bins.prep, u: u as u32 as f32, v: vs, raw };
-            let (c, z, cl) = match self.trace_px(&fc, &ray, fp, f64::INFINITY, src) {
+            let (c, z, cl) = match self.trace_px::<FX>(&fc, &ray, fp, f64::INFINITY, src) {
                 Some(p) => (p.rgb, cam.depth(&d, p.t) as f32, p.class as u8),
-                None => (self.sky_colour(&d, fp, fc.illum), 0.0, 0),
+                None => (self.sky_colour::<FX>(&d, fp, fc.illum), 0.0, 0),
             };
             rgb[3 * u] = to_u8(c[0]);
             rgb[3 * u + 1] = to_u8(c[1]);
@@ -315,7 +344,11 @@ impl Drive {
     /// The core ray cast: `d` must be unit. Objects come either from the grid (any ray; all
     /// moving cars are tested) or from a pixel's candidate list (render).
     fn trace(&self, fc: &FrameCtx, ray: &Ray, footprint: f64, max_t: f64, src: Source) -> Option<Hit> {
-        let p = self.trace_px(fc, ray, footprint, max_t, src)?;
+        let p = if self.light.effects() {
+            self.trace_px::<true>(fc, ray, footprint, max_t, src)
+        } else {
+            self.trace_px::<false>(fc, ray, footprint, max_t, src)
+        }?;
         let (o, d) = (&ray.o, &ray.d);
         let q = [o[0] + p.t * d[0], o[1] + p.t * d[1], o[2] + p.t * d[2]];
         Some(Hit {
@@ -327,11 +360,19 @@ impl Drive {
         })
     }
 
-    /// [`Drive::trace`] without assembling a [`Hit`] (what the renderer needs).
+    /// [`Drive::trace`] without assembling a [`Hit`] (what the renderer needs); `FX`: the drive
+    /// has shadows or fog.
     #[inline(always)]
-    fn trace_px(&self, fc: &FrameCtx, ray: &Ray, footprint: f64, max_t: f64, src: Source) -> Option<Px> {
+    fn trace_px<const FX: bool>(
+        &self,
+        fc: &FrameCtx,
+        ray: &Ray,
+        footprint: f64,
+        max_t: f64,
+        src: Source,
+    ) -> Option<Px> {
         let (winner, ground_t) = self.find(fc, ray, max_t, src);
-        Some(self.shade(fc, ray, footprint, winner?, ground_t))
+        Some(self.shade::<FX>(fc, ray, footprint, winner?, ground_t))
     }
 
     /// The nearest surface along `ray` (unit direction) and the ground distance (∞ if none).
@@ -610,7 +651,7 @@ impl Drive {
     }
 
     #[inline(always)]
-    fn shade(&self, fc: &FrameCtx, ray: &Ray, footprint: f64, winner: Winner, ground_t: f64) -> Px {
+    fn shade<const FX: bool>(&self, fc: &FrameCtx, ray: &Ray, footprint: f64, winner: Winner, ground_t: f64) -> Px {
         let (o, d) = (&ray.o, &ray.d);
         let (t, normal, class, albedo) = match winner {
             Winner::Ground { s, d: dd, tx, ty } => {
@@ -648,27 +689,53 @@ impl Drive {
                 (h.t, fc.movers[i].world_dir(n), SurfaceClass::Car, c)
             }
         };
-        let ndl = pmax(normal[0] * self.sun[0] + normal[1] * self.sun[1] + normal[2] * self.sun[2], 0.0) as f32;
-        let k = (self.ambient + self.sun_k * ndl) * fc.illum;
-        let rgb = [(albedo[0] * k).clamp(0.0, 1.0), (albedo[1] * k).clamp(0.0, 1.0), (albedo[2] * k).clamp(0.0, 1.0)];
+        let l = &self.light;
+        let ndl = pmax(normal[0] * l.sun[0] + normal[1] * l.sun[1] + normal[2] * l.sun[2], 0.0) as f32;
+        // Direct light only where the sun is not blocked (shadow rays for surfaces facing it).
+        let lit = match &l.shadows {
+            Some(sh) if FX && ndl > 0.0 => {
+                let own = if let Winner::Static(i, _) = winner { i } else { u32::MAX };
+                if self.sunlit(sh, fc.movers, ray.at(t), own) {
+                    ndl
+                } else {
+                    0.0
+                }
+            }
+            _ => ndl,
+        };
+        let (a, sk) = (&l.ambient, &l.sun_rgb);
+        let k = [(a[0] + sk[0] * lit) * fc.illum, (a[1] + sk[1] * lit) * fc.illum, (a[2] + sk[2] * lit) * fc.illum];
+        let mut rgb = [
+            (albedo[0] * k[0]).clamp(0.0, 1.0),
+            (albedo[1] * k[1]).clamp(0.0, 1.0),
+            (albedo[2] * k[2]).clamp(0.0, 1.0),
+        ];
+        if let (true, Some(fog)) = (FX, &l.fog) {
+            rgb = mix(scale(fog.colour, fc.illum), rgb, exp_neg(fog.sigma_per_m * t as f32));
+        }
         Px { t, normal, class, rgb }
     }
 
     /// Sky colour of a (unit) direction: horizon-to-zenith gradient with a filtered cloud layer.
     /// Depends on the direction only (the sky is at infinity).
     #[inline(always)]
-    fn sky_colour(&self, d: &[f64; 3], footprint: f64, illum: f32) -> Rgb {
+    fn sky_colour<const FX: bool>(&self, d: &[f64; 3], footprint: f64, illum: f32) -> Rgb {
+        let sky = &self.light.sky;
         let e = pmax(d[2], 0.0);
         let g = (e as f32).sqrt();
-        let mut c = mix(self.sky.horizon, self.sky.zenith, g);
-        if self.sky.cloud_cover > 0.0 && e > 0.02 {
+        let mut c = mix(sky.horizon, sky.zenith, g);
+        if sky.cloud_cover > 0.0 && e > 0.02 {
             let h = 1500.0 / e;
             let (x, y) = (d[0] * h, d[1] * h);
             let ext = footprint * h / e;
-            let n = detail(x, y, 0.125, ext, self.sky.seed);
-            let cover =
-                smoothstep(0.55 - 0.5 * self.sky.cloud_cover, 0.9, 0.5 + 1.6 * n) * smoothstep(0.02, 0.12, e as f32);
-            c = mix(c, [0.93, 0.93, 0.95], 0.85 * cover);
+            let n = detail(x, y, 0.125, ext, sky.seed);
+            let cover = smoothstep(0.55 - 0.5 * sky.cloud_cover, 0.9, 0.5 + 1.6 * n) * smoothstep(0.02, 0.12, e as f32);
+            c = mix(c, sky.cloud, 0.85 * cover);
+        }
+        if let (true, Some(fog)) = (FX, &self.light.fog) {
+            // Seen through the fog layer: thickness / sin(elevation).
+            let path = fog.thickness_m / pmax(e as f32, 0.02);
+            c = mix(fog.colour, c, exp_neg(fog.sigma_per_m * path));
         }
         [c[0] * illum, c[1] * illum, c[2] * illum]
     }
@@ -791,21 +858,39 @@ mod tests {
     #[test]
     fn wide_and_baseline_renders_are_identical() {
         // The AVX2 row renderer (where the CPU has it) must give the baseline's bytes exactly:
-        // datasets do not depend on the machine that rendered them.
-        let d = Drive::generate(&DriveParams { seed: 3, frames: 20, moving_cars: Some(3), ..Default::default() });
-        let k = Intrinsics { fx: 300.0, fy: 300.0, cx: 160.3, cy: 60.7, width: 320, height: 120 };
-        let vehicle_from_cam = Isometry3::from_parts(
-            Translation3::new(0.0, 0.0, 1.65),
-            UnitQuaternion::from_rotation_matrix(&nalgebra::Rotation3::from_matrix_unchecked(nalgebra::Matrix3::new(
-                0.0, 0.0, 1.0, -1.0, 0.0, 0.0, 0.0, -1.0, 0.0,
-            ))),
-        );
-        for f in [0, 11] {
-            let pose = d.world_from_vehicle(f) * vehicle_from_cam;
-            let (a, b) = (d.render_with(f, &pose, &k, true), d.render_with(f, &pose, &k, false));
-            assert!(a.class.contains(&(SurfaceClass::Building as u8)));
-            assert!(a.rgb == b.rgb && a.class == b.class, "frame {f}: colours or classes differ");
-            assert!(a.depth.data_m.iter().zip(&b.depth.data_m).all(|(x, y)| x.to_bits() == y.to_bits()), "frame {f}");
+        // datasets do not depend on the machine that rendered them. Also with sun shadows, cobbles,
+        // patches and puddles, and with fog at dusk.
+        let mut sunny = crate::world::WorldStyle::varied();
+        (sunny.light.overcast_prob, sunny.light.fog_prob, sunny.light.sun_elevation_deg) = (0.0, 0.0, (15.0, 25.0));
+        sunny.road.cobble_prob = 1.0;
+        (sunny.road.patches_per_100m, sunny.road.puddles_per_100m) = ((20.0, 20.0), (20.0, 20.0));
+        let mut foggy = crate::world::WorldStyle::varied();
+        (foggy.light.fog_prob, foggy.light.dusk_prob) = (1.0, 1.0);
+        for style in [crate::world::WorldStyle::varied(), sunny, foggy] {
+            let d = Drive::generate(&DriveParams {
+                seed: 3,
+                frames: 20,
+                moving_cars: Some(3),
+                style,
+                ..Default::default()
+            });
+            let k = Intrinsics { fx: 300.0, fy: 300.0, cx: 160.3, cy: 60.7, width: 320, height: 120 };
+            let vehicle_from_cam = Isometry3::from_parts(
+                Translation3::new(0.0, 0.0, 1.65),
+                UnitQuaternion::from_rotation_matrix(&nalgebra::Rotation3::from_matrix_unchecked(
+                    nalgebra::Matrix3::new(0.0, 0.0, 1.0, -1.0, 0.0, 0.0, 0.0, -1.0, 0.0),
+                )),
+            );
+            for f in [0, 11] {
+                let pose = d.world_from_vehicle(f) * vehicle_from_cam;
+                let (a, b) = (d.render_with(f, &pose, &k, true), d.render_with(f, &pose, &k, false));
+                assert!(a.class.contains(&(SurfaceClass::Building as u8)));
+                assert!(a.rgb == b.rgb && a.class == b.class, "frame {f}: colours or classes differ");
+                assert!(
+                    a.depth.data_m.iter().zip(&b.depth.data_m).all(|(x, y)| x.to_bits() == y.to_bits()),
+                    "frame {f}"
+                );
+            }
         }
     }
 }

@@ -4,8 +4,10 @@
 //! centre line), the ground's textures and the curb strips' ray intersection.
 
 use super::rng::{Rng, Smooth};
+use super::style::RoadStyle;
 use super::texture::{
-    detail, ffloor, filtered_box, filtered_pulse, hash2f, mix, octave_fade, value_noise, Periodic, Rgb,
+    detail, ffloor, filtered_box, filtered_pulse, filtered_rect, hash2f, mix, octave_fade, scale, smoothstep,
+    value_noise, Periodic, Rgb,
 };
 use super::texture::{pmax, pmin};
 use super::SurfaceClass;
@@ -390,7 +392,56 @@ pub struct Layout {
     grass: Rgb,
     gravel: Rgb,
     seed: u32,
+    surface: Surface,
 }
+
+/// Per-drive variation of the carriageway (the style's [`RoadStyle`]): cobbles, repair patches
+/// and puddles (the asphalt tone and missing markings change the [`Layout`] itself). Albedo only:
+/// the ground stays the plane z = 0 and keeps its classes.
+#[derive(Clone, Debug, Default)]
+struct Surface {
+    cobble: Option<Cobble>,
+    /// Patches and puddles; `bin_items[bin_start[b]..bin_start[b + 1]]` are those overlapping arc
+    /// lengths `[bin_s0 + b·SPOT_BIN_M, bin_s0 + (b + 1)·SPOT_BIN_M)`.
+    spots: Vec<Spot>,
+    bin_s0: f64,
+    bin_start: Vec<u32>,
+    bin_items: Vec<u32>,
+    /// Sky-tinted sheen of wet asphalt.
+    sheen: Rgb,
+}
+
+/// Setts in running bond: `len` along the road, `wid` across (m), rows offset by half a sett.
+#[derive(Clone, Copy, Debug)]
+struct Cobble {
+    len: f64,
+    wid: f64,
+    joint: f64,
+    stone: Rgb,
+    grout: Rgb,
+    seed: u32,
+}
+
+/// A repair patch or a puddle, within its bounding rectangle in road coordinates.
+#[derive(Clone, Copy, Debug)]
+struct Spot {
+    s0: f64,
+    s1: f64,
+    d0: f64,
+    d1: f64,
+    kind: SpotKind,
+}
+
+#[derive(Clone, Copy, Debug)]
+enum SpotKind {
+    /// The rectangle's asphalt times `lum`, with a dark seam `seam` metres wide along its edge.
+    Patch { lum: f32, seam: f64 },
+    /// A wet area: an ellipse (centre, reciprocal radii) with a noisy edge.
+    Puddle { cs: f64, cd: f64, inv_rs: f64, inv_rd: f64, key: u32 },
+}
+
+/// Bin length (m of arc length) of the spot index.
+const SPOT_BIN_M: f64 = 8.0;
 
 impl Layout {
     pub fn generate(rng: &mut Rng) -> Self {
@@ -461,7 +512,116 @@ impl Layout {
             grass,
             gravel,
             seed,
+            surface: Surface::default(),
         }
+    }
+
+    /// This layout with the drive's road surface from `style` (streams 24: choices, 25: placement of
+    /// patches and puddles along arc lengths `[s_from, s_to]`); `sheen` tints wet asphalt (the sky's
+    /// horizon colour). Zero ranges and probabilities draw nothing that changes the layout.
+    pub fn with_surface(mut self, seed: u64, style: &RoadStyle, s_from: f64, s_to: f64, sheen: Rgb) -> Self {
+        let mut rng = Rng::stream(seed, 24);
+        let no_markings = rng.chance(style.no_markings_prob);
+        let cobble = rng.chance(style.cobble_prob);
+        let tone = rng.range(style.asphalt_tone.0, style.asphalt_tone.1) as f32;
+        let patch_rate = rng.range(style.patches_per_100m.0, style.patches_per_100m.1);
+        let puddle_rate = rng.range(style.puddles_per_100m.0, style.puddles_per_100m.1);
+        if no_markings {
+            self.lines.clear();
+        }
+        if tone != 1.0 {
+            self.asphalt = scale(self.asphalt, tone);
+            self.park_asphalt = scale(self.park_asphalt, tone);
+        }
+        if cobble {
+            let g = rng.range(0.34, 0.48) as f32 * tone;
+            let warm = rng.range(0.0, 0.06) as f32;
+            self.surface.cobble = Some(Cobble {
+                len: rng.range(0.16, 0.26),
+                wid: rng.range(0.09, 0.14),
+                joint: rng.range(0.01, 0.02),
+                stone: [g * (1.0 + warm), g, g * (1.0 - warm)],
+                grout: scale([0.2, 0.19, 0.18], tone),
+                seed: rng.next_u64() as u32,
+            });
+        }
+        self.surface.sheen = sheen;
+        let mut place = Rng::stream(seed, 25);
+        let len = pmax(s_to - s_from, 0.0);
+        let (right, left) = (-self.sides[0].road_edge, self.sides[1].road_edge);
+        let mut spots = Vec::new();
+        let n_patches = (patch_rate * len / 100.0 + place.f64()) as usize;
+        for _ in 0..n_patches {
+            let s0 = place.range(s_from, s_to);
+            let l = place.range(1.5, 9.0);
+            // A whole lane now and then, otherwise a random width somewhere across.
+            let (d0, d1) = if place.chance(0.3) {
+                let lane = place.below(2 * self.lanes_per_dir) as f64 - self.lanes_per_dir as f64;
+                (lane * self.lane_w, (lane + 1.0) * self.lane_w)
+            } else {
+                let (lo, hi) = (pmax(right + 0.2, -self.half_lanes - 1.0), pmin(left - 0.2, self.half_lanes + 1.0));
+                let w = pmin(place.range(0.8, 3.5), hi - lo);
+                let c = place.range(lo + 0.5 * w, hi - 0.5 * w);
+                (c - 0.5 * w, c + 0.5 * w)
+            };
+            let lum = if place.chance(0.6) { place.range(0.68, 0.88) } else { place.range(1.08, 1.25) } as f32;
+            let seam = place.range(0.015, 0.045);
+            spots.push(Spot { s0, s1: s0 + l, d0, d1, kind: SpotKind::Patch { lum, seam } });
+        }
+        let n_puddles = (puddle_rate * len / 100.0 + place.f64()) as usize;
+        for _ in 0..n_puddles {
+            let cs = place.range(s_from, s_to);
+            let rs = place.range(0.6, 3.2);
+            let rd = pmin(place.range(0.35, 1.5), 0.45 * (left - right));
+            // Anywhere on the driving lanes, a third of them along their outer edges (the parking
+            // strips' would mostly hide under the parked cars).
+            let h = self.half_lanes;
+            let cd = if place.chance(0.35) {
+                let edge = if place.chance(0.5) { -h } else { h };
+                edge + place.range(-0.6, 0.6)
+            } else {
+                place.range(-h + 0.3, h - 0.3)
+            };
+            let key = place.next_u64() as u32;
+            // The noisy edge reaches to q ≈ 1.3 (radius × 1.15).
+            let (bs, bd) = (1.2 * rs, 1.2 * rd);
+            spots.push(Spot {
+                s0: cs - bs,
+                s1: cs + bs,
+                d0: cd - bd,
+                d1: cd + bd,
+                kind: SpotKind::Puddle { cs, cd, inv_rs: 1.0 / rs, inv_rd: 1.0 / rd, key },
+            });
+        }
+        if !spots.is_empty() {
+            let (mut lo, mut hi) = (f64::INFINITY, f64::NEG_INFINITY);
+            for sp in &spots {
+                lo = pmin(lo, sp.s0);
+                hi = pmax(hi, sp.s1);
+            }
+            let s0 = lo - 1.0;
+            let nb = ((hi + 1.0 - s0) / SPOT_BIN_M).ceil() as usize + 1;
+            let mut lists: Vec<Vec<u32>> = vec![Vec::new(); nb];
+            for (i, sp) in spots.iter().enumerate() {
+                // Footprints reach a little past the rectangle: list the spot in the bins around it too.
+                let b0 = ((sp.s0 - 1.0 - s0) / SPOT_BIN_M).floor().max(0.0) as usize;
+                let b1 = (((sp.s1 + 1.0 - s0) / SPOT_BIN_M).floor() as usize).min(nb - 1);
+                for l in &mut lists[b0..=b1] {
+                    l.push(i as u32);
+                }
+            }
+            let mut start = vec![0u32];
+            let mut items = Vec::new();
+            for l in lists {
+                items.extend(l);
+                start.push(items.len() as u32);
+            }
+            self.surface.bin_s0 = s0;
+            self.surface.bin_start = start;
+            self.surface.bin_items = items;
+            self.surface.spots = spots;
+        }
+        self
     }
 
     #[inline]
@@ -488,18 +648,25 @@ impl Layout {
             // under one octave of 5 m value noise that hides the repeat (both footprint-filtered);
             // darker wheel tracks.
             let grain = detail(x, y, 400.0, ext, seed);
-            let coarse = (2.0 * value_noise(x * 0.2, y * 0.2, seed) - 1.0) * octave_fade(5.0, ext);
-            let mut lum = 1.0 + 0.5 * grain + 0.08 * coarse;
-            let base = if ad > self.half_lanes { self.park_asphalt } else { self.asphalt };
-            if ad < self.half_lanes {
-                // Wheel tracks, 0.78 m either side of each lane centre (a smooth bump, faded
-                // once it is narrower than the footprint).
-                let lane_pos = (ad / self.lane_w).fract() * self.lane_w - 0.5 * self.lane_w;
-                let q = ((lane_pos.abs() - 0.78) / 0.45) as f32;
-                let bump = pmax(1.0 - q * q, 0.0);
-                lum -= 0.10 * bump * bump * octave_fade(0.6, ext_d);
+            let mut c = if let Some(cb) = &self.surface.cobble {
+                cb.albedo(x, y, s, d, ext_s, ext_d, ext)
+            } else {
+                let coarse = (2.0 * value_noise(x * 0.2, y * 0.2, seed) - 1.0) * octave_fade(5.0, ext);
+                let mut lum = 1.0 + 0.5 * grain + 0.08 * coarse;
+                let base = if ad > self.half_lanes { self.park_asphalt } else { self.asphalt };
+                if ad < self.half_lanes {
+                    // Wheel tracks, 0.78 m either side of each lane centre (a smooth bump, faded
+                    // once it is narrower than the footprint).
+                    let lane_pos = (ad / self.lane_w).fract() * self.lane_w - 0.5 * self.lane_w;
+                    let q = ((lane_pos.abs() - 0.78) / 0.45) as f32;
+                    let bump = pmax(1.0 - q * q, 0.0);
+                    lum -= 0.10 * bump * bump * octave_fade(0.6, ext_d);
+                }
+                [base[0] * lum, base[1] * lum, base[2] * lum]
+            };
+            if !self.surface.spots.is_empty() {
+                c = self.surface.spots(c, s, d, ext_s, ext_d, ext);
             }
-            let mut c = [base[0] * lum, base[1] * lum, base[2] * lum];
             // Painted lines.
             let mut paint = 0.0f32;
             for l in &self.lines {
@@ -558,6 +725,71 @@ impl Layout {
         let lum = 1.0 + 0.3 * grain;
         let c = [self.curb_col[0] * lum, self.curb_col[1] * lum, self.curb_col[2] * lum];
         mix(c, [0.35, 0.35, 0.34], 0.7 * joint)
+    }
+}
+
+impl Cobble {
+    /// Albedo of the setts at road coordinates `(s, d)`: filtered joints (the half-sett offset
+    /// between rows fades out once the footprint spans rows), a per-sett tint and grain.
+    /// Out of line, so that the plain asphalt's code keeps its inlining.
+    #[allow(clippy::too_many_arguments)]
+    #[inline(never)]
+    fn albedo(&self, x: f64, y: f64, s: f64, d: f64, ext_s: f64, ext_d: f64, ext: f64) -> Rgb {
+        let (il, iw) = (1.0 / self.len, 1.0 / self.wid);
+        let row = ffloor(d * iw);
+        let odd = (row as i64 & 1) as f64;
+        let s2 = s + 0.5 * self.len * odd;
+        let col = ffloor(s2 * il);
+        let duty = (self.joint * il) as f32;
+        let js = Periodic::new(s2, self.len, il, ext_s).cover(0.0, self.joint);
+        let js = duty + (js - duty) * octave_fade(2.0 * self.wid, ext_d);
+        let jd = Periodic::new(d, self.wid, iw, ext_d).cover(0.0, self.joint);
+        let joint = 1.0 - (1.0 - js) * (1.0 - jd);
+        let tint = (hash2f(col as i64 as i32, row as i64 as i32, self.seed) - 0.5) * octave_fade(self.wid, ext);
+        let grain = detail(x, y, 300.0, ext, self.seed ^ 0x5E77);
+        let lum = 1.0 + 0.3 * tint + 0.35 * grain;
+        mix(scale(self.stone, lum), self.grout, 0.85 * joint)
+    }
+}
+
+impl Surface {
+    /// `c` with the patches and puddles at road coordinates `(s, d)` applied (footprints `ext_s`,
+    /// `ext_d` along and across the road, `ext` isotropic). Out of line, as [`Cobble::albedo`].
+    #[inline(never)]
+    fn spots(&self, mut c: Rgb, s: f64, d: f64, ext_s: f64, ext_d: f64, ext: f64) -> Rgb {
+        let b = (s - self.bin_s0) * (1.0 / SPOT_BIN_M);
+        if !(b >= 0.0 && b < (self.bin_start.len() - 1) as f64) {
+            return c;
+        }
+        let b = to_index(b);
+        for &i in &self.bin_items[self.bin_start[b] as usize..self.bin_start[b + 1] as usize] {
+            let sp = &self.spots[i as usize];
+            if s + ext_s < sp.s0 || s - ext_s > sp.s1 || d + ext_d < sp.d0 || d - ext_d > sp.d1 {
+                continue;
+            }
+            match sp.kind {
+                SpotKind::Patch { lum, seam } => {
+                    let outer = filtered_rect(s, d, sp.s0, sp.s1, sp.d0, sp.d1, ext_s, ext_d);
+                    let (a0, a1, b0, b1) = (sp.s0 + seam, sp.s1 - seam, sp.d0 + seam, sp.d1 - seam);
+                    let inner = filtered_rect(s, d, a0, a1, b0, b1, ext_s, ext_d);
+                    let k = (1.0 + (lum - 1.0) * inner) * (1.0 - 0.45 * pmax(outer - inner, 0.0));
+                    c = scale(c, k);
+                }
+                SpotKind::Puddle { cs, cd, inv_rs, inv_rd, key } => {
+                    let (u, v) = ((s - cs) * inv_rs, (d - cd) * inv_rd);
+                    let q = (u * u + v * v) as f32;
+                    if q > 1.7 {
+                        continue;
+                    }
+                    let n = (value_noise(s * 1.4, d * 1.4, key) - 0.5) * octave_fade(0.7, ext);
+                    let wet = smoothstep(1.0, 0.6, q + 0.6 * n);
+                    // Darker (wet), with a faint reflection of the sky.
+                    let (k, r) = (1.0 - 0.6 * wet, 0.05 * wet);
+                    c = [c[0] * k + r * self.sheen[0], c[1] * k + r * self.sheen[1], c[2] * k + r * self.sheen[2]];
+                }
+            }
+        }
+        c
     }
 }
 

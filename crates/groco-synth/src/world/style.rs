@@ -97,7 +97,7 @@ pub struct SensorStyle {
     pub white_balance: f64,
     /// Gaussian read noise σ (in 0..255 grey levels), drawn per drive.
     pub noise_sigma: Span,
-    /// Chance that a drive is blurred (defocus / motion), with a Gaussian σ (px at full size) from `blur_px`.
+    /// Chance that a drive is blurred (defocus / motion), with a Gaussian σ (px of the written frame) from `blur_px`.
     pub blur_prob: f64,
     pub blur_px: Span,
     /// Vignetting strength (brightness lost at the image corners), drawn per drive.
@@ -107,7 +107,7 @@ pub struct SensorStyle {
     pub jpeg_quality: (u8, u8),
 }
 
-/// Per-drive jitter of the camera mount and intrinsics around the rig (`groco synth --preset`);
+/// Per-drive jitter of the camera mount and intrinsics around the rig (`groco synth --preset`, applied by the writer);
 /// explicit `--camera-height[-range]`, `--pitch[-range]`, `--roll[-range]`, `--fx`.. take precedence.
 #[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
 #[serde(default, deny_unknown_fields)]

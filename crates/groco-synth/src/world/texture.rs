@@ -41,6 +41,26 @@ pub fn smoothstep(e0: f32, e1: f32, x: f32) -> f32 {
     t * t * (3.0 - 2.0 * t)
 }
 
+/// `e^(−x)` for `x ≥ 0` (relative error < 1e-5; 0 for x ≥ 87 or NaN) from plain arithmetic, so
+/// it is bit-identical on every machine and build (libm's `exp` need not be).
+#[inline(always)]
+#[allow(clippy::neg_cmp_op_on_partial_ord)] // NaN → 0
+pub fn exp_neg(x: f32) -> f32 {
+    if !(x < 87.0) {
+        return 0.0;
+    }
+    // e^(−x) = 2^(−n) · e^(−f·ln 2) with x·log2(e) = n + f, f ∈ [0, 1).
+    let y = pmax(x, 0.0) * std::f32::consts::LOG2_E;
+    let n = y as i32;
+    let z = (y - n as f32) * std::f32::consts::LN_2;
+    // Taylor series of e^(−z) on [0, ln 2] to z⁷.
+    let p = 1.0
+        - z * (1.0
+            - z * (0.5
+                - z * (1.0 / 6.0 - z * (1.0 / 24.0 - z * (1.0 / 120.0 - z * (1.0 / 720.0 - z * (1.0 / 5040.0)))))));
+    f32::from_bits(((127 - n) as u32) << 23) * p
+}
+
 /// 1.5·2⁵²: adding it to a double rounds it to an integer held in the low mantissa bits.
 const ROUND_MAGIC: f64 = 6_755_399_441_055_744.0;
 
@@ -466,6 +486,18 @@ pub fn filtered_disc(dist: f64, r: f64, w: f64) -> f32 {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn exp_neg_matches_exp() {
+        for i in 0..17000 {
+            let x = i as f32 * 0.005;
+            let (a, b) = (exp_neg(x), (-x as f64).exp());
+            assert!(((a as f64 - b) / b).abs() < 1e-5, "{x}: {a} vs {b}");
+        }
+        assert_eq!(exp_neg(0.0), 1.0);
+        assert_eq!(exp_neg(100.0), 0.0);
+        assert_eq!(exp_neg(f32::NAN), 0.0);
+    }
 
     #[test]
     fn value_noise_is_continuous_and_in_range() {
