@@ -96,8 +96,7 @@ fn ground_losses_known_values() {
     assert!(loss_const(&att, &Tensor::full([1, 1, 2, 2], 12.0, F64), &g).is_err());
     // Relative: |D̂ − G|/G = 0.2 → (0.01·0.2 + 0.36·0.2)/2 = 0.037; no prior (G = 0) costs nothing.
     assert!((scalar(&loss_const_relative(&att, &d, &g, 0.0).unwrap()) - 0.037).abs() < 1e-12);
-    let g0 =
-        Tensor::cat(&[Tensor::full([1, 1, 3, 4], 10.0, F64), Tensor::zeros([1, 1, 3, 4], (F64, tch::Device::Cpu))], 0);
+    let g0 = Tensor::cat(&[Tensor::full([1, 1, 3, 4], 10.0, F64), Tensor::zeros([1, 1, 3, 4], F64)], 0);
     assert!((scalar(&loss_const_relative(&att, &d, &g0, 0.0).unwrap()) - 0.001).abs() < 1e-12);
     // A dead zone of 0.05: only 0.15 of the 0.2 counts; one of 0.25 leaves nothing.
     assert!((scalar(&loss_const_relative(&att, &d, &g, 0.05).unwrap()) - 0.02775).abs() < 1e-12);

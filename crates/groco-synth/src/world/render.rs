@@ -188,7 +188,8 @@ impl Drive {
     }
 
     /// Nearest surface along the ray `origin_w + t·dir_w` (dir normalised here) at `frame`, for
-    /// `t < max_t`; `footprint` = ray spread (rad) for texture filtering. `None` = sky.
+    /// `t < max_t`; `footprint` = ray spread (rad) for texture filtering. `None` = sky. Its colour
+    /// is lit without sun shadows and fog (what a LiDAR's reflectance should not see).
     pub fn cast(
         &self,
         frame: usize,
@@ -209,6 +210,7 @@ impl Drive {
             footprint,
             max_t,
             Source::Grid,
+            false,
         )
     }
 
@@ -342,9 +344,11 @@ impl Drive {
     }
 
     /// The core ray cast: `d` must be unit. Objects come either from the grid (any ray; all
-    /// moving cars are tested) or from a pixel's candidate list (render).
-    fn trace(&self, fc: &FrameCtx, ray: &Ray, footprint: f64, max_t: f64, src: Source) -> Option<Hit> {
-        let p = if self.light.effects() {
+    /// moving cars are tested) or from a pixel's candidate list (render); `effects`: shade with
+    /// the drive's shadows and fog.
+    #[allow(clippy::too_many_arguments)]
+    fn trace(&self, fc: &FrameCtx, ray: &Ray, footprint: f64, max_t: f64, src: Source, effects: bool) -> Option<Hit> {
+        let p = if effects && self.light.effects() {
             self.trace_px::<true>(fc, ray, footprint, max_t, src)
         } else {
             self.trace_px::<false>(fc, ray, footprint, max_t, src)
@@ -835,7 +839,7 @@ impl CamSetup {
         prep: &[Prep],
     ) -> Option<(Hit, f64)> {
         let src = Source::Cands { list: cands, prep, u: u as f32, v: v as f32, raw };
-        let hit = drive.trace(fc, ray, self.inv_f * inv_n, f64::INFINITY, src)?;
+        let hit = drive.trace(fc, ray, self.inv_f * inv_n, f64::INFINITY, src, true)?;
         let depth = self.depth(&ray.d, hit.t);
         Some((hit, depth))
     }
