@@ -515,6 +515,17 @@ fn train_resume_and_eval_through_the_cli() {
     assert!(rows[3]["ground_failure_warnings"].as_u64().is_some(), "{}", rows[3]);
     assert!(tdir.join("worlds/C_highcam_harsh/extrinsics.json").is_file());
     assert!(std::fs::read_to_string(tdir.join("transfer.md")).unwrap().contains("--preset highcam --style harsh"));
+    let e = fails(&[
+        "transfer",
+        "--weights",
+        s(&run),
+        "--out",
+        s(&tdir),
+        "--no-generated",
+        "--world",
+        s(&dir.path().join("no_world")),
+    ]);
+    assert!(e.contains("no_world") && e.contains("split"), "{e}");
     let test_lines: Vec<String> = std::fs::read_to_string(world.join("splits/test_files.txt"))
         .unwrap()
         .lines()

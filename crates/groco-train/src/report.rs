@@ -190,6 +190,18 @@ fn tensor_map(t: &Tensor) -> Result<DepthMap, ReportError> {
     groco_nn::tensor_to_depth_map(&t.to_device(tch::Device::Cpu)).map_err(|e| ReportError::Other(e.to_string()))
 }
 
+/// The model's clipped depth and attention of one frame (`rgb: 1×3×H×W`, `ground: 1×1×H×W`, CPU).
+fn predict_frame(model: &Model, rgb: &Tensor, ground: &Tensor) -> Result<(Tensor, Option<Tensor>), ReportError> {
+    model
+        .predict(
+            &rgb.to_device(model.device()),
+            &ground.to_device(model.device()),
+            DEFAULT_MIN_DEPTH_M,
+            DEFAULT_MAX_DEPTH_M,
+        )
+        .map_err(|e| ReportError::Other(e.to_string()))
+}
+
 /// One grid row per listed dataset index: image, GT, then per model its depth, attention (GroCo)
 /// and relative-error map (|pred−gt|/gt, 0..0.5, black = no GT). `models`: (label, model, median-scale?).
 pub fn write_prediction_grid(
@@ -217,14 +229,7 @@ pub fn write_prediction_grid(
             None => grid.add(&Rgb8 { width: w, height: h, data: vec![0; w * h * 3] }, "no GT"),
         }
         for (label, model, median_scale) in models {
-            let (pred, att) = model
-                .predict(
-                    &rgb.to_device(model.device()),
-                    &ground.to_device(model.device()),
-                    DEFAULT_MIN_DEPTH_M,
-                    DEFAULT_MAX_DEPTH_M,
-                )
-                .map_err(|e| ReportError::Other(e.to_string()))?;
+            let (pred, att) = predict_frame(model, &rgb, &ground)?;
             let mut p = tensor_map(&pred.get(0))?;
             if let (true, Some(g)) = (*median_scale, &gt_net) {
                 let mut gv: Vec<f64> = Vec::new();
@@ -327,14 +332,7 @@ pub fn write_attention_grid(
         let Some(mask) = &s.ground_mask else { continue };
         let rgb = Tensor::from_slice(&s.images[t0].data).view([1, 3, h as i64, w as i64]);
         let ground = Tensor::from_slice(&s.ground_m).view([1, 1, h as i64, w as i64]);
-        let (_, att) = model
-            .predict(
-                &rgb.to_device(model.device()),
-                &ground.to_device(model.device()),
-                DEFAULT_MIN_DEPTH_M,
-                DEFAULT_MAX_DEPTH_M,
-            )
-            .map_err(|e| ReportError::Other(e.to_string()))?;
+        let (_, att) = predict_frame(model, &rgb, &ground)?;
         let Some(att) = att else {
             return Err(ReportError::Other("the model has no ground attention (a monodepth2 model?)".into()));
         };

@@ -306,6 +306,18 @@ fn every_shipped_config_parses_and_bad_keys_are_named() {
     let err =
         Config::parse("[data.dataset]\npixel_alignment = \"pil\"\n", Path::new("b.toml")).unwrap_err().to_string();
     assert!(err.contains("b.toml") && err.contains("pil") && err.contains("exact"), "{err}");
+    // The ground constraint's form and its dead zone: named errors.
+    let cfg =
+        Config::parse("[loss]\nconst_form = \"relative\"\nconst_tolerance = 0.05\n", Path::new("c.toml")).unwrap();
+    assert_eq!(cfg.loss.const_tolerance, 0.05);
+    let err = Config::parse("[loss]\nconst_tolerance = 0.05\n", Path::new("d.toml")).unwrap_err().to_string();
+    assert!(err.contains("loss.const_tolerance") && err.contains("relative"), "{err}");
+    let err = Config::parse("[loss]\nconst_form = \"relative\"\nconst_tolerance = 1.5\n", Path::new("e.toml"))
+        .unwrap_err()
+        .to_string();
+    assert!(err.contains("loss.const_tolerance = 1.5"), "{err}");
+    let err = Config::parse("[loss]\nconst_form = \"relativ\"\n", Path::new("f.toml")).unwrap_err().to_string();
+    assert!(err.contains("f.toml") && err.contains("relativ"), "{err}");
 }
 
 /// Two 64×192 random triplets with a flat-ground prior (rows below 36) and their intrinsics.
