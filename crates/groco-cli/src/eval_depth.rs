@@ -21,10 +21,10 @@ pub struct EvalDepthArgs {
     #[arg(long)]
     pub eigen_crop: bool,
     /// GT pixels count above this depth (metres); predictions are clamped to it.
-    #[arg(long = "min-depth", default_value_t = 1e-3)]
+    #[arg(long = "min-depth", default_value_t = 1e-3, value_parser = crate::common::positive_f64, allow_negative_numbers = true)]
     pub min_depth_m: f64,
     /// GT pixels count below this depth (metres); predictions are clamped to it.
-    #[arg(long = "max-depth", default_value_t = 80.0)]
+    #[arg(long = "max-depth", default_value_t = 80.0, value_parser = crate::common::positive_f64, allow_negative_numbers = true)]
     pub max_depth_m: f64,
     /// Keep every GT pixel > 0 (improved / eigen_benchmark protocol) instead of min < gt < max.
     #[arg(long)]

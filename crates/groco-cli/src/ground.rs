@@ -2,7 +2,7 @@
 
 use std::path::PathBuf;
 
-use anyhow::{bail, Context, Result};
+use anyhow::{Context, Result};
 use clap::Args;
 use groco_core::geometry::camera_file::CameraFile;
 use groco_core::geometry::ground::{
@@ -15,6 +15,8 @@ use groco_core::io::png::write_grey8_png;
 use groco_core::kitti::calib::KittiCalib;
 use groco_core::DepthMap;
 use nalgebra::Matrix3;
+
+use crate::common::{finite_f64, positive_f64};
 
 #[derive(Args, Debug)]
 pub struct GroundArgs {
@@ -31,10 +33,10 @@ pub struct GroundArgs {
     #[arg(long)]
     pub height: usize,
     /// Rotation augmentation PITCH YAW ROLL in degrees (GroCo's --rotations): prior of the rotated, cropped camera.
-    #[arg(long, num_args = 3, value_names = ["PITCH", "YAW", "ROLL"], allow_negative_numbers = true)]
+    #[arg(long, num_args = 3, value_names = ["PITCH", "YAW", "ROLL"], allow_negative_numbers = true, value_parser = finite_f64)]
     pub rotations: Option<Vec<f64>>,
     /// Zero values above this depth in metres (GroCo zeroes > 100 m).
-    #[arg(long = "max-depth")]
+    #[arg(long = "max-depth", value_parser = positive_f64, allow_negative_numbers = true)]
     pub max_depth_m: Option<f64>,
     /// Mirror the prior left-right (computed in the unflipped geometry).
     #[arg(long)]
@@ -42,8 +44,9 @@ pub struct GroundArgs {
     /// Camera index of a KITTI calibration (2 = left colour, 3 = right colour).
     #[arg(long, default_value_t = 2)]
     pub cam: usize,
-    /// GroCo mode: the ground plane is this many metres below the LiDAR origin.
-    #[arg(long, default_value_t = GROCO_GROUND_OFFSET_BELOW_LIDAR_M)]
+    /// GroCo mode: the ground plane is this many metres below the LiDAR origin (finite; negative
+    /// = above it).
+    #[arg(long, default_value_t = GROCO_GROUND_OFFSET_BELOW_LIDAR_M, value_parser = finite_f64, allow_negative_numbers = true)]
     pub ground_offset: f64,
     /// Native image size W H when the calibration does not give it (object format without an image beside it).
     #[arg(long, num_args = 2, value_names = ["W", "H"])]
@@ -71,11 +74,6 @@ pub fn compute(a: &GroundArgs) -> Result<GroundResult> {
         Some(v) => Rotation::new(v[0], v[1], v[2]),
         None => Rotation::default(),
     };
-    if let Some(m) = a.max_depth_m {
-        if !(m > 0.0) {
-            bail!("--max-depth must be positive, got {m}");
-        }
-    }
     let opts = GroundOptions { max_depth_m: a.max_depth_m, flip: a.flip };
     let camera = match &a.camera {
         Some(path) => CameraFile::read(path)?.camera(),

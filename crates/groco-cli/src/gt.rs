@@ -45,9 +45,19 @@ pub struct GtArgs {
     /// Native image size W H when an object-format calibration does not give it.
     #[arg(long, num_args = 2, value_names = ["W", "H"])]
     pub native_size: Option<Vec<usize>>,
-    /// Output: a .npy file (single scan) or a directory (split form: 0000000000.npy, ... in list order).
+    /// Output: a .npy file (single scan) or a directory (split form: 0000000000.npy, ... in list
+    /// order; must be absent or empty unless --force).
     #[arg(long)]
     pub out: PathBuf,
+    /// Split form: replace a non-empty --out that holds only GT maps groco wrote (NNNNNNNNNN.npy).
+    #[arg(long)]
+    pub force: bool,
+}
+
+/// Whether a directory entry is a map `gt --split` writes (`0000000000.npy`: ten or more digits).
+fn is_gt_map(entry: &std::path::Path) -> bool {
+    let name = entry.file_name().and_then(|n| n.to_str()).unwrap_or("");
+    entry.is_file() && name.strip_suffix(".npy").is_some_and(|n| n.len() >= 10 && n.bytes().all(|b| b.is_ascii_digit()))
 }
 
 fn mode(a: &GtArgs) -> (GtMode, DepthSource) {
@@ -78,7 +88,8 @@ pub fn run(a: GtArgs) -> Result<()> {
     if lines.is_empty() {
         bail!("{}: the split is empty", split.display());
     }
-    // Check every input first so that nothing is half written on a bad split.
+    // Check every line's inputs first (a corrupt scan, found only when read, is covered by the
+    // staged output below).
     let cache = CalibCache::default();
     let mut jobs = Vec::with_capacity(lines.len());
     for l in &lines {
@@ -91,7 +102,9 @@ pub fn run(a: GtArgs) -> Result<()> {
         }
         jobs.push((calib, cam, size, velo));
     }
-    std::fs::create_dir_all(&a.out).with_context(|| format!("creating {}", a.out.display()))?;
+    // Written into a temporary sibling and moved into place when every map is written, so that
+    // a failure leaves no partial --out and an earlier export's extra maps never remain.
+    let staged = crate::common::StagedDir::begin("--out", &a.out, a.force, "GT maps NNNNNNNNNN.npy", &is_gt_map)?;
     let bar = ProgressBar::new(jobs.len() as u64).with_style(
         ProgressStyle::with_template("{msg} [{bar:40}] {pos}/{len} ({eta})").unwrap().progress_chars("=> "),
     );
@@ -100,11 +113,14 @@ pub fn run(a: GtArgs) -> Result<()> {
     jobs.par_iter().enumerate().try_for_each(|(i, (calib, cam, size, velo))| -> Result<()> {
         let points = read_velodyne(velo)?;
         let map = velodyne_depth_map(calib, &points, *cam, *size, m, src)?;
-        write_depth_npy(&a.out.join(format!("{i:0width$}.npy")), &map)?;
+        let name = format!("{i:0width$}.npy");
+        write_depth_npy(&staged.path().join(&name), &map)
+            .with_context(|| format!("writing {}", staged.target().join(&name).display()))?;
         bar.inc(1);
         Ok(())
     })?;
     bar.finish_and_clear();
-    println!("wrote {} depth maps to {}", jobs.len(), a.out.display());
+    let out = staged.commit()?;
+    println!("wrote {} depth maps to {}", jobs.len(), out.display());
     Ok(())
 }

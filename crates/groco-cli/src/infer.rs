@@ -80,17 +80,18 @@ pub struct InferArgs {
     /// A KITTI calibration directory (GroCo mode: plane 1.65 m below the LiDAR).
     #[arg(long)]
     pub calib: Option<PathBuf>,
-    /// Output directory.
+    /// Output directory (not --input itself nor inside it: the outputs would be read as inputs).
     #[arg(long)]
     pub out: PathBuf,
     /// Outputs to write: any of npy,png,viz,attn,ground,ply (json is always written).
     #[arg(long, default_value = "npy,png,viz,attn,ground,ply", value_parser = parse_save)]
     pub save: SaveSet,
-    /// Warn when the attention covers less of the image than this (default: τ/2 from the τ rule).
-    #[arg(long)]
+    /// Warn when the attention covers less of the image than this fraction in [0, 1] (default:
+    /// τ/2 from the τ rule).
+    #[arg(long, value_parser = crate::common::unit_interval_f64, allow_negative_numbers = true)]
     pub min_attention: Option<f64>,
-    /// Images per network forward.
-    #[arg(long, default_value_t = 4)]
+    /// Images per network forward (at least 1).
+    #[arg(long, default_value_t = 4, value_parser = crate::common::positive_usize)]
     pub batch: usize,
     #[command(flatten)]
     pub device: DeviceArg,
@@ -188,9 +189,7 @@ struct Input {
 
 pub fn run(a: InferArgs) -> anyhow::Result<()> {
     let device = a.device.resolve()?;
-    if a.batch == 0 {
-        bail!("--batch must be at least 1");
-    }
+    crate::common::refuse_out_inside_input("--out", &a.out, "--input", &a.input)?;
     let (mut model, cfg) =
         load_model(&a.weights, device).with_context(|| format!("loading {}", a.weights.display()))?;
     model.prepare_for_inference();
@@ -256,7 +255,18 @@ fn write_outputs(
     att: Option<&Tensor>,
 ) -> anyhow::Result<String> {
     let (path, img) = (&input.path, &input.img);
-    let pred_net = groco_nn::tensor_to_depth_map(pred)?;
+    let mut pred_net = groco_nn::tensor_to_depth_map(pred)?;
+    // A non-finite prediction is an error; a few such pixels (≤ 0.1 %) are written as 0 (no
+    // depth) with a counted warning.
+    let bad_depth = crate::common::zero_non_finite(&path.display().to_string(), &mut pred_net.data_m)?;
+    let mut att_data: Option<Vec<f32>> = match att {
+        Some(t) => Some(Vec::<f32>::try_from(t.to_kind(Kind::Float).flatten(0, -1))?),
+        None => None,
+    };
+    let bad_att = match &mut att_data {
+        Some(d) => crate::common::zero_non_finite(&format!("{} (ground attention)", path.display()), d)?,
+        None => 0,
+    };
     let depth = pred_net.resized_bilinear(img.width, img.height);
     let stem = output_stem(path);
     let out = |ext: &str| a.out.join(format!("{stem}.{ext}"));
@@ -277,7 +287,14 @@ fn write_outputs(
     let valid_ground = cam.ground_net.count_valid() as f64 / (net.0 * net.1) as f64;
     let tau = cam.camera.tau(PATHWAY_WIDTH_M, net.0, net.1);
     let min_att = a.min_attention.unwrap_or(tau / 2.0);
-    let coverage = att.map(|t| t.mean(Kind::Float).double_value(&[]));
+    let coverage = att_data.as_ref().map(|d| d.iter().map(|&v| v as f64).sum::<f64>() / d.len().max(1) as f64);
+    if bad_depth + bad_att > 0 {
+        warnings.push(format!(
+            "the prediction is not finite at {bad_depth} depth and {bad_att} attention pixels (at most {}% allowed): \
+             written as 0 (no depth)",
+            100.0 * crate::common::MAX_NON_FINITE_FRACTION
+        ));
+    }
     if valid_ground == 0.0 {
         warnings.push(
             "the ground prior is empty (camera looking up, or a wrong mount): the scale of this frame cannot be trusted"
@@ -295,31 +312,6 @@ fn write_outputs(
     for w in &warnings {
         eprintln!("warning: {}: {w}", path.display());
     }
-    if a.save.contains(SaveKind::Npy) {
-        write_depth_npy(&out("depth.npy"), &depth)?;
-    }
-    if a.save.contains(SaveKind::Png) {
-        write_depth_png(&out("depth.png"), &depth)?;
-    }
-    if a.save.contains(SaveKind::Viz) {
-        let rgb = groco_core::io::colormap::depth_to_magma_rgb(&depth, 95.0);
-        write_rgb8_png(&out("viz.png"), depth.width, depth.height, &rgb)?;
-    }
-    if a.save.contains(SaveKind::Attn) {
-        if let Some(t) = att {
-            let g = (t.get(0).clamp(0.0, 1.0) * 255.0).round().to_kind(Kind::Uint8).contiguous();
-            let mut data = vec![0u8; net.0 * net.1];
-            g.copy_data(&mut data, net.0 * net.1);
-            write_grey8_png(&out("attn.png"), net.0, net.1, &data)?;
-        }
-    }
-    if a.save.contains(SaveKind::Ground) {
-        write_grey8_png(&out("ground.png"), net.0, net.1, &ground_to_u8(&cam.ground_net, max_m))?;
-    }
-    if a.save.contains(SaveKind::Ply) {
-        let (pts, cols) = groco_core::geometry::pointcloud::depth_to_points(&depth, &cam.camera.intrinsics, Some(img))?;
-        write_ply(&out("ply"), &pts, &cols)?;
-    }
     let k = &cam.camera.intrinsics;
     let json = serde_json::json!({
         "image": path,
@@ -331,11 +323,53 @@ fn write_outputs(
         "attention_coverage": coverage,
         "attention_warning_threshold": min_att,
         "depth_m": {"min": depth.data_m.iter().copied().fold(f32::INFINITY, f32::min), "max": depth.data_m.iter().copied().fold(0.0f32, f32::max)},
+        "non_finite_pixels": {"depth": bad_depth, "attention": bad_att},
         "warnings": warnings,
     });
-    let jp = out("json");
-    groco_core::io::write_atomic(&jp, serde_json::to_string_pretty(&json)?.as_bytes())
-        .with_context(|| format!("writing {}", jp.display()))?;
+    // Each file is written atomically; when one fails, the image's files written before it are
+    // removed, so that an image has all its outputs or none.
+    let mut written: Vec<PathBuf> = Vec::new();
+    let result = (|| -> anyhow::Result<()> {
+        let mut next = |ext: &str| {
+            let p = out(ext);
+            written.push(p.clone());
+            p
+        };
+        if a.save.contains(SaveKind::Npy) {
+            write_depth_npy(&next("depth.npy"), &depth)?;
+        }
+        if a.save.contains(SaveKind::Png) {
+            write_depth_png(&next("depth.png"), &depth)?;
+        }
+        if a.save.contains(SaveKind::Viz) {
+            let rgb = groco_core::io::colormap::depth_to_magma_rgb(&depth, 95.0);
+            write_rgb8_png(&next("viz.png"), depth.width, depth.height, &rgb)?;
+        }
+        if a.save.contains(SaveKind::Attn) {
+            if let Some(d) = &att_data {
+                let data: Vec<u8> = d.iter().map(|&v| (v.clamp(0.0, 1.0) * 255.0).round() as u8).collect();
+                write_grey8_png(&next("attn.png"), net.0, net.1, &data)?;
+            }
+        }
+        if a.save.contains(SaveKind::Ground) {
+            write_grey8_png(&next("ground.png"), net.0, net.1, &ground_to_u8(&cam.ground_net, max_m))?;
+        }
+        if a.save.contains(SaveKind::Ply) {
+            let (pts, cols) =
+                groco_core::geometry::pointcloud::depth_to_points(&depth, &cam.camera.intrinsics, Some(img))?;
+            write_ply(&next("ply"), &pts, &cols)?;
+        }
+        let jp = next("json");
+        groco_core::io::write_atomic(&jp, serde_json::to_string_pretty(&json)?.as_bytes())
+            .with_context(|| format!("writing {}", jp.display()))?;
+        Ok(())
+    })();
+    if let Err(e) = result {
+        for p in &written {
+            let _ = std::fs::remove_file(p);
+        }
+        return Err(e.context(format!("writing the outputs of {} (none of its outputs kept)", path.display())));
+    }
     Ok(format!(
         "{}: {}x{} -> {} (attention {:.1}%{})",
         path.display(),

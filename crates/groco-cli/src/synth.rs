@@ -10,8 +10,10 @@ use groco_core::Intrinsics;
 use groco_synth::rig::Preset;
 use groco_synth::style_file::{read_style, style_toml};
 use groco_synth::world::{DriveParams, StylePreset, WorldStyle};
-use groco_synth::writer::{write_world, ExplicitCamera, SynthConfig};
+use groco_synth::writer::{check_target, write_world, ExplicitCamera, SynthConfig};
 use indicatif::{ProgressBar, ProgressStyle};
+
+use crate::common::{finite_f64, positive_f64};
 
 #[derive(Copy, Clone, Debug, ValueEnum)]
 pub enum PresetArg {
@@ -112,34 +114,34 @@ pub struct SynthArgs {
     pub width: Option<usize>,
     #[arg(long, requires = "width")]
     pub height: Option<usize>,
-    #[arg(long)]
+    #[arg(long, value_parser = positive_f64, allow_negative_numbers = true)]
     pub fx: Option<f64>,
-    #[arg(long)]
+    #[arg(long, value_parser = positive_f64, allow_negative_numbers = true)]
     pub fy: Option<f64>,
-    #[arg(long)]
+    #[arg(long, value_parser = finite_f64, allow_negative_numbers = true)]
     pub cx: Option<f64>,
-    #[arg(long)]
+    #[arg(long, value_parser = finite_f64, allow_negative_numbers = true)]
     pub cy: Option<f64>,
     /// Camera height above the ground, metres.
-    #[arg(long = "camera-height")]
+    #[arg(long = "camera-height", value_parser = positive_f64, allow_negative_numbers = true)]
     pub camera_height_m: Option<f64>,
     /// Camera pitch in degrees (> 0 looks up).
-    #[arg(long = "pitch", allow_negative_numbers = true)]
+    #[arg(long = "pitch", value_parser = finite_f64, allow_negative_numbers = true)]
     pub pitch_deg: Option<f64>,
     /// Camera roll in degrees (> 0 clockwise seen from behind).
-    #[arg(long = "roll", allow_negative_numbers = true)]
+    #[arg(long = "roll", value_parser = finite_f64, allow_negative_numbers = true)]
     pub roll_deg: Option<f64>,
     /// Camera yaw relative to the vehicle in degrees (> 0 right).
-    #[arg(long = "yaw", allow_negative_numbers = true)]
+    #[arg(long = "yaw", value_parser = finite_f64, allow_negative_numbers = true)]
     pub yaw_deg: Option<f64>,
     /// Draw each drive's camera height uniformly from [A, B] (instead of one --camera-height).
-    #[arg(long = "camera-height-range", num_args = 2, value_names = ["A", "B"], allow_negative_numbers = true, conflicts_with = "camera_height_m")]
+    #[arg(long = "camera-height-range", num_args = 2, value_names = ["A", "B"], value_parser = finite_f64, allow_negative_numbers = true, conflicts_with = "camera_height_m")]
     pub camera_height_range_m: Option<Vec<f64>>,
     /// Draw each drive's pitch uniformly from [A, B] degrees (instead of one --pitch).
-    #[arg(long = "pitch-range", num_args = 2, value_names = ["A", "B"], allow_negative_numbers = true, conflicts_with = "pitch_deg")]
+    #[arg(long = "pitch-range", num_args = 2, value_names = ["A", "B"], value_parser = finite_f64, allow_negative_numbers = true, conflicts_with = "pitch_deg")]
     pub pitch_range_deg: Option<Vec<f64>>,
     /// Draw each drive's roll uniformly from [A, B] degrees (instead of one --roll).
-    #[arg(long = "roll-range", num_args = 2, value_names = ["A", "B"], allow_negative_numbers = true, conflicts_with = "roll_deg")]
+    #[arg(long = "roll-range", num_args = 2, value_names = ["A", "B"], value_parser = finite_f64, allow_negative_numbers = true, conflicts_with = "roll_deg")]
     pub roll_range_deg: Option<Vec<f64>>,
     /// Also simulate a 64-beam spinning LiDAR (velodyne_points/data/*.bin).
     #[arg(long)]
@@ -147,7 +149,7 @@ pub struct SynthArgs {
     /// Also render the right camera (image_03, 0.54 m baseline).
     #[arg(long)]
     pub stereo: bool,
-    /// Replace a non-empty --out.
+    /// Replace a non-empty --out that holds an earlier groco synth world (and nothing else).
     #[arg(long)]
     pub force: bool,
 }
@@ -208,6 +210,12 @@ pub fn run(a: SynthArgs) -> Result<()> {
     }
     let Some(out) = a.out.clone() else { bail!("--out is required") };
     let cfg = config(&a)?;
+    cfg.validate()?;
+    // What --force replaces is said before anything happens (write_world checks again).
+    let target = check_target(&out, a.force)?;
+    if let Some(n) = target.replaces {
+        eprintln!("--force: replacing the earlier groco synth world {} ({n} entries)", target.path.display());
+    }
     let total = (cfg.drives * cfg.frames) as u64;
     let bar = ProgressBar::new(total).with_style(
         ProgressStyle::with_template("synth [{bar:40}] {pos}/{len} frames ({per_sec}, eta {eta})")

@@ -2,7 +2,7 @@
 
 use std::cell::OnceCell;
 use std::path::PathBuf;
-use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::atomic::{AtomicBool, AtomicI32, Ordering};
 use std::sync::{Arc, OnceLock};
 
 use anyhow::{bail, Context};
@@ -46,6 +46,11 @@ impl TrainSource {
 }
 
 #[derive(Args)]
+#[command(after_help = "Signals: SIGINT (Ctrl-C), SIGTERM and SIGUSR1 finish the current step, write a checkpoint \
+and exit with 128 + the signal's number (130, 143, 138); --resume then continues bit for bit. A second signal \
+exits at once (128 + its number) without a final checkpoint. A run directory is locked (RUN/.lock) while a \
+trainer uses it; --resume may change only the run-control keys (budget, threads, workers, log / validation / \
+image / checkpoint cadence, image cache).")]
 pub struct TrainArgs {
     #[command(flatten)]
     pub source: TrainSource,
@@ -58,8 +63,8 @@ pub struct TrainArgs {
     /// Stop after N optimiser steps (overrides train.max_steps).
     #[arg(long)]
     pub max_steps: Option<u64>,
-    /// Stop (with a checkpoint) after this many minutes of wall-clock time.
-    #[arg(long)]
+    /// Stop (with a checkpoint) after this many minutes of wall-clock time (finite, > 0).
+    #[arg(long, value_parser = crate::common::positive_f64)]
     pub minutes: Option<f64>,
     /// No progress bar; one log line per train.log_every steps.
     #[arg(long)]
@@ -92,6 +97,8 @@ pub fn run(a: TrainArgs) -> anyhow::Result<()> {
     if let Some(n) = a.max_steps {
         config.train.max_steps = Some(n);
     }
+    // --threads / --max-steps went into the config: the same range checks apply to them.
+    config.validate(&a.source.config).context("after --threads / --max-steps")?;
     let opts = TrainOptions {
         config,
         data_root,
@@ -104,9 +111,14 @@ pub fn run(a: TrainArgs) -> anyhow::Result<()> {
         stop: Some(interrupt_flag()),
     };
     let s = train(&opts)?;
+    let signal = s.interrupted.then(stop_signal).flatten();
     println!(
         "{} after {} steps ({:.1} min): {}",
-        if s.interrupted { "interrupted" } else { "done" },
+        match signal {
+            Some(sig) => format!("interrupted ({})", signal_name(sig)),
+            None if s.interrupted => "interrupted".to_string(),
+            None => "done".to_string(),
+        },
         s.steps,
         s.seconds / 60.0,
         s.run_dir.display()
@@ -119,6 +131,15 @@ pub fn run(a: TrainArgs) -> anyhow::Result<()> {
     }
     if let Some(v) = &s.val {
         println!("{}", v.summary_line());
+    }
+    if s.interrupted {
+        // The checkpoint is written: exit with the status that says "stopped by this signal", so a
+        // scheduler or script can tell an interrupted run (resume it) from a finished one.
+        let code = interrupted_exit_status(signal.unwrap_or(libc::SIGINT));
+        println!("resume with --resume (exit status {code})");
+        let _ = std::io::Write::flush(&mut std::io::stdout());
+        log::logger().flush();
+        std::process::exit(code);
     }
     Ok(())
 }
@@ -193,23 +214,76 @@ impl Drop for TrainProgress {
     }
 }
 
-/// The stop flag for a training run, set by Ctrl-C: the trainer finishes its step, writes a
-/// checkpoint and returns; a second Ctrl-C exits at once. Installs the handler on the first call;
-/// every call clears the flag for the new run.
+/// The signals that stop a training run cleanly: Ctrl-C, a scheduler's pre-emption (SLURM,
+/// Kubernetes) and SLURM's `--signal` warning ahead of the time limit.
+pub const STOP_SIGNALS: [libc::c_int; 3] = [libc::SIGINT, libc::SIGTERM, libc::SIGUSR1];
+
+/// The first stop signal of the current run (0 = none yet), for the exit status.
+static STOP_SIGNAL: AtomicI32 = AtomicI32::new(0);
+
+/// The exit status of a run stopped by `signal`: the shell's 128 + its number (SIGINT 130,
+/// SIGTERM 143, SIGUSR1 138), so a scheduler or script sees the run was interrupted.
+pub fn interrupted_exit_status(signal: libc::c_int) -> i32 {
+    128 + signal
+}
+
+/// The stop signal received since the last [`interrupt_flag`] call, if any.
+pub fn stop_signal() -> Option<libc::c_int> {
+    Some(STOP_SIGNAL.load(Ordering::SeqCst)).filter(|&s| s != 0)
+}
+
+/// The stop flag for a training run, set by SIGINT (Ctrl-C), SIGTERM or SIGUSR1: the trainer
+/// finishes its step, writes a checkpoint and returns; a second signal exits at once (`_exit`, status
+/// 128 + its number) without running libtorch's exit-time destructors from a signal context.
+/// Installs the handlers on the first call; every call clears the flag for the new run.
 pub fn interrupt_flag() -> Arc<AtomicBool> {
     static FLAG: OnceLock<Arc<AtomicBool>> = OnceLock::new();
     let flag = FLAG.get_or_init(|| {
         let flag = Arc::new(AtomicBool::new(false));
-        let seen = Arc::clone(&flag);
-        let _ = ctrlc::set_handler(move || {
-            if seen.swap(true, Ordering::SeqCst) {
-                eprintln!("\nsecond Ctrl-C: exiting without a final checkpoint");
-                std::process::exit(130);
+        for sig in STOP_SIGNALS {
+            let seen = Arc::clone(&flag);
+            // SAFETY: the handler only does async-signal-safe things: atomics, write(2), _exit(2).
+            let r = unsafe { signal_hook::low_level::register(sig, move || on_stop_signal(sig, &seen)) };
+            if let Err(e) = r {
+                log::warn!("cannot handle {}: {e}; it will stop training without a checkpoint", signal_name(sig));
             }
-            eprintln!("\nCtrl-C: finishing the current step and writing a checkpoint ...");
-        });
+        }
         flag
     });
     flag.store(false, Ordering::SeqCst);
+    STOP_SIGNAL.store(0, Ordering::SeqCst);
     Arc::clone(flag)
+}
+
+/// The name of a stop signal, for messages.
+pub fn signal_name(sig: libc::c_int) -> &'static str {
+    match sig {
+        libc::SIGINT => "SIGINT",
+        libc::SIGTERM => "SIGTERM",
+        libc::SIGUSR1 => "SIGUSR1",
+        _ => "signal",
+    }
+}
+
+/// Runs inside the signal handler: the first signal sets the flag (and says so), the next exits.
+fn on_stop_signal(sig: libc::c_int, seen: &AtomicBool) {
+    if seen.swap(true, Ordering::SeqCst) {
+        write_stderr(b"\nsecond stop signal: exiting without a final checkpoint\n");
+        signal_hook::low_level::exit(interrupted_exit_status(sig));
+    }
+    let _ = STOP_SIGNAL.compare_exchange(0, sig, Ordering::SeqCst, Ordering::SeqCst);
+    write_stderr(match sig {
+        libc::SIGINT => b"\nCtrl-C (SIGINT): finishing the current step and writing a checkpoint ...\n".as_slice(),
+        libc::SIGTERM => b"\nSIGTERM: finishing the current step and writing a checkpoint ...\n",
+        libc::SIGUSR1 => b"\nSIGUSR1: finishing the current step and writing a checkpoint ...\n",
+        _ => b"\nstop signal: finishing the current step and writing a checkpoint ...\n",
+    });
+}
+
+/// `write(2)` to stderr: unlike `eprintln!` (which takes a lock), safe inside a signal handler.
+fn write_stderr(msg: &[u8]) {
+    // SAFETY: write(2) on a valid buffer; the result is ignored (nothing else can be done there).
+    unsafe {
+        let _ = libc::write(libc::STDERR_FILENO, msg.as_ptr().cast(), msg.len());
+    }
 }

@@ -54,9 +54,9 @@ pub struct TransferArgs {
     #[arg(long)]
     pub train_world: Option<PathBuf>,
     /// Drives and frames of each generated world (every frame of an unseen world is evaluated).
-    #[arg(long, default_value_t = 3)]
+    #[arg(long, default_value_t = 3, value_parser = crate::common::positive_usize)]
     pub drives: usize,
-    #[arg(long, default_value_t = 30)]
+    #[arg(long, default_value_t = 30, value_parser = crate::common::positive_usize)]
     pub frames: usize,
     /// Skip the generated worlds B and C.
     #[arg(long)]

@@ -602,6 +602,7 @@ fn train_resume_and_eval_through_the_cli() {
         "64",
         "--save-pred",
         s(&preds),
+        "--force",
         "--json",
         s(&j2),
     ]);

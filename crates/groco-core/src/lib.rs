@@ -2,7 +2,8 @@
 //!
 //! Rooms: [`geometry`] (cameras, the ground prior, depth maps, images), [`kitti`] and [`ddad`]
 //! (one reader per dataset), [`dataset`] (the training / evaluation pipeline), [`eval`] (metrics),
-//! [`io`] (file codecs). Nothing here depends on libtorch, so it builds and tests in seconds.
+//! [`io`] (file codecs), [`limits`] (the resource limits of every reader). Nothing here depends
+//! on libtorch, so it builds and tests in seconds.
 //! Axes, units and pixel conventions: `docs/conventions.md`.
 
 pub mod dataset;
@@ -11,8 +12,10 @@ pub mod eval;
 pub mod geometry;
 pub mod io;
 pub mod kitti;
+pub mod limits;
 
 pub use geometry::{Camera, CameraMount, DepthMap, GroundModel, Intrinsics, PixelAlignment};
+pub use limits::{check_image_size, ImageSizeError};
 
 /// Locating the real reference samples shipped in the repository's `data/` folder (KITTI, DDAD,
 /// GroCo's example, Monodepth2's splits; provenance and licences in `data/README.md`) for tests

@@ -1,5 +1,7 @@
-//! Property tests: the text parsers (split lists, calibration `KEY: VALUES`, velodyne bytes) never
-//! panic, on arbitrary input or on mutations of real lines, and round-trip valid input.
+//! Property tests: every parser a user's file reaches (split lists, calibration `KEY: VALUES`,
+//! velodyne bytes, `camera.toml`, `.npy`, `.npz`, PNG/JPEG, DGP JSON) never panics, on arbitrary
+//! input or on mutations of real files, never allocates beyond the documented limits, and the
+//! text parsers round-trip valid input.
 
 use std::path::Path;
 
@@ -166,5 +168,355 @@ proptest! {
         b.extend_from_slice(header.as_bytes());
         b.extend_from_slice(&tail);
         let _ = groco_core::io::npy::parse_npy(&b, p);
+    }
+}
+
+// ------------------------------------------------------------------------------------------------
+// Every other parser a user's file reaches (issue #19): camera.toml, .npy headers, .npz archives,
+// PNG/JPEG headers, DGP JSON — mutated byte-wise, truncated and with inflated header numbers.
+// Never a panic, and the largest single allocation of each case stays within the documented
+// limits (measured per thread by a counting allocator, so parallel tests do not interfere).
+
+use std::alloc::{GlobalAlloc, Layout, System};
+use std::cell::Cell;
+
+use groco_core::ddad::{read_lidar_npz, DdadScene};
+use groco_core::geometry::CameraFile;
+use groco_core::io::image::decode_image_rgb8;
+use groco_core::io::npy::{encode_npy_f32, parse_npy, read_npz, MAX_NPY_ELEMENTS};
+use groco_core::limits::{check_image_size, MAX_IMAGE_BYTES};
+
+struct PerThreadLargest;
+
+thread_local! {
+    static LARGEST: Cell<usize> = const { Cell::new(0) };
+}
+
+fn note(size: usize) {
+    let _ = LARGEST.try_with(|l| l.set(l.get().max(size)));
+}
+
+unsafe impl GlobalAlloc for PerThreadLargest {
+    unsafe fn alloc(&self, l: Layout) -> *mut u8 {
+        note(l.size());
+        unsafe { System.alloc(l) }
+    }
+    unsafe fn alloc_zeroed(&self, l: Layout) -> *mut u8 {
+        note(l.size());
+        unsafe { System.alloc_zeroed(l) }
+    }
+    unsafe fn dealloc(&self, p: *mut u8, l: Layout) {
+        unsafe { System.dealloc(p, l) }
+    }
+    unsafe fn realloc(&self, p: *mut u8, l: Layout, new: usize) -> *mut u8 {
+        note(new);
+        unsafe { System.realloc(p, l, new) }
+    }
+}
+
+#[global_allocator]
+static ALLOC: PerThreadLargest = PerThreadLargest;
+
+/// Runs `f` and returns the largest single allocation it made on this thread (bytes).
+fn largest_allocation(f: impl FnOnce()) -> usize {
+    LARGEST.with(|l| l.set(0));
+    f();
+    LARGEST.with(|l| l.get())
+}
+
+const MIB: usize = 1 << 20;
+
+const CAMERA_TOML: &str = "[intrinsics]\nfx = 721.5377\nfy = 721.5377\ncx = 609.5593\ncy = 172.854\n\
+width = 1242\nheight = 375\n\n[mount]\nheight_m = 1.65\npitch_deg = 0.0\nroll_deg = 0.0\n";
+
+/// Numbers that break naive size arithmetic.
+fn inflated_number() -> impl Strategy<Value = String> {
+    prop_oneof![
+        prop::sample::select(vec![
+            "0",
+            "-1",
+            "4294967295",
+            "4294967296",
+            "18446744073709551615",
+            "18446744073709551616",
+            "9223372036854775807",
+            "1e308",
+            "-1e308",
+            "inf",
+            "nan",
+            "16385",
+            "65536",
+            "100000",
+        ])
+        .prop_map(str::to_string),
+        any::<u64>().prop_map(|x| x.to_string()),
+        any::<u32>().prop_map(|x| x.to_string()),
+    ]
+}
+
+/// Replaces the `k`-th number (a run of ASCII digits) of `text` with `with`.
+fn replace_number(text: &str, k: usize, with: &str) -> String {
+    let b = text.as_bytes();
+    let mut runs = vec![];
+    let mut i = 0;
+    while i < b.len() {
+        if b[i].is_ascii_digit() {
+            let s = i;
+            while i < b.len() && b[i].is_ascii_digit() {
+                i += 1;
+            }
+            runs.push((s, i));
+        } else {
+            i += 1;
+        }
+    }
+    if runs.is_empty() {
+        return text.to_string();
+    }
+    let (s, e) = runs[k % runs.len()];
+    format!("{}{with}{}", &text[..s], &text[e..])
+}
+
+/// Byte-wise edits: (position, kind, byte) = delete, insert or replace; then an optional cut.
+fn mutate_bytes(bytes: &[u8], edits: &[(usize, u8, u8)], cut: Option<usize>) -> Vec<u8> {
+    let mut b = bytes.to_vec();
+    for &(pos, kind, x) in edits {
+        let i = pos % (b.len() + 1);
+        match kind % 3 {
+            0 if i < b.len() => {
+                b.remove(i);
+            }
+            1 => b.insert(i, x),
+            _ if i < b.len() => b[i] = x,
+            _ => b.push(x),
+        }
+    }
+    if let Some(c) = cut {
+        b.truncate(c % (b.len() + 1));
+    }
+    b
+}
+
+fn byte_edits() -> impl Strategy<Value = Vec<(usize, u8, u8)>> {
+    prop::collection::vec((any::<usize>(), any::<u8>(), any::<u8>()), 1..6)
+}
+
+/// Byte edits confined to the first `span` bytes (a header).
+fn header_edits(span: usize) -> impl Strategy<Value = Vec<(usize, u8, u8)>> {
+    prop::collection::vec((0..span, any::<u8>(), any::<u8>()), 1..6)
+}
+
+fn npz_bytes(members: &[(&str, Vec<u8>)], deflate: bool) -> Vec<u8> {
+    let mut z = zip::ZipWriter::new(std::io::Cursor::new(Vec::new()));
+    let method = if deflate { zip::CompressionMethod::Deflated } else { zip::CompressionMethod::Stored };
+    for (name, bytes) in members {
+        z.start_file(*name, zip::write::FileOptions::default().compression_method(method)).unwrap();
+        std::io::Write::write_all(&mut z, bytes).unwrap();
+    }
+    z.finish().unwrap().into_inner()
+}
+
+fn small_png() -> Vec<u8> {
+    let rgb: Vec<u8> = (0..16 * 8 * 3).map(|i| (i * 7 % 251) as u8).collect();
+    groco_core::io::png::encode_rgb8_png(Path::new("s.png"), 16, 8, &rgb).unwrap()
+}
+
+fn small_jpeg() -> Vec<u8> {
+    let rgb: Vec<u8> = (0..16 * 8 * 3).map(|i| (i * 7 % 251) as u8).collect();
+    let mut out = Vec::new();
+    image::codecs::jpeg::JpegEncoder::new_with_quality(&mut out, 90)
+        .encode(&rgb, 16, 8, image::ExtendedColorType::Rgb8)
+        .unwrap();
+    out
+}
+
+/// The PNG CRC-32 (ISO 3309), so that a forged IHDR is read rather than rejected by its CRC.
+fn crc32(bytes: &[u8]) -> u32 {
+    let mut c = !0u32;
+    for &b in bytes {
+        c ^= b as u32;
+        for _ in 0..8 {
+            c = if c & 1 != 0 { 0xEDB8_8320 ^ (c >> 1) } else { c >> 1 };
+        }
+    }
+    !c
+}
+
+fn shared(rel: &str) -> std::path::PathBuf {
+    groco_core::testing::shared_data().join(rel)
+}
+
+const DDAD_SCENE: &str = "ddad_dgp_sample/scene_01/scene_a8dc5ed1da0923563f85ea129f0e0a83e7fe1867.json";
+const DDAD_CALIB: &str = "ddad_dgp_sample/scene_01/calibration/c0e1a6f1c439b282be0066d8dfcad9dd54782030.json";
+
+proptest! {
+    #![proptest_config(ProptestConfig { cases: 512, failure_persistence: None, .. ProptestConfig::default() })]
+
+    #[test]
+    fn camera_file_parser_never_panics_on_mutated_files(e in edits(), k in any::<usize>(), n in inflated_number()) {
+        for text in [mutate(CAMERA_TOML, &e), replace_number(CAMERA_TOML, k, &n)] {
+            let big = largest_allocation(|| match CameraFile::parse(&text, Path::new("cam.toml")) {
+                Ok(c) => {
+                    let k = c.intrinsics;
+                    assert!(check_image_size(k.width, k.height, "x").is_ok());
+                    let _ = c.camera().ground_prior_at(8, 4, groco_core::PixelAlignment::Groco, None);
+                }
+                Err(err) => assert!(err.to_string().starts_with("cam.toml: "), "{err}"),
+            });
+            prop_assert!(big < MIB, "{} bytes", big);
+        }
+    }
+
+    #[test]
+    fn calib_parser_never_panics_on_inflated_numbers(k in any::<usize>(), n in inflated_number(), which in 0usize..3) {
+        let base = [CAM_TO_CAM, VELO_TO_CAM, OBJECT][which];
+        let text = replace_number(base, k, &n);
+        let v2c = KeyValues::parse(VELO_TO_CAM, Path::new("v2c.txt")).unwrap();
+        let big = largest_allocation(|| {
+            if let Ok(kv) = KeyValues::parse(&text, Path::new("fuzz.txt")) {
+                exercise_calib(&kv, &v2c);
+                if let Ok(c) = KittiCalib::from_raw(&kv, &v2c, Path::new("mem")) {
+                    let size = c.image_size(2, None).unwrap();
+                    assert!(check_image_size(size.0, size.1, "x").is_ok());
+                }
+            }
+        });
+        prop_assert!(big < MIB, "{} bytes", big);
+    }
+
+    #[test]
+    fn npy_parser_bounds_inflated_shapes(dims in prop::collection::vec(inflated_number(), 0..4), descr in prop::sample::select(vec!["<f4", "<f8", "<u2", "|u1", ">f4", "<i8"]), body in 0usize..512) {
+        let header = format!("{{'descr': '{descr}', 'fortran_order': False, 'shape': ({}), }}\n", dims.join(", "));
+        let mut b = b"\x93NUMPY\x01\x00".to_vec();
+        b.extend_from_slice(&(header.len() as u16).to_le_bytes());
+        b.extend_from_slice(header.as_bytes());
+        b.extend(std::iter::repeat_n(0u8, body));
+        let mut result = None;
+        let big = largest_allocation(|| result = Some(parse_npy(&b, Path::new("f.npy"))));
+        if let Some(Ok(a)) = result {
+            // Every element read is backed by at least one byte of the body.
+            prop_assert!(a.data.len() <= MAX_NPY_ELEMENTS && a.data.len() <= body);
+        }
+        prop_assert!(big < MIB, "{} bytes", big);
+    }
+
+    #[test]
+    fn npy_parser_never_panics_on_a_mutated_real_header(e in header_edits(128), cut in prop::option::of(0usize..4096)) {
+        let real = npy_fixture();
+        let b = mutate_bytes(&real[..4096], &e, cut);
+        let big = largest_allocation(|| {
+            if let Err(err) = parse_npy(&b, Path::new("gt.npy")) {
+                assert!(err.to_string().starts_with("gt.npy"), "{err}");
+            }
+        });
+        prop_assert!(big < 4 * MIB, "{} bytes", big);
+    }
+
+    #[test]
+    fn image_decoder_never_panics_on_mutated_files(e in byte_edits(), cut in prop::option::of(any::<usize>()), which in 0usize..3) {
+        let base = match which {
+            0 => small_png(),
+            1 => small_jpeg(),
+            _ => std::fs::read(shared("groco_example/ground.png")).unwrap(),
+        };
+        let b = mutate_bytes(&base, &e, cut);
+        let big = largest_allocation(|| {
+            if let Err(err) = decode_image_rgb8(&b, Path::new("img.png")) {
+                assert!(err.to_string().starts_with("img.png: "), "{err}");
+            }
+        });
+        prop_assert!(big as u64 <= MAX_IMAGE_BYTES, "{} bytes", big);
+    }
+
+    #[test]
+    fn image_decoder_bounds_inflated_header_sizes(w in inflated_number(), h in inflated_number(), jpeg in any::<bool>()) {
+        let (w, h) = (w.parse::<u64>().unwrap_or(7) as u32, h.parse::<u64>().unwrap_or(7) as u32);
+        let b = if jpeg {
+            // SOF0: FF C0 len(2) precision(1) height(2) width(2).
+            let mut b = small_jpeg();
+            let sof = (2..b.len() - 1).find(|&i| b[i] == 0xFF && b[i + 1] == 0xC0).unwrap();
+            b[sof + 5..sof + 7].copy_from_slice(&(h as u16).to_be_bytes());
+            b[sof + 7..sof + 9].copy_from_slice(&(w as u16).to_be_bytes());
+            b
+        } else {
+            let mut b = small_png();
+            b[16..20].copy_from_slice(&w.to_be_bytes());
+            b[20..24].copy_from_slice(&h.to_be_bytes());
+            let crc = crc32(&b[12..29]);
+            b[29..33].copy_from_slice(&crc.to_be_bytes());
+            b
+        };
+        let mut result = None;
+        let big = largest_allocation(|| result = Some(decode_image_rgb8(&b, Path::new("claim.png"))));
+        if let Some(Ok(img)) = result {
+            prop_assert!(check_image_size(img.width, img.height, "x").is_ok());
+        }
+        prop_assert!(big as u64 <= MAX_IMAGE_BYTES, "{} bytes", big);
+    }
+}
+
+fn npy_fixture() -> Vec<u8> {
+    std::fs::read(shared("kitti_object_000114/000114_md2gt_cam2_veldepthFalse.npy")).unwrap()
+}
+
+proptest! {
+    #![proptest_config(ProptestConfig { cases: 128, failure_persistence: None, .. ProptestConfig::default() })]
+
+    #[test]
+    fn npz_reader_never_panics_on_mutated_archives(e in byte_edits(), cut in prop::option::of(any::<usize>()), deflate in any::<bool>(), n in inflated_number()) {
+        let sweep = encode_npy_f32(&[3, 4], &[1., 2., 3., 0.5, 4., 5., 6., 0.5, 7., 8., 9., 0.5]);
+        // The same sweep under a header announcing `n` points.
+        let header = format!("{{'descr': '<f4', 'fortran_order': False, 'shape': ({n}, 4), }}\n");
+        let mut inflated = b"\x93NUMPY\x01\x00".to_vec();
+        inflated.extend_from_slice(&(header.len() as u16).to_le_bytes());
+        inflated.extend_from_slice(header.as_bytes());
+        inflated.extend_from_slice(&sweep[10 + u16::from_le_bytes([sweep[8], sweep[9]]) as usize..]);
+        let dir = tempfile::tempdir().unwrap();
+        for (i, bytes) in [
+            mutate_bytes(&npz_bytes(&[("data.npy", sweep.clone())], deflate), &e, cut),
+            npz_bytes(&[("data.npy", inflated)], deflate),
+        ]
+        .into_iter()
+        .enumerate()
+        {
+            let p = dir.path().join(format!("s{i}.npz"));
+            std::fs::write(&p, &bytes).unwrap();
+            let big = largest_allocation(|| {
+                if let Err(err) = read_lidar_npz(&p) {
+                    assert!(err.to_string().contains(&format!("s{i}.npz")), "{err}");
+                }
+                let _ = read_npz(&p, "data");
+            });
+            prop_assert!(big < 4 * MIB, "{} bytes", big);
+        }
+    }
+
+    #[test]
+    fn dgp_json_reader_never_panics_on_mutated_files(e in byte_edits(), cut in prop::option::of(any::<usize>()), k in any::<usize>(), n in inflated_number(), calib in any::<bool>()) {
+        let dir = tempfile::tempdir().unwrap();
+        let scene = dir.path().join("scene.json");
+        let cal_dir = dir.path().join("calibration");
+        std::fs::create_dir(&cal_dir).unwrap();
+        let cal = cal_dir.join(Path::new(DDAD_CALIB).file_name().unwrap());
+        let (scene_text, cal_text) = (std::fs::read(shared(DDAD_SCENE)).unwrap(), std::fs::read(shared(DDAD_CALIB)).unwrap());
+        let (target, text, other, other_text) =
+            if calib { (&cal, &cal_text, &scene, &scene_text) } else { (&scene, &scene_text, &cal, &cal_text) };
+        std::fs::write(other, other_text).unwrap();
+        for bytes in [mutate_bytes(text, &e, cut), replace_number(&String::from_utf8_lossy(text), k, &n).into_bytes()] {
+            std::fs::write(target, &bytes).unwrap();
+            let big = largest_allocation(|| match DdadScene::load(&scene) {
+                Ok(s) => {
+                    for c in s.cameras.values() {
+                        assert!(check_image_size(c.intrinsics.width, c.intrinsics.height, "x").is_ok());
+                        let _ = groco_core::ddad::ground_prior_for(c, 16, 8, &Default::default());
+                    }
+                }
+                Err(err) => {
+                    let msg = err.to_string();
+                    assert!(msg.contains("scene.json") || msg.contains(".json"), "{msg}");
+                }
+            });
+            prop_assert!(big < 4 * MIB, "{} bytes", big);
+        }
     }
 }

@@ -640,8 +640,11 @@ fn read_rgb8_png(path: &Path) -> Result<Rgb8, String> {
     Ok(Rgb8 { width: w, height: h, data })
 }
 
+/// Points and their colours, as read back from a PLY.
+type PlyPoints = (Vec<[f32; 3]>, Vec<[u8; 3]>);
+
 /// Reads a PLY that `write_ply` wrote with the independent `ply-rs` parser.
-fn read_ply(path: &Path) -> Result<(Vec<[f32; 3]>, Vec<[u8; 3]>), String> {
+fn read_ply(path: &Path) -> Result<PlyPoints, String> {
     use ply_rs::ply::{DefaultElement, Property};
     let mut f = std::io::BufReader::new(std::fs::File::open(path).map_err(|e| e.to_string())?);
     let ply = ply_rs::parser::Parser::<DefaultElement>::new().read_ply(&mut f).map_err(|e| e.to_string())?;

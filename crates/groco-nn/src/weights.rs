@@ -215,14 +215,47 @@ fn raw_of(key: &str, t: &Tensor) -> Result<RawTensor, WeightsError> {
     Ok(RawTensor { dtype, shape, data })
 }
 
-/// Writes `set` with `metadata` to `path` atomically (temp file + rename). Tensors keep their kind (bit-exact).
+/// Writes `set` with `metadata` to `path` atomically (temp file + rename). Tensors keep their kind
+/// (bit-exact) and the header's metadata is sorted by key, so the same tensors and metadata always
+/// give the same bytes (safetensors itself writes a `HashMap` in random order).
 pub fn save(path: &Path, set: &TensorSet, metadata: &Metadata) -> Result<(), WeightsError> {
-    let raws: Vec<(String, RawTensor)> =
-        set.entries.iter().map(|(k, t)| Ok((k.clone(), raw_of(k, t)?))).collect::<Result<_, WeightsError>>()?;
-    let meta = if metadata.is_empty() { None } else { Some(metadata.clone()) };
-    let bytes = safetensors::serialize(raws.iter().map(|(k, r)| (k.as_str(), r)), &meta)
-        .map_err(|e| format_err(path, format!("{e:?}")))?;
+    let bytes = serialize(set, metadata).map_err(|e| format_err(path, e))?;
     groco_core::io::write_atomic(path, &bytes).map_err(io_err(path))
+}
+
+/// The safetensors bytes of `set` with `metadata`, deterministic: safetensors lays out the tensors
+/// (sorted by dtype and name) without metadata, then the metadata is added to the header as a
+/// key-sorted object and the header re-padded to a multiple of 8 bytes with spaces.
+pub fn serialize(set: &TensorSet, metadata: &Metadata) -> Result<Vec<u8>, String> {
+    let raws: Vec<(String, RawTensor)> = set
+        .entries
+        .iter()
+        .map(|(k, t)| Ok((k.clone(), raw_of(k, t)?)))
+        .collect::<Result<_, WeightsError>>()
+        .map_err(|e| e.to_string())?;
+    let bytes =
+        safetensors::serialize(raws.iter().map(|(k, r)| (k.as_str(), r)), &None).map_err(|e| format!("{e:?}"))?;
+    if metadata.is_empty() {
+        return Ok(bytes);
+    }
+    let header_len = bytes
+        .get(..8)
+        .map(|b| u64::from_le_bytes(b.try_into().expect("8 bytes")) as usize)
+        .filter(|&n| n <= bytes.len() - 8)
+        .ok_or("safetensors wrote no valid header")?;
+    let mut header: serde_json::Map<String, serde_json::Value> =
+        serde_json::from_slice(&bytes[8..8 + header_len]).map_err(|e| format!("safetensors header: {e}"))?;
+    let sorted: BTreeMap<&String, &String> = metadata.iter().collect();
+    let meta: serde_json::Map<String, serde_json::Value> =
+        sorted.into_iter().map(|(k, v)| (k.clone(), serde_json::Value::String(v.clone()))).collect();
+    header.insert("__metadata__".into(), serde_json::Value::Object(meta));
+    let mut text = serde_json::to_vec(&header).map_err(|e| e.to_string())?;
+    text.resize(text.len().div_ceil(8) * 8, b' ');
+    let mut out = Vec::with_capacity(8 + text.len() + bytes.len() - 8 - header_len);
+    out.extend_from_slice(&(text.len() as u64).to_le_bytes());
+    out.extend_from_slice(&text);
+    out.extend_from_slice(&bytes[8 + header_len..]);
+    Ok(out)
 }
 
 /// Saves every variable of `vs` under its VarStore key.

@@ -204,3 +204,56 @@ fn imagenet_surgery_ground_channel_zero_and_pose_halves() {
     let msg = load_imagenet_encoder(r34.encoder(), &path).unwrap_err().to_string();
     assert!(msg.contains("layer1.2.conv1.weight"), "{msg}");
 }
+
+/// Issue 19 item 10: the same tensors and metadata give byte-identical files (safetensors writes its
+/// metadata `HashMap` in random order; `save` sorts it), and the result still reads back.
+#[test]
+fn identical_saves_are_byte_identical_and_still_safetensors() {
+    let dir = tempfile::tempdir().unwrap();
+    let mut set = TensorSet::new();
+    set.insert("b.weight".into(), Tensor::arange(12, (Kind::Float, Device::Cpu)).reshape([3, 4])).unwrap();
+    set.insert("a.bias".into(), Tensor::from_slice(&[1.5f64, -2.0])).unwrap();
+    set.insert("c.count".into(), Tensor::from_slice(&[7i64])).unwrap();
+    // Many keys: with a random order, two saves agree only by a tiny chance.
+    let pairs: Vec<(String, String)> = (0..64).map(|i| (format!("key_{i:02}"), format!("value {i}"))).collect();
+    let files: Vec<Vec<u8>> = (0..4)
+        .map(|i| {
+            // A fresh HashMap each time (its own random hash seed), filled in a varying order.
+            let mut m = Metadata::new();
+            for j in 0..pairs.len() {
+                let (k, v) = &pairs[(j * 7 + i * 13) % pairs.len()];
+                m.insert(k.clone(), v.clone());
+            }
+            let p = dir.path().join(format!("w{i}.safetensors"));
+            save(&p, &set, &m).unwrap();
+            std::fs::read(&p).unwrap()
+        })
+        .collect();
+    for f in &files[1..] {
+        assert!(f == &files[0], "two saves of the same tensors and metadata differ");
+    }
+    // Still a valid safetensors file: the standard reader sees every tensor, with its bytes.
+    let st = safetensors::SafeTensors::deserialize(&files[0]).unwrap();
+    assert_eq!(st.len(), 3);
+    let w = st.tensor("b.weight").unwrap();
+    assert_eq!(w.shape(), &[3, 4]);
+    let expected: Vec<u8> = (0..12).flat_map(|x| (x as f32).to_le_bytes()).collect();
+    assert_eq!(w.data(), &expected[..]);
+    assert_eq!(st.tensor("c.count").unwrap().data(), &7i64.to_le_bytes());
+    // The header is padded to 8 bytes and its metadata reads back whole, sorted by key.
+    let n = u64::from_le_bytes(files[0][..8].try_into().unwrap()) as usize;
+    assert_eq!(n % 8, 0);
+    let back = read_metadata(&dir.path().join("w0.safetensors")).unwrap();
+    assert_eq!(back.len(), 64);
+    assert_eq!(back["key_63"], "value 63");
+    let header = std::str::from_utf8(&files[0][8..8 + n]).unwrap();
+    assert!(header.find("\"key_00\"").unwrap() < header.find("\"key_63\"").unwrap(), "{header}");
+    // And groco's own loader restores the tensors.
+    let mut into = TensorSet::new();
+    into.insert("b.weight".into(), Tensor::zeros([3, 4], (Kind::Float, Device::Cpu))).unwrap();
+    into.insert("a.bias".into(), Tensor::zeros([2], (Kind::Double, Device::Cpu))).unwrap();
+    into.insert("c.count".into(), Tensor::zeros([1], (Kind::Int64, Device::Cpu))).unwrap();
+    load(&dir.path().join("w0.safetensors"), &into, &LoadOptions::default()).unwrap();
+    assert!(into.get("b.weight").unwrap().equal(set.get("b.weight").unwrap()));
+    assert!(into.get("a.bias").unwrap().equal(set.get("a.bias").unwrap()));
+}

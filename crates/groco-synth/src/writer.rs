@@ -27,8 +27,20 @@ use crate::world::{Drive, DriveParams, WorldStyle};
 pub enum SynthError {
     #[error("{path}: {source}")]
     Io { path: PathBuf, source: std::io::Error },
-    #[error("{0} exists and is not empty (use --force to replace it)")]
+    #[error("{0} exists and is not empty (use --force to replace an earlier groco synth world there)")]
     NotEmpty(PathBuf),
+    #[error(
+        "{path}: --force replaces only an earlier groco synth world (extrinsics.json, splits/, date \
+         directories, style.toml, contact_sheet.png), but it holds {entries}; move them or choose another --out"
+    )]
+    NotAWorld { path: PathBuf, entries: String },
+    #[error("{path}: refusing to replace {reason}")]
+    Protected { path: PathBuf, reason: String },
+    #[error("{0} exists and is not a directory")]
+    NotADirectory(PathBuf),
+    /// A write into the temporary tree failed; `path` is the file's name in the finished world.
+    #[error("writing {path}: {source} (the world was being built in a temporary directory, now removed: nothing was written)")]
+    Write { path: PathBuf, source: std::io::Error },
     #[error("invalid configuration: {0}")]
     Config(String),
     #[error(transparent)]
@@ -226,6 +238,10 @@ impl SynthConfig {
                 self.frames
             ));
         }
+        // The image size first, by its flags: a huge one must be refused before any allocation.
+        let k = &self.rig.intrinsics;
+        groco_core::check_image_size(k.width, k.height, "--width x --height")
+            .map_err(|e| SynthError::Config(e.to_string()))?;
         self.rig.intrinsics.validate().map_err(|e| SynthError::Config(e.to_string()))?;
         let style = &self.drive_params.style;
         style.validate().map_err(|e| SynthError::Config(format!("style: {e}")))?;
@@ -328,9 +344,112 @@ fn pose_line(t: &Isometry3<f64>) -> String {
         .join(" ")
 }
 
-/// Generates the world into `out` (created; must be absent or empty unless `force`). The tree is
-/// built in a sibling temporary directory and renamed into place at the end, so an interrupted run
-/// never leaves a half-written `out`. `progress(frames_done)` is called as frames complete.
+/// Where [`write_world`] will write, as checked before anything is written.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub struct WorldTarget {
+    /// The output directory, absolute, `.` and `..` resolved.
+    pub path: PathBuf,
+    /// Entries of an earlier groco world at `path` that `force` replaces (`None`: nothing there).
+    pub replaces: Option<usize>,
+}
+
+/// Whether a top-level entry is one [`write_tree`] writes: `extrinsics.json`, `style.toml`,
+/// `contact_sheet.png`, `splits/` and the drives' date directories (`YYYY_MM_DD/`).
+fn is_world_entry(name: &str, is_dir: bool) -> bool {
+    let date = name.len() == 10
+        && name.bytes().enumerate().all(|(i, b)| if i == 4 || i == 7 { b == b'_' } else { b.is_ascii_digit() });
+    match name {
+        "extrinsics.json" | "style.toml" | "contact_sheet.png" => !is_dir,
+        "splits" => is_dir,
+        _ => is_dir && date,
+    }
+}
+
+/// `path` absolute with `.` and `..` resolved ([`groco_core::io::resolve_path`]).
+pub fn resolve_path(path: &Path) -> Result<PathBuf, SynthError> {
+    groco_core::io::resolve_path(path).map_err(io_err(Path::new(".")))
+}
+
+/// Checks the output directory before anything is written: an existing `out` must be a directory,
+/// empty, or (with `force`) an earlier groco world — nothing else is ever removed — and not `/`,
+/// the home directory or a directory holding the current one.
+pub fn check_target(out: &Path, force: bool) -> Result<WorldTarget, SynthError> {
+    let path = resolve_path(out)?;
+    if path.file_name().is_none() {
+        return Err(SynthError::Protected { path, reason: "the root directory".into() });
+    }
+    if !path.exists() {
+        return Ok(WorldTarget { path, replaces: None });
+    }
+    if !path.is_dir() {
+        return Err(SynthError::NotADirectory(path));
+    }
+    let mut entries = Vec::new();
+    for e in std::fs::read_dir(&path).map_err(io_err(&path))? {
+        let e = e.map_err(io_err(&path))?;
+        let is_dir = e.file_type().map(|t| t.is_dir()).unwrap_or(false);
+        entries.push((e.file_name().to_string_lossy().into_owned(), is_dir));
+    }
+    if entries.is_empty() {
+        return Ok(WorldTarget { path, replaces: None });
+    }
+    if !force {
+        return Err(SynthError::NotEmpty(path));
+    }
+    let home = std::env::var_os("HOME").and_then(|h| Path::new(&h).canonicalize().ok());
+    if home.as_deref() == Some(path.as_path()) {
+        return Err(SynthError::Protected { path, reason: "the home directory".into() });
+    }
+    if let Ok(cwd) = std::env::current_dir().and_then(|c| c.canonicalize()) {
+        if cwd.starts_with(&path) {
+            let reason = format!("a directory that holds the current directory ({})", cwd.display());
+            return Err(SynthError::Protected { path, reason });
+        }
+    }
+    entries.sort();
+    let foreign: Vec<String> =
+        entries.iter().filter(|(n, d)| !is_world_entry(n, *d)).map(|(n, _)| format!("'{n}'")).collect();
+    let has_world = entries.iter().any(|(n, d)| n == "extrinsics.json" && !d);
+    if !foreign.is_empty() || !has_world {
+        let mut listed = foreign.iter().take(5).cloned().collect::<Vec<_>>().join(", ");
+        if foreign.len() > 5 {
+            listed.push_str(&format!(" and {} more", foreign.len() - 5));
+        }
+        if foreign.is_empty() {
+            listed = "no extrinsics.json".into();
+        }
+        return Err(SynthError::NotAWorld { path, entries: listed });
+    }
+    Ok(WorldTarget { path, replaces: Some(entries.len()) })
+}
+
+/// Whether process `pid` is alive (Linux: `/proc/PID`; without `/proc`, assumed alive and kept).
+fn process_alive(pid: u32) -> bool {
+    let proc = Path::new("/proc");
+    pid == std::process::id() || !proc.is_dir() || proc.join(pid.to_string()).exists()
+}
+
+/// Removes the `.NAME.partial-PID` / `.NAME.old-PID` trees of `name` in `parent` left by runs that
+/// were killed (their process is gone); a tree of a live process is left alone.
+fn remove_stale_partials(parent: &Path, name: &str) {
+    let Ok(rd) = std::fs::read_dir(parent) else { return };
+    for e in rd.flatten() {
+        let file = e.file_name().to_string_lossy().into_owned();
+        let pid = [".partial-", ".old-"]
+            .iter()
+            .find_map(|tag| file.strip_prefix(&format!(".{name}{tag}")))
+            .and_then(|p| p.parse::<u32>().ok());
+        if pid.is_some_and(|p| !process_alive(p)) {
+            let _ = std::fs::remove_dir_all(e.path());
+        }
+    }
+}
+
+/// Generates the world into `out` (created; must be absent, empty, or with `force` an earlier
+/// groco world: see [`check_target`]). The tree is built in a hidden sibling `.NAME.partial-PID` of
+/// the resolved `out` and moved into place at the end, so an interrupted run never leaves a
+/// half-written `out`; such trees of killed runs are removed on the next run of the same `out`.
+/// `progress(frames_done)` is called as frames complete.
 pub fn write_world(
     cfg: &SynthConfig,
     out: &Path,
@@ -338,33 +457,63 @@ pub fn write_world(
     progress: &(dyn Fn(u64) + Sync),
 ) -> Result<Extrinsics, SynthError> {
     cfg.validate()?;
-    if out.exists() {
-        let empty = std::fs::read_dir(out).map_err(io_err(out))?.next().is_none();
-        if !empty && !force {
-            return Err(SynthError::NotEmpty(out.to_path_buf()));
-        }
-    }
-    let name = out.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_else(|| "synth".into());
-    let parent = out.parent().filter(|p| !p.as_os_str().is_empty()).unwrap_or(Path::new("."));
+    let target = check_target(out, force)?;
+    let out = target.path.as_path();
+    let name = out.file_name().expect("check_target refuses /").to_string_lossy().into_owned();
+    let parent = out.parent().expect("a path with a file name has a parent");
     std::fs::create_dir_all(parent).map_err(io_err(parent))?;
+    remove_stale_partials(parent, &name);
     let tmp = parent.join(format!(".{name}.partial-{}", std::process::id()));
     if tmp.exists() {
         std::fs::remove_dir_all(&tmp).map_err(io_err(&tmp))?;
     }
-    let result = write_tree(cfg, &tmp, progress);
-    match result {
-        Ok(ext) => {
-            if out.exists() {
-                std::fs::remove_dir_all(out).map_err(io_err(out))?;
+    let result = write_tree(cfg, &tmp, progress).and_then(|ext| {
+        // The target is checked again: it may have changed while the world was generated.
+        let target = check_target(out, force)?;
+        move_into_place(&tmp, out, target.replaces.is_some())?;
+        Ok(ext)
+    });
+    result.map_err(|e| {
+        let _ = std::fs::remove_dir_all(&tmp);
+        match e {
+            SynthError::Io { path, source } if path.starts_with(&tmp) => {
+                SynthError::Write { path: out.join(path.strip_prefix(&tmp).expect("checked")), source }
             }
-            std::fs::rename(&tmp, out).map_err(io_err(out))?;
-            Ok(ext)
+            e => e,
         }
-        Err(e) => {
-            let _ = std::fs::remove_dir_all(&tmp);
-            Err(e)
+    })
+}
+
+/// Moves the finished tree `tmp` to `out`: renamed whole when `out` is absent or (`replace`) an
+/// earlier world, which is moved aside first and removed after; entry by entry into an existing
+/// empty `out` (kept: it may be the current directory).
+fn move_into_place(tmp: &Path, out: &Path, replace: bool) -> Result<(), SynthError> {
+    if out.is_dir() && !replace {
+        for e in std::fs::read_dir(tmp).map_err(io_err(tmp))? {
+            let e = e.map_err(io_err(tmp))?;
+            let to = out.join(e.file_name());
+            std::fs::rename(e.path(), &to).map_err(io_err(&to))?;
         }
+        return std::fs::remove_dir(tmp).map_err(io_err(tmp));
     }
+    let old = tmp.with_file_name(format!(
+        ".{}.old-{}",
+        out.file_name().expect("checked").to_string_lossy(),
+        std::process::id()
+    ));
+    if replace {
+        std::fs::rename(out, &old).map_err(io_err(out))?;
+    }
+    if let Err(source) = std::fs::rename(tmp, out) {
+        if replace {
+            let _ = std::fs::rename(&old, out);
+        }
+        return Err(SynthError::Io { path: out.to_path_buf(), source });
+    }
+    if replace {
+        std::fs::remove_dir_all(&old).map_err(io_err(&old))?;
+    }
+    Ok(())
 }
 
 fn write_tree(cfg: &SynthConfig, root: &Path, progress: &(dyn Fn(u64) + Sync)) -> Result<Extrinsics, SynthError> {
@@ -539,6 +688,59 @@ mod tests {
         assert_eq!(drive_date(364), "2026_12_31");
         assert_eq!(drive_date(365), "2027_01_01");
         assert_eq!(drive_date(365 + 365 + 31 + 28), "2028_02_29");
+    }
+
+    #[test]
+    fn only_the_writers_entries_count_as_a_world() {
+        for (name, dir) in [("extrinsics.json", false), ("splits", true), ("2026_01_01", true), ("style.toml", false)] {
+            assert!(is_world_entry(name, dir), "{name}");
+        }
+        for (name, dir) in [("extrinsics.json", true), ("splits", false), ("2026_1_01", true), ("notes.txt", false)] {
+            assert!(!is_world_entry(name, dir), "{name}");
+        }
+    }
+
+    #[test]
+    fn targets_are_resolved_and_only_an_earlier_world_is_replaced() {
+        let dir = tempfile::tempdir().unwrap();
+        let root = dir.path().canonicalize().unwrap();
+        std::fs::create_dir(root.join("a")).unwrap();
+        assert_eq!(resolve_path(&root.join("a/..")).unwrap(), root);
+        assert_eq!(resolve_path(&root.join("a/./b/../c/d")).unwrap(), root.join("a/c/d"));
+        // Absent and empty targets are fine; a non-world is refused even with force.
+        assert_eq!(check_target(&root.join("new"), false).unwrap().replaces, None);
+        assert_eq!(check_target(&root.join("a"), false).unwrap().replaces, None);
+        std::fs::write(root.join("a/extrinsics.json"), "{}").unwrap();
+        assert!(matches!(check_target(&root.join("a"), false), Err(SynthError::NotEmpty(_))));
+        assert_eq!(check_target(&root.join("a"), true).unwrap().replaces, Some(1));
+        std::fs::write(root.join("a/mine.txt"), "x").unwrap();
+        let e = check_target(&root.join("a/../a"), true).unwrap_err().to_string();
+        assert!(e.contains("'mine.txt'") && e.contains(&root.join("a").display().to_string()), "{e}");
+        // A directory holding the current one (here, an ancestor of the test's working directory).
+        let cwd = std::env::current_dir().unwrap().canonicalize().unwrap();
+        let e = check_target(cwd.parent().unwrap(), true).unwrap_err();
+        assert!(matches!(e, SynthError::Protected { .. }), "{e}");
+        assert!(matches!(check_target(Path::new("/"), true), Err(SynthError::Protected { .. })));
+    }
+
+    #[test]
+    fn partial_trees_of_dead_processes_only_are_removed() {
+        let dir = tempfile::tempdir().unwrap();
+        let mut child = std::process::Command::new("true").spawn().unwrap();
+        let dead = child.id();
+        child.wait().unwrap();
+        let names = [
+            format!(".w.partial-{dead}"),
+            format!(".w.old-{dead}"),
+            format!(".w.partial-{}", std::process::id()),
+            format!(".x.partial-{dead}"),
+        ];
+        for n in &names {
+            std::fs::create_dir(dir.path().join(n)).unwrap();
+        }
+        remove_stale_partials(dir.path(), "w");
+        let kept: Vec<bool> = names.iter().map(|n| dir.path().join(n).exists()).collect();
+        assert_eq!(kept, [false, false, true, true]);
     }
 
     #[test]

@@ -7,16 +7,20 @@
 //! RUN/weights.safetensors           latest weights (depth net at the root, pose under pose_encoder./pose.)
 //! RUN/checkpoints/step_NNNNNNNN/    weights.safetensors, optimizer.safetensors, state.json
 //! RUN/latest.json                   names the newest complete checkpoint directory (written last)
+//! RUN/.lock                         flock-ed by the trainer using the run; holds its pid
 //! ```
 //! Each file is written atomically (temp + rename) and `latest.json` only after its checkpoint
-//! directory is complete, so `--resume` never sees half a checkpoint.
+//! directory is complete, so `--resume` never sees half a checkpoint. A checkpoint whose weights or
+//! Adam moments hold a NaN or an infinity is never written ([`first_non_finite`]).
 
 use std::collections::HashMap;
+use std::fs::{File, OpenOptions, TryLockError};
+use std::io::{Read, Write};
 use std::path::{Path, PathBuf};
 
 use groco_nn::weights::{self, TensorSet, WeightsError};
 use serde::{Deserialize, Serialize};
-use tch::Device;
+use tch::{Device, Kind, Tensor};
 
 use crate::adam::Adam;
 use crate::config::{Config, ModelKind};
@@ -33,6 +37,13 @@ pub enum CheckpointError {
     Invalid { path: PathBuf, message: String },
     #[error(transparent)]
     Config(#[from] crate::config::ConfigError),
+    #[error("{what} tensor {tensor} is not finite (NaN or infinite) at step {step}: checkpoint not written")]
+    NonFinite { what: &'static str, tensor: String, step: u64 },
+    #[error(
+        "run directory {run} is in use by another groco train ({holder}): wait for it to end, or \
+         choose another --out"
+    )]
+    Locked { run: PathBuf, holder: String },
 }
 
 fn io(path: &Path) -> impl FnOnce(std::io::Error) -> CheckpointError + '_ {
@@ -53,6 +64,10 @@ pub struct TrainState {
     /// The step after which `optim.budget_decay_fraction` lowered the rates (None = not yet).
     #[serde(default)]
     pub budget_decay_step: Option<u64>,
+    /// Total training loss of the last step before this checkpoint (always finite: a non-finite
+    /// loss stops training before its update); None before the first step.
+    #[serde(default)]
+    pub loss: Option<f64>,
 }
 
 #[derive(Serialize, Deserialize)]
@@ -88,8 +103,26 @@ pub fn weights_metadata(cfg: &Config, model: &Model, step: u64) -> HashMap<Strin
     m
 }
 
+/// The first tensor of the model (parameters and buffers) or of Adam's moments holding a NaN or an
+/// infinity, as `("weights" | "optimizer", name)`. One f64 sum per floating-point tensor: the sum
+/// of f32 values cannot overflow an f64, so it is finite exactly when every element is.
+pub fn first_non_finite(model: &Model, adam: &Adam) -> Option<(&'static str, String)> {
+    let finite = |t: &Tensor| {
+        !matches!(t.kind(), Kind::Float | Kind::Double | Kind::Half | Kind::BFloat16)
+            || tch::no_grad(|| t.sum(Kind::Double).double_value(&[])).is_finite()
+    };
+    let mut vars: Vec<(String, Tensor)> = model.vs.variables().into_iter().collect();
+    vars.sort_by(|a, b| a.0.cmp(&b.0));
+    if let Some((k, _)) = vars.iter().find(|(_, t)| !finite(t)) {
+        return Some(("weights", k.clone()));
+    }
+    adam.state_tensors().into_iter().find(|(_, t)| !finite(t)).map(|(k, _)| ("optimizer", k))
+}
+
 /// Saves weights + optimiser + state as `RUN/checkpoints/step_N/`, updates `RUN/weights.safetensors`
-/// and then `RUN/latest.json`; keeps the newest `keep` checkpoint directories.
+/// and then `RUN/latest.json`; keeps the newest `keep` checkpoint directories (at least 2: the one
+/// before the new one is the last whose weights are known to give a finite loss). Refuses, writing
+/// nothing, when a weight or moment is not finite ([`CheckpointError::NonFinite`]).
 pub fn save_checkpoint(
     run: &Path,
     cfg: &Config,
@@ -98,7 +131,10 @@ pub fn save_checkpoint(
     state: &TrainState,
     keep: usize,
 ) -> Result<PathBuf, CheckpointError> {
-    let name = format!("step_{:08}", state.step);
+    if let Some((what, tensor)) = first_non_finite(model, adam) {
+        return Err(CheckpointError::NonFinite { what, tensor, step: state.step });
+    }
+    let name = checkpoint_name(state.step);
     let dir = run.join("checkpoints").join(&name);
     std::fs::create_dir_all(&dir).map_err(io(&dir))?;
     let meta = weights_metadata(cfg, model, state.step);
@@ -111,14 +147,7 @@ pub fn save_checkpoint(
     let state_path = dir.join("state.json");
     let state_json = serde_json::to_string_pretty(state).expect("state serialises");
     groco_core::io::write_atomic(&state_path, state_json.as_bytes()).map_err(io(&state_path))?;
-    // The run's latest weights: a copy of the file just written (temp + rename, like every output).
-    let dst = run.join("weights.safetensors");
-    let tmp = run.join("weights.safetensors.tmp");
-    std::fs::copy(dir.join("weights.safetensors"), &tmp).map_err(io(&tmp))?;
-    std::fs::rename(&tmp, &dst).map_err(io(&dst))?;
-    let latest = run.join("latest.json");
-    let text = serde_json::to_string(&Latest { checkpoint: name.clone(), step: state.step }).expect("serialises");
-    groco_core::io::write_atomic(&latest, text.as_bytes()).map_err(io(&latest))?;
+    publish(run, &name, state.step)?;
     // Prune older checkpoint directories.
     let ckdir = run.join("checkpoints");
     let mut dirs: Vec<String> = std::fs::read_dir(&ckdir)
@@ -128,11 +157,109 @@ pub fn save_checkpoint(
         .filter(|n| n.starts_with("step_") && n != &name)
         .collect();
     dirs.sort();
-    let excess = dirs.len().saturating_sub(keep.saturating_sub(1));
+    let excess = dirs.len().saturating_sub(keep.max(2) - 1);
     for old in dirs.into_iter().take(excess) {
         let _ = std::fs::remove_dir_all(ckdir.join(old));
     }
     Ok(dir)
+}
+
+/// `step_NNNNNNNN`: the directory name of the checkpoint at `step`.
+pub fn checkpoint_name(step: u64) -> String {
+    format!("step_{step:08}")
+}
+
+/// Makes checkpoint `name` the run's current one: `RUN/weights.safetensors` becomes a copy of its
+/// weights (temp + rename), then `RUN/latest.json` names it.
+fn publish(run: &Path, name: &str, step: u64) -> Result<(), CheckpointError> {
+    let dir = run.join("checkpoints").join(name);
+    let dst = run.join("weights.safetensors");
+    let tmp = run.join("weights.safetensors.tmp");
+    std::fs::copy(dir.join("weights.safetensors"), &tmp).map_err(io(&tmp))?;
+    std::fs::rename(&tmp, &dst).map_err(io(&dst))?;
+    let latest = run.join("latest.json");
+    let text = serde_json::to_string(&Latest { checkpoint: name.to_owned(), step }).expect("serialises");
+    groco_core::io::write_atomic(&latest, text.as_bytes()).map_err(io(&latest))
+}
+
+/// A complete checkpoint directory of a run and its state.
+#[derive(Clone, Debug)]
+pub struct CheckpointInfo {
+    pub dir: PathBuf,
+    pub name: String,
+    pub state: TrainState,
+}
+
+/// The newest complete checkpoint of `run` (weights, optimiser and a readable `state.json`) with
+/// a step below `before_step`. After a non-finite loss at the forward pass of step `s`, the
+/// checkpoints below `s` are the good ones: their weights are finite (never written otherwise) and
+/// gave finite losses (training got past them); the one at `s` itself gave the non-finite loss.
+pub fn last_checkpoint_before(run: &Path, before_step: u64) -> Option<CheckpointInfo> {
+    let ckdir = run.join("checkpoints");
+    let mut names: Vec<String> = std::fs::read_dir(&ckdir)
+        .ok()?
+        .filter_map(|e| e.ok()?.file_name().into_string().ok())
+        .filter(|n| n.strip_prefix("step_").and_then(|s| s.parse::<u64>().ok()).is_some_and(|s| s < before_step))
+        .collect();
+    names.sort();
+    names.into_iter().rev().find_map(|name| {
+        let dir = ckdir.join(&name);
+        let complete = ["weights.safetensors", "optimizer.safetensors"].iter().all(|f| dir.join(f).is_file());
+        let state: TrainState = serde_json::from_str(&std::fs::read_to_string(dir.join("state.json")).ok()?).ok()?;
+        (complete && state.step < before_step && state.loss.is_none_or(f64::is_finite)).then_some(CheckpointInfo {
+            dir,
+            name,
+            state,
+        })
+    })
+}
+
+/// The step `RUN/latest.json` names, if it is readable.
+pub fn latest_step(run: &Path) -> Option<u64> {
+    let text = std::fs::read_to_string(run.join("latest.json")).ok()?;
+    serde_json::from_str::<Latest>(&text).ok().map(|l| l.step)
+}
+
+/// Makes `info` the run's current checkpoint again (`weights.safetensors`, `latest.json`), after a
+/// later one turned out to give a non-finite loss.
+pub fn roll_back_to(run: &Path, info: &CheckpointInfo) -> Result<(), CheckpointError> {
+    publish(run, &info.name, info.state.step)
+}
+
+/// The name of the lock file in a run directory.
+pub const LOCK_FILE: &str = ".lock";
+
+/// An exclusive advisory lock (`flock`) on `RUN/.lock`, held by the trainer using the run. The OS
+/// drops it when the process ends however it ends (kill -9 included), so no lock is ever stale.
+#[derive(Debug)]
+pub struct RunLock {
+    _file: File,
+}
+
+impl RunLock {
+    /// Locks `run` (which must exist) and writes this process's pid into the lock file; refuses
+    /// with [`CheckpointError::Locked`], naming the holder's pid, when another process holds it.
+    pub fn acquire(run: &Path) -> Result<Self, CheckpointError> {
+        let path = run.join(LOCK_FILE);
+        let mut file =
+            OpenOptions::new().read(true).write(true).create(true).truncate(false).open(&path).map_err(io(&path))?;
+        match file.try_lock() {
+            Ok(()) => {}
+            Err(TryLockError::WouldBlock) => {
+                let mut text = String::new();
+                let _ = file.read_to_string(&mut text);
+                let holder = match text.trim().parse::<u32>() {
+                    Ok(pid) => format!("pid {pid}"),
+                    Err(_) => "pid not yet written".to_owned(),
+                };
+                return Err(CheckpointError::Locked { run: run.to_owned(), holder });
+            }
+            Err(TryLockError::Error(e)) => return Err(io(&path)(e)),
+        }
+        file.set_len(0).map_err(io(&path))?;
+        writeln!(file, "{}", std::process::id()).map_err(io(&path))?;
+        Ok(RunLock { _file: file })
+    }
 }
 
 /// Restores weights, optimiser state and position from `RUN/latest.json`.

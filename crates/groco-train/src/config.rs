@@ -245,6 +245,8 @@ pub struct TrainConfig {
     /// libtorch intra-op threads (0 = libtorch's default).
     pub threads: usize,
     pub log_every: u64,
+    /// Checkpoint every N steps (0 = only at the end). With N > 0 a fresh run also checkpoints its
+    /// initial weights (step 0): the good checkpoint to fall back on if the first steps diverge.
     pub checkpoint_every: u64,
     /// Validate every N steps (0 = only at the end of each epoch).
     pub val_every: u64,
@@ -346,46 +348,50 @@ impl Config {
         Self::parse(&text, path)
     }
 
+    /// Parses TOML text without [`Config::validate`]: for comparing with a run's recorded config.
+    pub fn parse_unchecked(text: &str, path: &Path) -> Result<Self, ConfigError> {
+        toml::from_str(text).map_err(|e| ConfigError::Parse { path: path.to_owned(), message: e.to_string() })
+    }
+
     pub fn to_toml(&self) -> String {
         toml::to_string_pretty(self).unwrap_or_else(|e| format!("# config could not be serialised: {e}\n"))
     }
 
-    /// Range checks with messages naming the key and value.
+    /// Range checks of every numeric key (finite, in range, ordered) with messages naming the key
+    /// and value; the `[data.dataset]` table is checked by [`DatasetOptions::validate`].
     pub fn validate(&self, path: &Path) -> Result<(), ConfigError> {
-        let bad = |message: String| Err(ConfigError::Invalid { path: path.to_owned(), message });
+        self.check().map_err(|message| ConfigError::Invalid { path: path.to_owned(), message })
+    }
+
+    fn check(&self) -> Result<(), String> {
         let m = &self.model;
-        if !(m.width_mult > 0.0 && m.width_mult <= 4.0) {
-            return bad(format!("model.width_mult = {} must be in (0, 4]", m.width_mult));
-        }
-        if !(m.pose_width_mult > 0.0 && m.pose_width_mult <= 4.0) {
-            return bad(format!("model.pose_width_mult = {} must be in (0, 4]", m.pose_width_mult));
-        }
+        in_range("model.width_mult", m.width_mult, Above(0.0), AtMost(4.0))?;
+        in_range("model.pose_width_mult", m.pose_width_mult, Above(0.0), AtMost(4.0))?;
         if m.pretrained.is_some() && (m.width_mult != 1.0 || m.pose_width_mult != 1.0) {
-            return bad("model.pretrained needs width_mult = pose_width_mult = 1.0 (torchvision layout)".into());
+            return Err("model.pretrained needs width_mult = pose_width_mult = 1.0 (torchvision layout)".into());
         }
-        if let ThetaInit::Named(n) = &m.theta_init {
-            if n != "median_ground" {
-                return bad(format!("model.theta_init = \"{n}\": expected a number or \"median_ground\""));
+        match &m.theta_init {
+            ThetaInit::Named(n) if n != "median_ground" => {
+                return Err(format!("model.theta_init = \"{n}\": expected a number or \"median_ground\""));
             }
+            // θ is a log-depth scale: exp(±20) is far outside any scene.
+            ThetaInit::Value(v) => in_range("model.theta_init", *v, AtLeast(-20.0), AtMost(20.0))?,
+            ThetaInit::Named(_) => {}
         }
-        if !(m.min_depth_m > 0.0 && m.max_depth_m > m.min_depth_m) {
-            return bad(format!(
-                "model.min_depth_m/max_depth_m = {}/{} must satisfy 0 < min < max",
-                m.min_depth_m, m.max_depth_m
-            ));
-        }
+        in_range("model.min_depth_m", m.min_depth_m, Above(0.0), Below(f64::INFINITY))?;
+        in_range("model.max_depth_m", m.max_depth_m, Above(m.min_depth_m), Below(f64::INFINITY))
+            .map_err(|e| format!("{e} (model.min_depth_m = {})", m.min_depth_m))?;
+        in_range("model.rotation_scale", m.rotation_scale, Above(0.0), Below(f64::INFINITY))?;
+        in_range("model.translation_scale", m.translation_scale, Above(0.0), Below(f64::INFINITY))?;
+
         let l = &self.loss;
         if !(1..=4).contains(&l.scales) {
-            return bad(format!("loss.scales = {} must be 1..=4", l.scales));
+            return Err(format!("loss.scales = {} must be 1..=4", l.scales));
         }
-        if !(0.0..=1.0).contains(&l.ssim_weight) {
-            return bad(format!("loss.ssim_weight = {} must be in [0, 1]", l.ssim_weight));
-        }
-        if !(0.0..1.0).contains(&l.const_tolerance) {
-            return bad(format!("loss.const_tolerance = {} must be in [0, 1)", l.const_tolerance));
-        }
+        in_range("loss.ssim_weight", l.ssim_weight, AtLeast(0.0), AtMost(1.0))?;
+        in_range("loss.const_tolerance", l.const_tolerance, AtLeast(0.0), Below(1.0))?;
         if l.const_tolerance > 0.0 && l.const_form != ConstForm::Relative {
-            return bad(format!(
+            return Err(format!(
                 "loss.const_tolerance = {} needs loss.const_form = \"relative\" (a relative dead zone)",
                 l.const_tolerance
             ));
@@ -397,38 +403,194 @@ impl Config {
             ("loss.ground_warp", l.ground_warp),
             ("loss.ground_warp_final", l.ground_warp_final),
         ] {
-            if !(v >= 0.0 && v.is_finite()) {
-                return bad(format!("{k} = {v} must be a finite value >= 0"));
-            }
+            in_range(k, v, AtLeast(0.0), Below(f64::INFINITY))?;
         }
+        in_range("loss.warp_min_depth_m", l.warp_min_depth_m, Above(0.0), Below(f64::INFINITY))?;
+        in_range("loss.warp_max_depth_m", l.warp_max_depth_m, Above(l.warp_min_depth_m), Below(f64::INFINITY))
+            .map_err(|e| format!("{e} (loss.warp_min_depth_m = {})", l.warp_min_depth_m))?;
+
         let o = &self.optim;
         for (k, v) in [("optim.lr", Some(o.lr)), ("optim.theta_lr", o.theta_lr), ("optim.pose_lr", o.pose_lr)] {
             if let Some(v) = v {
-                if !(v > 0.0 && v.is_finite()) {
-                    return bad(format!("{k} = {v} must be > 0"));
-                }
+                in_range(k, v, Above(0.0), Below(f64::INFINITY))?;
             }
         }
-        if !(0.0..1.0).contains(&o.budget_decay_fraction) {
-            return bad(format!("optim.budget_decay_fraction = {} must be in [0, 1)", o.budget_decay_fraction));
-        }
-        if !(o.gamma > 0.0 && o.gamma.is_finite()) {
-            return bad(format!("optim.gamma = {} must be > 0", o.gamma));
-        }
+        // torch.optim.Adam's ranges; β₂ = 1 would divide by 1 − β₂ᵗ = 0, and ε = 0 gives 0/0 where
+        // a gradient is zero.
+        in_range("optim.beta1", o.beta1, AtLeast(0.0), Below(1.0))?;
+        in_range("optim.beta2", o.beta2, AtLeast(0.0), Below(1.0))?;
+        in_range("optim.eps", o.eps, Above(0.0), AtMost(1.0))?;
+        // A StepLR / budget decay factor: it lowers the rates (1 = no decay).
+        in_range("optim.gamma", o.gamma, Above(0.0), AtMost(1.0))?;
+        in_range("optim.budget_decay_fraction", o.budget_decay_fraction, AtLeast(0.0), Below(1.0))?;
+
         let t = &self.train;
         if t.batch_size == 0 {
-            return bad("train.batch_size must be >= 1".into());
+            return Err("train.batch_size = 0 must be >= 1".into());
         }
         if t.epochs == 0 && t.max_steps.is_none() {
-            return bad("train.epochs = 0 and no train.max_steps: nothing to train".into());
+            return Err("train.epochs = 0 and no train.max_steps: nothing to train".into());
         }
-        let d = &self.data.dataset;
-        if d.height % 32 != 0 || d.width % 32 != 0 || d.height == 0 || d.width == 0 {
-            return bad(format!(
+        if t.max_steps == Some(0) {
+            return Err("train.max_steps = 0 must be >= 1 (nothing to train)".into());
+        }
+        for (k, v, max) in [("train.threads", t.threads, 1024), ("train.workers", t.workers, 1024)] {
+            if v > max {
+                return Err(format!("{k} = {v} must be at most {max}"));
+            }
+        }
+        in_range("train.trivial_constant_m", t.trivial_constant_m, Above(0.0), Below(f64::INFINITY))?;
+        // Above the validation's minimum depth (1 mm, the KITTI protocol's 0.001 m).
+        in_range("train.val_max_depth_m", t.val_max_depth_m, Above(1e-3), Below(f64::INFINITY))?;
+
+        let data = &self.data;
+        if data.train_split.trim().is_empty() {
+            return Err("data.train_split is empty: name the training split file".into());
+        }
+        let d = &data.dataset;
+        if !d.height.is_multiple_of(32) || !d.width.is_multiple_of(32) || d.height == 0 || d.width == 0 {
+            return Err(format!(
                 "data.dataset height x width = {}x{} must be non-zero multiples of 32",
                 d.height, d.width
             ));
         }
-        Ok(())
+        // At 1/32 a side of 1 pixel cannot be reflection-padded by the decoder's 3x3 convolutions.
+        if d.height < 64 || d.width < 64 || d.height > MAX_INPUT_SIDE_PX || d.width > MAX_INPUT_SIDE_PX {
+            return Err(format!(
+                "data.dataset height x width = {}x{}: each side must be in [64, {MAX_INPUT_SIDE_PX}] pixels",
+                d.height, d.width
+            ));
+        }
+        if !d.frame_offsets.contains(&0) || d.frame_offsets.len() < 2 {
+            return Err(format!(
+                "data.dataset.frame_offsets = {:?} must hold the target frame 0 and at least one neighbour",
+                d.frame_offsets
+            ));
+        }
+        d.validate().map_err(|e| format!("data.dataset: {e}"))
     }
+}
+
+/// The keys `--resume` may change: run control only (the step budget, threads, data-loading
+/// workers, logging / validation / image / checkpoint cadence, the image cache). Every other key
+/// decides what is trained (model, loss, optimiser, data) and must match the run's config.
+pub const RESUME_MAY_CHANGE: &[&str] = &[
+    "train.epochs",
+    "train.max_steps",
+    "train.threads",
+    "train.workers",
+    "train.prefetch",
+    "train.log_every",
+    "train.checkpoint_every",
+    "train.val_every",
+    "train.val_max_images",
+    "train.image_every",
+    "data.dataset.cache_images",
+    "data.dataset.cache_max_mib",
+];
+
+/// One key whose value differs between two configs (values as TOML text; "(unset)" = absent).
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub struct ConfigChange {
+    pub key: String,
+    pub old: String,
+    pub new: String,
+}
+
+impl ConfigChange {
+    /// Whether `--resume` may make this change ([`RESUME_MAY_CHANGE`]).
+    pub fn allowed_on_resume(&self) -> bool {
+        RESUME_MAY_CHANGE.contains(&self.key.as_str())
+    }
+}
+
+impl std::fmt::Display for ConfigChange {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(f, "{}: {} -> {}", self.key, self.old, self.new)
+    }
+}
+
+impl Config {
+    /// Every leaf key (dotted as in the TOML, e.g. `optim.lr`) whose value differs from `old`'s,
+    /// in key order.
+    pub fn changes_from(&self, old: &Config) -> Vec<ConfigChange> {
+        let (a, b) = (leaves(old), leaves(self));
+        let keys: std::collections::BTreeSet<&String> = a.keys().chain(b.keys()).collect();
+        let unset = || "(unset)".to_string();
+        keys.into_iter()
+            .filter(|k| a.get(*k) != b.get(*k))
+            .map(|k| ConfigChange {
+                key: k.clone(),
+                old: a.get(k).cloned().unwrap_or_else(unset),
+                new: b.get(k).cloned().unwrap_or_else(unset),
+            })
+            .collect()
+    }
+}
+
+/// The config as dotted key → TOML value text (tables flattened; arrays kept whole).
+fn leaves(cfg: &Config) -> std::collections::BTreeMap<String, String> {
+    fn walk(prefix: &str, v: &toml::Value, out: &mut std::collections::BTreeMap<String, String>) {
+        match v {
+            toml::Value::Table(t) => {
+                for (k, v) in t {
+                    let key = if prefix.is_empty() { k.clone() } else { format!("{prefix}.{k}") };
+                    walk(&key, v, out);
+                }
+            }
+            other => {
+                out.insert(prefix.to_owned(), other.to_string());
+            }
+        }
+    }
+    let mut out = std::collections::BTreeMap::new();
+    if let Ok(v) = toml::Value::try_from(cfg) {
+        walk("", &v, &mut out);
+    }
+    out
+}
+
+/// The largest network input side accepted (8× KITTI's 640 px width: beyond any trained model).
+pub const MAX_INPUT_SIDE_PX: usize = 5120;
+
+/// A lower bound of [`in_range`]: strictly above or at least.
+#[derive(Clone, Copy)]
+enum Lower {
+    Above(f64),
+    AtLeast(f64),
+}
+
+/// An upper bound of [`in_range`]: strictly below or at most.
+#[derive(Clone, Copy)]
+enum Upper {
+    Below(f64),
+    AtMost(f64),
+}
+
+use Lower::{Above, AtLeast};
+use Upper::{AtMost, Below};
+
+/// Checks that `value` is finite and within the bounds; the error names `key`, the value and the range.
+fn in_range(key: &str, value: f64, lo: Lower, hi: Upper) -> Result<(), String> {
+    let lo_ok = match lo {
+        Above(b) => value > b,
+        AtLeast(b) => value >= b,
+    };
+    let hi_ok = match hi {
+        Below(b) => value < b,
+        AtMost(b) => value <= b,
+    };
+    if value.is_finite() && lo_ok && hi_ok {
+        return Ok(());
+    }
+    let (open, lo_v) = match lo {
+        Above(b) => ("(", b),
+        AtLeast(b) => ("[", b),
+    };
+    let (close, hi_v) = match hi {
+        Below(b) => (")", b),
+        AtMost(b) => ("]", b),
+    };
+    let hi_text = if hi_v.is_infinite() { "inf".to_string() } else { hi_v.to_string() };
+    Err(format!("{key} = {value} must be a finite number in {open}{lo_v}, {hi_text}{close}"))
 }

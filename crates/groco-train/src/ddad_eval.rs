@@ -130,6 +130,8 @@ impl DdadEvalOptions {
                 self.width, self.height
             )));
         }
+        groco_core::check_image_size(self.width, self.height, "evaluation size")
+            .map_err(|e| DdadEvalError::Options(e.to_string()))?;
         if self.cameras.is_empty() {
             return Err(DdadEvalError::Options("no camera requested".into()));
         }

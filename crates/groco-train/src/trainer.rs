@@ -21,8 +21,11 @@ use serde::Serialize;
 use tch::Device;
 
 use crate::adam::Adam;
-use crate::checkpoint::{load_checkpoint, save_checkpoint, CheckpointError, TrainState};
-use crate::config::{Config, ThetaInit};
+use crate::checkpoint::{
+    last_checkpoint_before, latest_step, load_checkpoint, roll_back_to, save_checkpoint, CheckpointError, RunLock,
+    TrainState, LOCK_FILE,
+};
+use crate::config::{Config, ThetaInit, RESUME_MAY_CHANGE};
 use crate::logs::RunLogger;
 use crate::model::{LossTerms, Model, ModelBatch, ModelError, StepOutputs, POSE_GROUP};
 use crate::validate::{validate, ValOptions, ValReport, ValidateError};
@@ -46,11 +49,21 @@ pub enum TrainError {
     #[error("{path}: {source}")]
     Io { path: PathBuf, source: std::io::Error },
     #[error(
-        "loss term '{term}' is {value} at step {step} (epoch {epoch}); terms: {terms}. \
-         The last checkpoint before it is intact. Usual causes: a learning rate too high for this \
-         batch size, a ground prior with inf/NaN (check the camera description), or corrupt images."
+        "loss term '{term}' is {value} at step {step} (epoch {epoch}); terms: {terms}. {last_good} \
+         Usual causes: a learning rate too high for this batch size, a ground prior with inf/NaN \
+         (check the camera description), or corrupt images."
     )]
-    NonFinite { term: &'static str, value: f64, step: u64, epoch: u64, terms: String },
+    NonFinite { term: &'static str, value: f64, step: u64, epoch: u64, terms: String, last_good: String },
+    #[error(
+        "{what} tensor {tensor} is not finite (NaN or infinite) after step {step}: no checkpoint written. {last_good}"
+    )]
+    NonFiniteState { what: &'static str, tensor: String, step: u64, last_good: String },
+    #[error(
+        "--resume {run}: the config differs from the run's ({recorded}) in keys that decide what is \
+         trained: {changes}. Only these may change on resume: {allowed}. Train with the new values \
+         in a new run (another --out)"
+    )]
+    ResumeConfig { run: PathBuf, recorded: PathBuf, changes: String, allowed: String },
 }
 
 fn io(path: &Path) -> impl FnOnce(std::io::Error) -> TrainError + '_ {
@@ -200,6 +213,8 @@ enum Flow {
 /// One training run: what the set-up built and where the loop stands.
 struct Trainer<'a> {
     opts: &'a TrainOptions,
+    /// The run directory's lock, held until the trainer is dropped.
+    _lock: RunLock,
     t_start: Instant,
     train_ds: Arc<KittiDataset>,
     val_ds: Option<Arc<KittiDataset>>,
@@ -222,19 +237,25 @@ struct Trainer<'a> {
 }
 
 impl<'a> Trainer<'a> {
-    /// Set-up: run directory, datasets, model and optimiser, then the resumed checkpoint or the
-    /// initial θ.
+    /// Set-up: run directory (locked and checked), datasets, model and optimiser, the resumed
+    /// checkpoint; only then `config.toml` and the logs are written, then the initial θ.
     fn new(opts: &'a TrainOptions) -> Result<Self, TrainError> {
         let cfg = &opts.config;
         let t_start = Instant::now();
         if cfg.train.threads > 0 {
             tch::set_num_threads(cfg.train.threads as i32);
         }
-        prepare_run_dir(opts)?;
+        let lock = prepare_run_dir(opts)?;
         let (train_ds, val_ds, dopts) = open_datasets(opts)?;
+        warn_empty_ground(&train_ds);
         let batches_per_epoch = (train_ds.len() / cfg.train.batch_size) as u64;
         let total_steps = cfg.train.max_steps.unwrap_or(batches_per_epoch * cfg.train.epochs as u64);
-        let (model, adam) = build_model(opts, &dopts)?;
+        let (model, mut adam) = build_model(opts, &dopts)?;
+        let state =
+            if opts.resume { resume_state(opts, &model, &mut adam, total_steps)? } else { TrainState::default() };
+        // Every check passed: record the resolved config and open the logs.
+        let cfg_path = opts.out_dir.join("config.toml");
+        groco_core::io::write_atomic(&cfg_path, cfg.to_toml().as_bytes()).map_err(io(&cfg_path))?;
         let logger = RunLogger::open(&opts.out_dir, opts.resume).map_err(io(&opts.out_dir))?;
         let val_opts = ValOptions {
             max_depth_m: cfg.train.val_max_depth_m,
@@ -245,6 +266,7 @@ impl<'a> Trainer<'a> {
         };
         let mut t = Trainer {
             opts,
+            _lock: lock,
             t_start,
             train_ds,
             val_ds,
@@ -253,7 +275,7 @@ impl<'a> Trainer<'a> {
             total_steps,
             model,
             adam,
-            state: TrainState::default(),
+            state,
             logger,
             last_terms: None,
             last_val: None,
@@ -262,29 +284,18 @@ impl<'a> Trainer<'a> {
             window_n: 0,
             step_times: Vec::new(),
         };
-        if opts.resume {
-            t.resume()?;
-        } else if matches!(&cfg.model.theta_init, ThetaInit::Named(_)) {
+        if !opts.resume && matches!(&cfg.model.theta_init, ThetaInit::Named(_)) {
             t.init_theta()?;
+        }
+        if !opts.resume && cfg.train.checkpoint_every > 0 {
+            // The initial weights: the good checkpoint to fall back on when the first steps diverge.
+            t.checkpoint()?;
         }
         Ok(t)
     }
 
     fn cfg(&self) -> &'a Config {
         &self.opts.config
-    }
-
-    /// Restores weights, optimiser and position from the run's latest checkpoint.
-    fn resume(&mut self) -> Result<(), TrainError> {
-        let run = &self.opts.out_dir;
-        self.state = load_checkpoint(run, &self.model, &mut self.adam)?;
-        if self.state.step < self.total_steps {
-            // A finished run resumed with more steps (a larger max_steps / epochs) goes on.
-            self.state.finished = false;
-        } else {
-            log::info!("run {} already reached step {} of {}", run.display(), self.state.step, self.total_steps);
-        }
-        Ok(())
     }
 
     /// θ from the ground of the first training batch (`model.theta_init` names a rule).
@@ -379,6 +390,7 @@ impl<'a> Trainer<'a> {
                 step: self.state.step,
                 epoch,
                 terms: serde_json::to_string(&terms).unwrap_or_default(),
+                last_good: self.last_good(),
             });
         }
         loss.backward();
@@ -386,6 +398,7 @@ impl<'a> Trainer<'a> {
         self.step_times.push((t_ask.elapsed().as_secs_f64() * 1e3, wait_ms));
         self.state.step += 1;
         self.state.batch_in_epoch += 1;
+        self.state.loss = Some(terms.total);
         Ok((terms, outputs))
     }
 
@@ -400,7 +413,7 @@ impl<'a> Trainer<'a> {
     ) -> Result<Flow, TrainError> {
         self.log_step(&terms, epoch);
         let image_every = self.cfg().train.image_every;
-        if image_every > 0 && self.state.step % image_every == 0 {
+        if image_every > 0 && self.state.step.is_multiple_of(image_every) {
             self.logger.images(self.state.step, mb, outputs);
         }
         self.last_terms = Some(terms);
@@ -412,7 +425,7 @@ impl<'a> Trainer<'a> {
             return Ok(Flow::Stop);
         }
         let every = self.cfg().train.checkpoint_every;
-        if every > 0 && self.state.step % every == 0 {
+        if every > 0 && self.state.step.is_multiple_of(every) {
             self.checkpoint()?;
         }
         Ok(if self.state.step >= self.total_steps { Flow::EndEpoch } else { Flow::Continue })
@@ -424,7 +437,7 @@ impl<'a> Trainer<'a> {
         let step = self.state.step;
         self.window_sum += terms.total;
         self.window_n += 1;
-        let logged = step % self.cfg().train.log_every.max(1) == 0 || step == 1;
+        let logged = step.is_multiple_of(self.cfg().train.log_every.max(1)) || step == 1;
         if logged {
             self.logger.step(step, epoch, self.adam.lr(0), terms, self.t_start.elapsed().as_secs_f64());
         }
@@ -441,7 +454,7 @@ impl<'a> Trainer<'a> {
     /// Whether this step is one of every `train.val_every`.
     fn validation_due(&self) -> bool {
         let every = self.cfg().train.val_every;
-        every > 0 && self.state.step % every == 0
+        every > 0 && self.state.step.is_multiple_of(every)
     }
 
     /// Validates on the val split (when there is one), logs and reports it, and keeps it as the last.
@@ -496,9 +509,55 @@ impl<'a> Trainer<'a> {
         Ok(true)
     }
 
+    /// Writes a checkpoint of the current step; weights or moments that are not finite stop
+    /// training instead, naming the last good checkpoint.
     fn checkpoint(&self) -> Result<(), TrainError> {
-        save_checkpoint(&self.opts.out_dir, self.cfg(), &self.model, &self.adam, &self.state, 2)?;
-        Ok(())
+        match save_checkpoint(&self.opts.out_dir, self.cfg(), &self.model, &self.adam, &self.state, 2) {
+            Ok(_) => Ok(()),
+            Err(CheckpointError::NonFinite { what, tensor, step }) => {
+                Err(TrainError::NonFiniteState { what, tensor, step, last_good: self.last_good() })
+            }
+            Err(e) => Err(e.into()),
+        }
+    }
+
+    /// After the weights of the current step (`state.step`) gave a non-finite loss or are not
+    /// finite themselves: names the newest checkpoint below this step (finite weights, and a finite
+    /// loss from them) and makes it the run's current one again if `latest.json` named a later one.
+    fn last_good(&self) -> String {
+        let run = &self.opts.out_dir;
+        let Some(good) = last_checkpoint_before(run, self.state.step) else {
+            let latest = match latest_step(run) {
+                Some(s) if s >= self.state.step => {
+                    format!(
+                        " ({} names step {s}, whose weights give this: do not resume it)",
+                        run.join("latest.json").display()
+                    )
+                }
+                _ => String::new(),
+            };
+            return format!(
+                "No checkpoint of {} before step {} has finite weights and loss{latest}.",
+                run.display(),
+                self.state.step
+            );
+        };
+        let loss = good.state.loss.map(|l| format!(", training loss {l:.6}")).unwrap_or_default();
+        let mut msg = format!(
+            "The last good checkpoint (finite weights and loss) is {} (step {}{loss})",
+            good.dir.display(),
+            good.state.step
+        );
+        if latest_step(run).is_some_and(|s| s >= self.state.step) {
+            match roll_back_to(run, &good) {
+                Ok(()) => msg.push_str("; latest.json and weights.safetensors name it again"),
+                Err(e) => msg.push_str(&format!("; could not make it the current one: {e}")),
+            }
+        }
+        msg.push_str(
+            ". Resumed with the same settings, training repeats these steps exactly: lower optim.lr in a new run.",
+        );
+        msg
     }
 
     /// Moves on to the next epoch unless all steps are done; validates when validation is per epoch,
@@ -544,24 +603,114 @@ impl<'a> Trainer<'a> {
     }
 }
 
-/// Checks the run directory (a checkpoint to resume, else empty or absent), creates it and writes
-/// the resolved `config.toml`.
-fn prepare_run_dir(opts: &TrainOptions) -> Result<(), TrainError> {
+/// Checks the run directory (a checkpoint to resume, else empty or absent), creates it and locks it
+/// ([`RunLock`]); on resume, checks the config against the run's. Writes nothing else: `config.toml`
+/// and the logs follow once every check has passed.
+fn prepare_run_dir(opts: &TrainOptions) -> Result<RunLock, TrainError> {
     let run = &opts.out_dir;
+    let not_empty = || -> Result<bool, TrainError> {
+        Ok(run.exists()
+            && std::fs::read_dir(run).map_err(io(run))?.any(|e| e.is_ok_and(|e| e.file_name() != LOCK_FILE)))
+    };
+    let refuse_not_empty = || {
+        TrainError::Setup(format!(
+            "output directory {} exists and is not empty; choose another --out, or --resume it",
+            run.display()
+        ))
+    };
     if opts.resume {
         if !run.join("latest.json").is_file() {
             return Err(TrainError::Setup(format!("--resume: {} has no checkpoint (latest.json)", run.display())));
         }
-    } else if run.exists() && std::fs::read_dir(run).map_err(io(run))?.next().is_some() {
-        return Err(TrainError::Setup(format!(
-            "output directory {} exists and is not empty; choose another --out, or --resume it",
-            run.display()
-        )));
+        // Before the lock, so that a refused resume writes nothing at all (not even the lock's pid).
+        check_resume_config(opts)?;
+    } else if not_empty()? {
+        return Err(refuse_not_empty());
     }
     std::fs::create_dir_all(run).map_err(io(run))?;
-    let cfg_path = run.join("config.toml");
-    groco_core::io::write_atomic(&cfg_path, opts.config.to_toml().as_bytes()).map_err(io(&cfg_path))?;
+    let lock = RunLock::acquire(run)?;
+    if !opts.resume && not_empty()? {
+        // Another trainer filled it between the first check and the lock.
+        return Err(refuse_not_empty());
+    }
+    Ok(lock)
+}
+
+/// `--resume`: the config must equal the run's recorded `config.toml` except in the run-control
+/// keys of [`RESUME_MAY_CHANGE`]; the refusal names every other changed key with both values.
+fn check_resume_config(opts: &TrainOptions) -> Result<(), TrainError> {
+    let run = &opts.out_dir;
+    let recorded = run.join("config.toml");
+    let text = std::fs::read_to_string(&recorded).map_err(io(&recorded))?;
+    let mut old = Config::parse_unchecked(&text, &recorded).map_err(CheckpointError::from)?;
+    // The same directories named differently (relative / absolute, links) are no change.
+    let same_dir = |a: &Option<PathBuf>, b: &Option<PathBuf>| match (a, b) {
+        (Some(a), Some(b)) => a == b || a.canonicalize().ok().is_some_and(|a| b.canonicalize().ok() == Some(a)),
+        _ => false,
+    };
+    let new = &opts.config;
+    if same_dir(&old.data.root, &new.data.root) {
+        old.data.root.clone_from(&new.data.root);
+    }
+    if same_dir(&old.data.split_dir, &new.data.split_dir) {
+        old.data.split_dir.clone_from(&new.data.split_dir);
+    }
+    let (allowed, refused): (Vec<_>, Vec<_>) = new.changes_from(&old).into_iter().partition(|c| c.allowed_on_resume());
+    if !refused.is_empty() {
+        return Err(TrainError::ResumeConfig {
+            run: run.clone(),
+            recorded,
+            changes: refused.iter().map(|c| c.to_string()).collect::<Vec<_>>().join("; "),
+            allowed: RESUME_MAY_CHANGE.join(", "),
+        });
+    }
+    if !allowed.is_empty() {
+        let list = allowed.iter().map(|c| c.to_string()).collect::<Vec<_>>().join("; ");
+        log::info!("resuming {} with changed run settings: {list}", run.display());
+    }
     Ok(())
+}
+
+/// Restores weights, optimiser and position from the run's latest checkpoint; a finished run
+/// resumed with more steps (a larger max_steps / epochs) goes on.
+fn resume_state(
+    opts: &TrainOptions,
+    model: &Model,
+    adam: &mut Adam,
+    total_steps: u64,
+) -> Result<TrainState, TrainError> {
+    let run = &opts.out_dir;
+    let mut state = load_checkpoint(run, model, adam)?;
+    if state.step < total_steps {
+        state.finished = false;
+    } else {
+        log::info!("run {} already reached step {} of {}", run.display(), state.step, total_steps);
+    }
+    Ok(state)
+}
+
+/// Warns once per camera of the training set whose ground prior is empty at the network size (it
+/// looks up, or its mount is wrong): its frames give GroCo no ground and no metric scale.
+fn warn_empty_ground(ds: &KittiDataset) {
+    let o = ds.options();
+    let mut seen: Vec<*const groco_core::geometry::Camera> = Vec::new();
+    for i in 0..ds.len() {
+        let Some(cam) = ds.camera(i) else { continue };
+        if seen.contains(&std::ptr::from_ref(cam)) {
+            continue;
+        }
+        seen.push(std::ptr::from_ref(cam));
+        let prior = cam.ground_prior_at(o.width, o.height, o.pixel_alignment, Some(o.max_ground_depth_m));
+        if prior.count_valid() == 0 {
+            let line = ds.line(i).map(|l| l.to_string()).unwrap_or_default();
+            log::warn!(
+                "the ground prior of training line '{line}' (and its drive's other lines) is empty at {}x{}: \
+                 the camera sees no ground (looking up, or a wrong mount), so these frames give no metric scale",
+                o.width,
+                o.height
+            );
+        }
+    }
 }
 
 type Datasets = (Arc<KittiDataset>, Option<Arc<KittiDataset>>, DatasetOptions);

@@ -13,13 +13,14 @@ pub struct DemoArgs {
     /// folder); part 1 is skipped when they are absent.
     #[arg(long)]
     pub data: Option<PathBuf>,
-    /// Wall-clock budget of the whole demo in minutes (world + both trainings + evaluation).
-    #[arg(long, default_value_t = DEFAULT_MINUTES)]
+    /// Wall-clock budget of the whole demo in minutes (world + both trainings + evaluation; a
+    /// finite number above 0).
+    #[arg(long, default_value_t = DEFAULT_MINUTES, value_parser = crate::common::positive_f64, allow_negative_numbers = true)]
     pub minutes: f64,
     /// Synthetic drives (the last 20% are the held-out test drives) and frames per drive.
-    #[arg(long, default_value_t = 10)]
+    #[arg(long, default_value_t = 10, value_parser = crate::common::positive_usize)]
     pub drives: usize,
-    #[arg(long, default_value_t = 50)]
+    #[arg(long, default_value_t = 50, value_parser = crate::common::positive_usize)]
     pub frames: usize,
     /// World seed.
     #[arg(long, default_value_t = 1)]

@@ -31,9 +31,9 @@ fn repository_data() -> PathBuf {
 pub fn run(a: DemoArgs) -> Result<()> {
     let data = data_dir(&a);
     let out: &Path = &a.out;
-    // A previous demo's output is replaced; anything else in a non-empty directory is protected.
-    let previous_demo =
-        ["report.md", "world", "groco", "monodepth2", "kitti_sample"].iter().any(|f| out.join(f).exists());
+    // A previous demo's output is replaced (its parts only: `world`, `groco`, `monodepth2`, each
+    // checked to be groco's before it is removed); anything else in a non-empty directory is kept.
+    let previous_demo = out.join("report.md").is_file() || out.join("world/extrinsics.json").is_file();
     let non_empty = std::fs::read_dir(out).map(|mut d| d.next().is_some()).unwrap_or(false);
     if non_empty && !previous_demo && !a.force {
         anyhow::bail!("{} is not empty and holds no earlier demo; pass --force or another --out", out.display());

@@ -82,7 +82,8 @@ fn train_one(name: &str, cfg: Config, world: &Path, run: &Path, budget_s: f64, t
     let s = train(&opts).with_context(|| format!("training {name}"))?;
     println!("{name}: {} steps in {:.1} min", s.steps, s.seconds / 60.0);
     if s.interrupted {
-        anyhow::bail!("interrupted (Ctrl-C); the checkpoint in {} is intact", run.display());
+        let sig = crate::train::stop_signal().map(crate::train::signal_name).unwrap_or("stop signal");
+        anyhow::bail!("interrupted ({sig}); the checkpoint in {} is intact", run.display());
     }
     Ok(())
 }
@@ -127,6 +128,7 @@ pub fn train_and_report(a: &DemoArgs) -> Result<()> {
     let runs = [(out.join("groco"), 0.62), (out.join("monodepth2"), 1.0)];
     for (run, _) in &runs {
         if run.exists() {
+            refuse_foreign_run(run)?;
             std::fs::remove_dir_all(run).with_context(|| format!("removing the old run {}", run.display()))?;
         }
     }
@@ -313,4 +315,33 @@ fn write_report(
     let path: PathBuf = out.join("report.md");
     groco_core::io::write_atomic(&path, s.as_bytes()).with_context(|| format!("writing {}", path.display()))?;
     Ok(s)
+}
+
+/// The entries a `groco train` run directory holds (and `*.tmp` of interrupted writes); an earlier
+/// demo run is removed only when it holds nothing else, so a user's directory is never deleted.
+const RUN_ENTRIES: [&str; 10] = [
+    "config.toml",
+    "latest.json",
+    "log.jsonl",
+    "summary.json",
+    "weights.safetensors",
+    "weights.safetensors.tmp",
+    "checkpoints",
+    "tensorboard",
+    "images",
+    ".lock",
+];
+
+fn refuse_foreign_run(run: &Path) -> Result<()> {
+    let entries = crate::common::dir_entries(run)?;
+    let foreign: Vec<&str> = entries.iter().map(|(n, _)| n.as_str()).filter(|n| !RUN_ENTRIES.contains(n) && !n.ends_with(".tmp")).collect();
+    if !run.join("config.toml").is_file() || !foreign.is_empty() {
+        anyhow::bail!(
+            "{} is not an earlier demo's training run (no config.toml, or other files: {}); \
+             not removing it: choose another --out",
+            run.display(),
+            foreign.iter().take(5).copied().collect::<Vec<_>>().join(", ")
+        );
+    }
+    Ok(())
 }

@@ -18,9 +18,10 @@ use groco_train::config::Config;
 use groco_train::model::Model;
 use groco_train::report::{metrics_table, write_prediction_grid};
 use groco_train::trainer::{detect_gt, val_options};
-use groco_train::validate::{predict_split, ValAccumulator, ValOptions, ValReport, ValidateError};
+use groco_train::validate::{self, predict_split, ValAccumulator, ValOptions, ValReport, ValidateError};
 use indicatif::{ProgressBar, ProgressStyle};
 use serde::Serialize;
+use tch::{Kind, Tensor};
 
 use super::shared::Shared;
 
@@ -51,7 +52,22 @@ pub struct KittiEval {
     pub rotation_sweep: bool,
     pub camera: Option<PathBuf>,
     pub save_pred: Option<PathBuf>,
+    /// Replace a non-empty `save_pred` holding only groco's predictions.
+    pub force: bool,
     pub grid: Option<PathBuf>,
+}
+
+/// Whether an entry of a `--save-pred` directory is one groco writes: `NNNNNN.npy`, or a
+/// rotation sweep's `rotN/` holding only those.
+fn is_prediction_entry(entry: &Path) -> bool {
+    let name = entry.file_name().and_then(|n| n.to_str()).unwrap_or("");
+    if entry.is_dir() {
+        let rot = name.strip_prefix("rot").is_some_and(|n| !n.is_empty() && n.bytes().all(|b| b.is_ascii_digit()));
+        return rot
+            && crate::common::dir_entries(entry)
+                .is_ok_and(|v| v.iter().all(|(n, _)| is_prediction_entry(&entry.join(n)) && !entry.join(n).is_dir()));
+    }
+    entry.is_file() && name.strip_suffix(".npy").is_some_and(|n| n.len() >= 6 && n.bytes().all(|b| b.is_ascii_digit()))
 }
 
 /// The paper's Table 2 rotations: (label, rotation); `None` = no rotation at all.
@@ -123,6 +139,12 @@ pub struct EvalRun {
     pub groco: ValReport,
     /// Lines left out because their (rotated, cropped) GT has no valid pixel.
     pub skipped: Vec<String>,
+    /// Lines whose ground prior is empty (a camera looking up, or a wrong mount): their scale
+    /// cannot be trusted.
+    pub empty_ground: Vec<String>,
+    /// Prediction pixels that were not finite (at most 0.1 % of an image, else an error),
+    /// evaluated as 0 (no depth, clamped to the minimum depth).
+    pub non_finite_pixels: usize,
 }
 
 /// The split to evaluate: a split file, else one of Monodepth2's lists built into groco by name
@@ -178,11 +200,28 @@ pub fn run(a: &KittiEval, device: tch::Device) -> anyhow::Result<()> {
         proto.gt_name,
         describe(&proto.eval)
     );
+    // Predictions are written into a temporary sibling and moved into place at the end: an
+    // earlier run's extra files never remain beside them, a failed run leaves none.
+    let staged = match &a.save_pred {
+        Some(d) => Some(crate::common::StagedDir::begin(
+            "--save-pred",
+            d,
+            a.force,
+            "predictions NNNNNN.npy and rotN/",
+            &is_prediction_entry,
+        )?),
+        None => None,
+    };
     let mut runs = Vec::new();
     for (i, (label, rotation)) in configs.iter().enumerate() {
         let ds = Arc::new(open_dataset(a, &cfg, &lines, &proto, *rotation)?);
-        let save_dir =
-            a.save_pred.as_ref().map(|d| if configs.len() > 1 { d.join(format!("rot{i}")) } else { d.clone() });
+        let save_dir = staged.as_ref().map(|d| {
+            if configs.len() > 1 {
+                d.path().join(format!("rot{i}"))
+            } else {
+                d.path().to_path_buf()
+            }
+        });
         let run = evaluate_split(&model, &ds, s, &proto, label, *rotation, save_dir.as_deref())?;
         if configs.len() == 1 {
             print_run(&name, &run);
@@ -199,6 +238,10 @@ pub fn run(a: &KittiEval, device: tch::Device) -> anyhow::Result<()> {
     }
     if configs.len() > 1 {
         println!("{}", sweep_table(&runs));
+    }
+    if let Some(st) = staged {
+        let d = st.commit()?;
+        println!("predictions: {}", d.display());
     }
     if let Some(p) = &s.json {
         #[derive(Serialize)]
@@ -286,7 +329,49 @@ fn evaluate_split(
     let mut evaluator = Evaluator::new(proto.eval)?;
     let mut acc = ValAccumulator::default();
     let mut skipped = Vec::new();
-    predict_split(model, ds, a.batch, a.max_images, |p| {
+    let mut empty_ground = Vec::new();
+    let mut non_finite_pixels = 0;
+    let say = |msg: String| {
+        if pb.is_hidden() {
+            eprintln!("{msg}");
+        } else {
+            pb.println(msg);
+        }
+    };
+    predict_split(model, ds, a.batch, a.max_images, |mut p| {
+        // A non-finite prediction is an error; a few such pixels (≤ 0.1 %) count as no depth.
+        let other = |e: anyhow::Error| ValidateError::Other(format!("{e:#}"));
+        let line = p.line.to_string();
+        let bad = crate::common::zero_non_finite(&line, &mut p.depth_gt_res.data_m).map_err(other)?;
+        let fixed = |t: &Tensor, what: &str| -> Result<Option<Tensor>, ValidateError> {
+            let mut v = Vec::<f32>::try_from(t.to_kind(Kind::Float).flatten(0, -1))
+                .map_err(|e| ValidateError::Other(format!("{line}: {e}")))?;
+            match crate::common::zero_non_finite(&format!("{line} ({what})"), &mut v).map_err(other)? {
+                0 => Ok(None),
+                _ => Ok(Some(t.nan_to_num(0.0, 0.0, 0.0))),
+            }
+        };
+        let depth_net = fixed(p.depth_net, "network-size depth")?;
+        let attention_net = match p.attention_net {
+            Some(t) => fixed(t, "ground attention")?,
+            None => None,
+        };
+        if bad > 0 {
+            say(format!("warning: {line}: the prediction is not finite at {bad} pixels; evaluated as no depth"));
+            non_finite_pixels += bad;
+        }
+        let p = validate::Prediction {
+            depth_net: depth_net.as_ref().unwrap_or(p.depth_net),
+            attention_net: attention_net.as_ref().or(p.attention_net),
+            ..p
+        };
+        if p.ground_net.count_valid() == 0 {
+            say(format!(
+                "warning: {line}: the ground prior is empty (camera looking up, or a wrong mount): the scale of \
+                 this frame cannot be trusted"
+            ));
+            empty_ground.push(line.clone());
+        }
         if let Some(d) = save_dir {
             write_depth_npy(&d.join(format!("{:06}.npy", p.index)), &p.depth_gt_res)
                 .map_err(|e| ValidateError::Other(e.to_string()))?;
@@ -295,12 +380,7 @@ fn evaluate_split(
         match evaluator.add(name.clone(), p.gt, &p.depth_gt_res) {
             Ok(_) => {}
             Err(MetricsError::InImage { source, .. }) if matches!(*source, MetricsError::NoValidPixel { .. }) => {
-                let msg = format!("warning: {}: no valid GT pixel, left out ({source})", p.line);
-                if pb.is_hidden() {
-                    eprintln!("{msg}");
-                } else {
-                    pb.println(msg);
-                }
+                say(format!("warning: {}: no valid GT pixel, left out ({source})", p.line));
                 skipped.push(name);
             }
             Err(e) => return Err(ValidateError::Other(format!("{}: {e}", p.line))),
@@ -313,7 +393,15 @@ fn evaluate_split(
     if evaluator.is_empty() {
         bail!("no line of the split has a valid GT pixel under the protocol ({})", describe(&proto.eval));
     }
-    Ok(EvalRun { label: label.to_string(), rotation, summary: evaluator.finish()?, groco: acc.finish(), skipped })
+    Ok(EvalRun {
+        label: label.to_string(),
+        rotation,
+        summary: evaluator.finish()?,
+        groco: acc.finish(),
+        skipped,
+        empty_ground,
+        non_finite_pixels,
+    })
 }
 
 fn print_run(name: &str, run: &EvalRun) {

@@ -73,17 +73,17 @@ pub struct EvalFlags {
     #[arg(long)]
     pub no_eigen_crop: bool,
     /// GT pixels count above this depth (metres); predictions are clamped to it.
-    #[arg(long = "min-depth", default_value_t = 1e-3)]
+    #[arg(long = "min-depth", default_value_t = 1e-3, value_parser = crate::common::positive_f64, allow_negative_numbers = true)]
     pub min_depth_m: f64,
     /// GT pixels count below this depth (metres); predictions are clamped to it.
-    #[arg(long = "max-depth", default_value_t = 80.0)]
+    #[arg(long = "max-depth", default_value_t = 80.0, value_parser = crate::common::positive_f64, allow_negative_numbers = true)]
     pub max_depth_m: f64,
     /// Scale each prediction by median(gt)/median(pred) (for scale-ambiguous models).
     #[arg(long)]
     pub median_scaling: bool,
     /// Rotate the camera (GroCo's `--rotations PITCH YAW ROLL`, degrees): images warped, the
     /// ground prior recomputed, the GT re-projected and cropped alike (paper §3.3, docs/cli.md).
-    #[arg(long, num_args = 3, value_names = ["PITCH", "YAW", "ROLL"], allow_negative_numbers = true)]
+    #[arg(long, num_args = 3, value_names = ["PITCH", "YAW", "ROLL"], allow_negative_numbers = true, value_parser = crate::common::finite_f64)]
     pub rotations: Option<Vec<f64>>,
     /// Evaluate none / roll 5° / pitch −5° / yaw 5° / yaw 15° and print the paper's Table 2 layout.
     #[arg(long, conflicts_with = "rotations")]
@@ -105,14 +105,18 @@ pub struct EvalFlags {
     /// Evaluate only the first N lines (0 = all).
     #[arg(long, default_value_t = 0)]
     pub max_images: usize,
-    #[arg(long, default_value_t = 8)]
+    #[arg(long, default_value_t = 8, value_parser = crate::common::positive_usize)]
     pub batch: usize,
     /// Write the report, with per-image values, as JSON.
     #[arg(long)]
     pub json: Option<PathBuf>,
-    /// Write one float32 .npy per split line, at the GT resolution (`%06d.npy`, list order).
+    /// Write one float32 .npy per split line, at the GT resolution (`%06d.npy`, list order;
+    /// `rotN/` per rotation of a sweep). Must be absent or empty unless --force.
     #[arg(long)]
     pub save_pred: Option<PathBuf>,
+    /// Replace a non-empty --save-pred directory that holds only predictions groco wrote.
+    #[arg(long, requires = "save_pred")]
+    pub force: bool,
     /// Write a PNG grid of 4 frames (image, GT, depth, attention, error).
     #[arg(long)]
     pub grid: Option<PathBuf>,
@@ -201,6 +205,7 @@ pub fn run(a: EvalArgs) -> anyhow::Result<()> {
                 rotation_sweep: f.rotation_sweep,
                 camera: f.camera,
                 save_pred: f.save_pred,
+                force: f.force,
                 grid: f.grid,
             },
             device,

@@ -113,6 +113,7 @@ impl DatasetOptions {
         if self.height == 0 || self.width == 0 {
             return Err(format!("height and width must be positive, got {}x{}", self.height, self.width));
         }
+        crate::limits::check_image_size(self.width, self.height, "width x height").map_err(|e| e.to_string())?;
         if self.frame_offsets.is_empty() {
             return Err("frame_offsets must not be empty".into());
         }

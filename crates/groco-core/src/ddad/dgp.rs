@@ -22,8 +22,10 @@ use serde_json::Value;
 use crate::geometry::depth_map::DepthMap;
 use crate::geometry::ground::GroundOptions;
 use crate::geometry::{Camera, CameraError, GroundPlane, Intrinsics, PixelAlignment};
-use crate::io::npy::{read_npz, NpyError};
+use crate::io::npy::{read_npz_with, NpyError};
+use crate::io::{open_regular, read_bounded};
 use crate::kitti::gt::{project_velodyne, DepthSource, GtError, GtMode};
+use crate::limits::{check_image_size, ImageSizeError, MAX_JSON_BYTES, MAX_LIDAR_COLUMNS, MAX_LIDAR_POINTS};
 
 /// Names tried, in order, for the dataset index inside a dataset root (DGP's unit-test name, then
 /// the DDAD download's).
@@ -62,6 +64,9 @@ pub enum DdadError {
     Mount { camera: String, source: CameraError },
     #[error(transparent)]
     Gt(#[from] GtError),
+    /// A requested image size beyond [`crate::limits`].
+    #[error(transparent)]
+    Size(#[from] ImageSizeError),
 }
 
 fn list_paths(paths: &[PathBuf]) -> String {
@@ -169,8 +174,10 @@ impl<'a> Node<'a> {
     }
 }
 
+/// Reads a DGP JSON file: a regular file of at most [`MAX_JSON_BYTES`].
 fn read_json(path: &Path) -> Result<Value> {
-    let bytes = std::fs::read(path).map_err(|source| DdadError::Io { path: path.to_path_buf(), source })?;
+    let bytes = read_bounded(path, MAX_JSON_BYTES, "a DGP JSON file")
+        .map_err(|source| DdadError::Io { path: path.to_path_buf(), source })?;
     serde_json::from_slice(&bytes).map_err(|source| DdadError::Json { path: path.to_path_buf(), source })
 }
 
@@ -347,25 +354,13 @@ impl DdadSample {
             camera: camera.to_string(),
             available: self.images.keys().cloned().collect(),
         })?;
-        if !p.is_file() {
-            return Err(DdadError::MissingFile {
-                path: p.clone(),
-                what: format!("{camera} image"),
-                listed_in: self.scene_path.clone(),
-            });
-        }
+        check_listed_file(p, &format!("{camera} image"), &self.scene_path)?;
         Ok(p)
     }
 
     /// The sweep's points in the vehicle frame (the LiDAR extrinsic applied).
     pub fn lidar_points_vehicle(&self) -> Result<Vec<[f64; 3]>> {
-        if !self.lidar_path.is_file() {
-            return Err(DdadError::MissingFile {
-                path: self.lidar_path.clone(),
-                what: format!("{} point cloud", self.lidar_name),
-                listed_in: self.scene_path.clone(),
-            });
-        }
+        check_listed_file(&self.lidar_path, &format!("{} point cloud", self.lidar_name), &self.scene_path)?;
         let mut pts = read_lidar_npz(&self.lidar_path)?;
         let t = &self.lidar_vehicle_from_sensor;
         if *t != Isometry3::identity() {
@@ -376,6 +371,19 @@ impl DdadSample {
         }
         Ok(pts)
     }
+}
+
+/// A file a scene lists: missing is [`DdadError::MissingFile`], present but not a regular file
+/// (a FIFO, a device) an I/O error naming it.
+fn check_listed_file(path: &Path, what: &str, listed_in: &Path) -> Result<()> {
+    if !path.exists() {
+        return Err(DdadError::MissingFile {
+            path: path.to_path_buf(),
+            what: what.to_string(),
+            listed_in: listed_in.into(),
+        });
+    }
+    open_regular(path).map(drop).map_err(|source| DdadError::Io { path: path.to_path_buf(), source })
 }
 
 /// A DGP scene: its samples in order and its calibrated cameras.
@@ -498,13 +506,7 @@ impl DdadScene {
                         return Err(ck.err(format!("not a calibration key: {calibration_key:?}")));
                     }
                     let p = dir.join("calibration").join(format!("{calibration_key}.json"));
-                    if !p.is_file() {
-                        return Err(DdadError::MissingFile {
-                            path: p,
-                            what: "calibration".into(),
-                            listed_in: path.to_path_buf(),
-                        });
-                    }
+                    check_listed_file(&p, "calibration", path)?;
                     calib = Some((calibration_key.clone(), read_calibration(&p)?));
                 }
                 Some((k, _)) if *k != calibration_key => {
@@ -616,24 +618,36 @@ fn sensor_missing(cal: &Calibration, name: &str) -> DdadError {
 // LiDAR
 
 /// The X, Y, Z columns of a DDAD LiDAR sweep (`.npz` key `data`, float N×4 `X Y Z INTENSITY`),
-/// in the LiDAR sensor frame — which in DDAD is the vehicle frame (identity extrinsic).
+/// in the LiDAR sensor frame — which in DDAD is the vehicle frame (identity extrinsic). The
+/// shape and dtype are checked on the array's header, before its data is decompressed: at most
+/// [`MAX_LIDAR_POINTS`] points of 3 to [`MAX_LIDAR_COLUMNS`] float columns.
 pub fn read_lidar_npz(path: &Path) -> Result<Vec<[f64; 3]>> {
-    let a = read_npz(path, "data")?;
-    let cols = match a.shape.as_slice() {
-        [_, c] if *c >= 3 => *c,
-        _ => {
-            return Err(DdadError::Npz {
-                path: path.to_path_buf(),
-                reason: format!("array \"data\": expected shape (N, 4) (X, Y, Z, INTENSITY), got {:?}", a.shape),
-            })
+    let bad = |reason: String| NpyError::Npz { path: path.to_path_buf(), reason };
+    let a = read_npz_with(path, "data", MAX_LIDAR_POINTS * MAX_LIDAR_COLUMNS, |h| {
+        let [n, c] = h.shape[..] else {
+            return Err(bad(format!("array \"data\": expected shape (N, 4) (X, Y, Z, INTENSITY), got {:?}", h.shape)));
+        };
+        if !(3..=MAX_LIDAR_COLUMNS).contains(&c) {
+            return Err(bad(format!(
+                "array \"data\": expected shape (N, 4) (X, Y, Z, INTENSITY; 3 to {MAX_LIDAR_COLUMNS} columns), got {:?}",
+                h.shape
+            )));
         }
-    };
-    if a.descr != "<f8" && a.descr != "<f4" {
-        return Err(DdadError::Npz {
-            path: path.to_path_buf(),
-            reason: format!("array \"data\": expected float64 or float32, got dtype {:?}", a.descr),
-        });
-    }
+        if n > MAX_LIDAR_POINTS {
+            return Err(NpyError::TooLarge {
+                path: path.to_path_buf(),
+                reason: format!(
+                    "array \"data\" of shape {:?} has {n} points, over the limit of {MAX_LIDAR_POINTS} a sweep",
+                    h.shape
+                ),
+            });
+        }
+        if h.descr != "<f8" && h.descr != "<f4" {
+            return Err(bad(format!("array \"data\": expected float64 or float32, got dtype {:?}", h.descr)));
+        }
+        Ok(())
+    })?;
+    let cols = a.shape[1];
     Ok(a.data.chunks_exact(cols).map(|r| [r[0], r[1], r[2]]).collect())
 }
 
@@ -650,6 +664,7 @@ pub fn project_lidar(
     width: usize,
     height: usize,
 ) -> Result<DepthMap> {
+    check_image_size(width, height, "DDAD ground-truth size")?;
     let k = camera.intrinsics.resized(width, height, PixelAlignment::Groco);
     let m = image_from_vehicle(camera, &k);
     let pts: Vec<[f32; 4]> = points_vehicle.iter().map(|p| [p[0] as f32, p[1] as f32, p[2] as f32, 0.0]).collect();
@@ -674,6 +689,7 @@ pub fn ground_plane(camera: &DdadCamera) -> Result<GroundPlane> {
 /// The GroCo ground prior G of `camera` at `width`×`height` (intrinsics scaled from native with
 /// GroCo's convention, as its DDAD evaluation does).
 pub fn ground_prior_for(camera: &DdadCamera, width: usize, height: usize, opts: &GroundOptions) -> Result<DepthMap> {
+    check_image_size(width, height, "DDAD ground-prior size")?;
     let cam = camera.camera()?;
     let k = cam.intrinsics_at(width, height, PixelAlignment::Groco);
     Ok(cam.ground_prior(&k, &Matrix3::identity(), opts))

@@ -23,6 +23,8 @@ use std::path::{Path, PathBuf};
 use serde::Deserialize;
 
 use crate::geometry::{Camera, CameraMount, GroundPlane, Intrinsics};
+use crate::io::read_text_bounded;
+use crate::limits::MAX_TEXT_BYTES;
 
 #[derive(Debug, thiserror::Error)]
 pub enum CameraFileError {
@@ -125,9 +127,10 @@ impl CameraFile {
         Ok(Self { intrinsics, mount, yaw_deg: m.yaw_deg })
     }
 
-    /// Reads and parses a file.
+    /// Reads and parses a file (a regular file of at most [`MAX_TEXT_BYTES`]).
     pub fn read(path: &Path) -> Result<Self, CameraFileError> {
-        let text = std::fs::read_to_string(path).map_err(|source| CameraFileError::Io { path: path.into(), source })?;
+        let text = read_text_bounded(path, MAX_TEXT_BYTES, "a camera file")
+            .map_err(|source| CameraFileError::Io { path: path.into(), source })?;
         Self::parse(&text, path)
     }
 

@@ -92,6 +92,12 @@ impl DepthMap {
     }
 }
 
+/// The source index under the centre of output index `i` when `n_src` samples are resized to
+/// `n_out`: `⌊(i + 0.5)·n_src / n_out⌋`, clamped to the last sample.
+pub fn nearest_source(i: usize, n_out: usize, n_src: usize) -> usize {
+    (((i as f64 + 0.5) * n_src as f64 / n_out as f64) as usize).min(n_src - 1)
+}
+
 #[cfg(test)]
 mod tests {
     #[test]
@@ -125,10 +131,4 @@ mod tests {
         let c = DepthMap::from_vec(3, 3, vec![7.5; 9]).resized_bilinear(5, 2);
         assert!(c.data_m.iter().all(|&x| (x - 7.5).abs() < 1e-6));
     }
-}
-
-/// The source index under the centre of output index `i` when `n_src` samples are resized to
-/// `n_out`: `⌊(i + 0.5)·n_src / n_out⌋`, clamped to the last sample.
-pub fn nearest_source(i: usize, n_out: usize, n_src: usize) -> usize {
-    (((i as f64 + 0.5) * n_src as f64 / n_out as f64) as usize).min(n_src - 1)
 }

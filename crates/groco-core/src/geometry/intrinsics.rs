@@ -30,6 +30,8 @@ impl Intrinsics {
         Ok(k)
     }
 
+    /// Checks the values: focal lengths finite and > 0, centre finite, size > 0 and within
+    /// [`crate::limits`] ([`check_image_size`](crate::limits::check_image_size)).
     pub fn validate(&self) -> Result<(), CameraError> {
         if !(self.fx.is_finite() && self.fx > 0.0) {
             return Err(CameraError::Intrinsics(format!("fx must be a finite positive number, got {}", self.fx)));
@@ -46,6 +48,8 @@ impl Intrinsics {
                 self.width, self.height
             )));
         }
+        crate::limits::check_image_size(self.width, self.height, "intrinsics")
+            .map_err(|e| CameraError::Intrinsics(e.reason()))?;
         Ok(())
     }
 

@@ -26,7 +26,11 @@ use crate::geometry::{CameraError, Intrinsics, Rotation};
 pub enum RotationError {
     #[error(transparent)]
     Intrinsics(#[from] CameraError),
-    #[error("output size must be positive, got {width}x{height}")]
+    #[error(
+        "output size must be positive and within {} pixels a side, {} in all; got {width}x{height}",
+        crate::limits::MAX_IMAGE_SIDE_PX,
+        crate::limits::MAX_IMAGE_PIXELS
+    )]
     OutputSize { width: usize, height: usize },
     #[error("rotation angles must be finite, got {0:?}")]
     NonFiniteAngles(Rotation),
@@ -94,7 +98,7 @@ impl RotationWarp {
         out_height: usize,
     ) -> Result<Self, RotationError> {
         k_native.validate()?;
-        if out_width == 0 || out_height == 0 {
+        if crate::limits::check_image_size(out_width, out_height, "rotation output").is_err() {
             return Err(RotationError::OutputSize { width: out_width, height: out_height });
         }
         let orthonormal = (rotation.transpose() * rotation - Matrix3::identity()).abs().max() < 1e-9;

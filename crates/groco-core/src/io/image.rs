@@ -15,11 +15,13 @@ use std::io::Cursor;
 use std::path::{Path, PathBuf};
 
 use crate::geometry::Rgb8;
+use crate::io::read_bounded;
+use crate::limits::{check_image_size, ImageSizeError, MAX_IMAGE_BYTES};
 
-/// The largest decoded buffer accepted (bytes, at the file's own bit depth and channel count):
-/// 1 GiB, i.e. a 16-bit RGBA image of ~134 Mpx. A corrupt header claiming more is rejected
-/// before any allocation.
-pub const MAX_DECODED_BYTES: u64 = 1 << 30;
+/// The largest file and decoded buffer accepted (bytes, at the file's own bit depth and channel
+/// count): [`crate::limits::MAX_IMAGE_BYTES`], a 16-bit RGBA image of 64 Mpx. A corrupt header
+/// claiming more, or a size beyond [`check_image_size`], is rejected before any allocation.
+pub const MAX_DECODED_BYTES: u64 = MAX_IMAGE_BYTES;
 
 #[derive(Debug, thiserror::Error)]
 pub enum ImageError {
@@ -31,6 +33,8 @@ pub enum ImageError {
     Decode { path: PathBuf, format: &'static str, reason: String },
     #[error("{path}: {format} image is {width}x{height}: an image needs at least one pixel")]
     Empty { path: PathBuf, format: &'static str, width: u32, height: u32 },
+    #[error("{path}: {source}")]
+    Size { path: PathBuf, source: ImageSizeError },
 }
 
 const PNG_SIGNATURE: &[u8] = b"\x89PNG\r\n\x1a\n";
@@ -56,19 +60,26 @@ fn describe_head(bytes: &[u8]) -> String {
 /// rotation are applied (neither does PIL's `Image.open(...).convert('RGB')`).
 /// Corrupt or truncated files (a JPEG must reach its end-of-image marker; a PNG whose pixel data
 /// is complete but whose final `IEND` chunk is cut off is accepted, as by libpng), other formats,
-/// empty images and headers whose size exceeds [`MAX_DECODED_BYTES`] are errors naming the file.
+/// empty images and headers whose size exceeds [`MAX_DECODED_BYTES`] or [`check_image_size`]
+/// are errors naming the file; so is anything but a regular file of at most [`MAX_DECODED_BYTES`].
 pub fn read_image_rgb8(path: &Path) -> Result<Rgb8, ImageError> {
-    let bytes = std::fs::read(path).map_err(|source| ImageError::Io { path: path.into(), source })?;
+    let bytes = read_bounded(path, MAX_DECODED_BYTES, "a PNG/JPEG image")
+        .map_err(|source| ImageError::Io { path: path.into(), source })?;
+    decode_image_rgb8(&bytes, path)
+}
+
+/// [`read_image_rgb8`] of bytes already in memory; `path` names them in errors.
+pub fn decode_image_rgb8(bytes: &[u8], path: &Path) -> Result<Rgb8, ImageError> {
     let (format, name) = if bytes.starts_with(PNG_SIGNATURE) {
         (::image::ImageFormat::Png, "PNG")
     } else if bytes.starts_with(JPEG_SIGNATURE) {
         (::image::ImageFormat::Jpeg, "JPEG")
     } else {
-        return Err(ImageError::UnknownFormat { path: path.into(), head: describe_head(&bytes) });
+        return Err(ImageError::UnknownFormat { path: path.into(), head: describe_head(bytes) });
     };
     let decode_err =
         |e: ::image::ImageError| ImageError::Decode { path: path.into(), format: name, reason: e.to_string() };
-    let mut reader = ::image::ImageReader::with_format(Cursor::new(&bytes[..]), format);
+    let mut reader = ::image::ImageReader::with_format(Cursor::new(bytes), format);
     let mut limits = ::image::Limits::default();
     limits.max_alloc = Some(MAX_DECODED_BYTES);
     reader.limits(limits);
@@ -77,8 +88,11 @@ pub fn read_image_rgb8(path: &Path) -> Result<Rgb8, ImageError> {
     if width == 0 || height == 0 {
         return Err(ImageError::Empty { path: path.into(), format: name, width, height });
     }
+    // The header's size, checked before the pixels are decoded (the decoder only read headers).
+    check_image_size(width as usize, height as usize, &format!("{name} header"))
+        .map_err(|source| ImageError::Size { path: path.into(), source })?;
     let img = ::image::DynamicImage::from_decoder(decoder).map_err(decode_err)?;
-    if format == ::image::ImageFormat::Jpeg && jpeg_is_truncated(&bytes) {
+    if format == ::image::ImageFormat::Jpeg && jpeg_is_truncated(bytes) {
         // The JPEG decoder fills missing entropy data with grey instead of failing; a JPEG cut
         // short is an error here, as in PIL (`image file is truncated`).
         return Err(ImageError::Decode {

@@ -1,11 +1,18 @@
 //! NumPy `.npy` (format 1.0/2.0/3.0) reading of little-endian float32/float64/uint8/uint16
 //! arrays, of one array of a `.npz` archive, and writing of float32 C-order arrays, readable by
-//! `numpy.load`.
+//! `numpy.load`. Reading is bounded: the header's shape is checked against a limit (and the
+//! caller's expectations) before any data is read, and only the data it announces is read.
 
-use std::io::Read;
+use std::io::{BufReader, Cursor, Read};
 use std::path::{Path, PathBuf};
 
 use crate::geometry::depth_map::DepthMap;
+use crate::io::open_regular;
+use crate::limits::{check_image_size, MAX_IMAGE_PIXELS, MAX_NPY_HEADER_BYTES};
+
+/// The most elements accepted in an `.npy` array by default: a depth map of the largest
+/// accepted image ([`MAX_IMAGE_PIXELS`]); held as f64 that is 512 MiB.
+pub const MAX_NPY_ELEMENTS: usize = MAX_IMAGE_PIXELS;
 
 #[derive(Debug, thiserror::Error)]
 pub enum NpyError {
@@ -19,6 +26,8 @@ pub enum NpyError {
     Shape { path: PathBuf, shape: Vec<usize> },
     #[error("{path}: {reason}")]
     Npz { path: PathBuf, reason: String },
+    #[error("{path}: refused: {reason}")]
+    TooLarge { path: PathBuf, reason: String },
 }
 
 /// A decoded array, converted to f64 for uniform handling, with its shape.
@@ -37,25 +46,58 @@ fn header_value<'a>(header: &'a str, key: &str) -> Option<&'a str> {
     Some(rest)
 }
 
-/// Parses `.npy` bytes; `path` is used for error messages only.
-pub fn parse_npy(bytes: &[u8], path: &Path) -> Result<NpyArray, NpyError> {
+/// A parsed `.npy` header: the array's dtype and shape, known before any data is read, so that a
+/// caller can refuse an array it cannot legitimately need before memory is allocated for it.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub struct NpyHeader {
+    /// NumPy dtype descriptor, e.g. `<f4`.
+    pub descr: String,
+    pub shape: Vec<usize>,
+    /// The product of `shape` (1 for a 0-d array).
+    pub elements: usize,
+    /// Bytes per element of `descr`.
+    pub element_bytes: usize,
+    /// Bytes before the data: magic, version, length and header text.
+    pub data_offset: usize,
+}
+
+impl NpyHeader {
+    /// Bytes of array data that follow the header (`elements · element_bytes`, no overflow:
+    /// checked when the header was parsed).
+    pub fn data_bytes(&self) -> usize {
+        self.elements * self.element_bytes
+    }
+}
+
+/// Reads and parses the header from the start of `r`; `path` names the file in errors.
+fn read_header(r: &mut impl Read, path: &Path) -> Result<NpyHeader, NpyError> {
     let fmt = |reason: &str| NpyError::Format { path: path.to_path_buf(), reason: reason.to_string() };
-    if bytes.len() < 10 || &bytes[..6] != b"\x93NUMPY" {
+    let io = |source| NpyError::Io { path: path.to_path_buf(), source };
+    let mut pre = Vec::with_capacity(12);
+    r.by_ref().take(10).read_to_end(&mut pre).map_err(io)?;
+    if pre.len() < 10 || &pre[..6] != b"\x93NUMPY" {
         return Err(fmt("missing \\x93NUMPY magic"));
     }
-    let major = bytes[6];
-    let (hlen, hstart) = match major {
-        1 => (u16::from_le_bytes([bytes[8], bytes[9]]) as usize, 10),
+    let (hlen, hstart) = match pre[6] {
+        1 => (u16::from_le_bytes([pre[8], pre[9]]) as usize, 10),
         2 | 3 => {
-            if bytes.len() < 12 {
+            r.by_ref().take(2).read_to_end(&mut pre).map_err(io)?;
+            if pre.len() < 12 {
                 return Err(fmt("truncated header"));
             }
-            (u32::from_le_bytes([bytes[8], bytes[9], bytes[10], bytes[11]]) as usize, 12)
+            (u32::from_le_bytes([pre[8], pre[9], pre[10], pre[11]]) as usize, 12)
         }
         v => return Err(fmt(&format!("unknown format version {v}"))),
     };
-    let header = bytes.get(hstart..hstart + hlen).ok_or_else(|| fmt("truncated header"))?;
-    let header = std::str::from_utf8(header).map_err(|_| fmt("header is not text"))?;
+    if hlen > MAX_NPY_HEADER_BYTES {
+        return Err(fmt(&format!("header of {hlen} bytes is over the {MAX_NPY_HEADER_BYTES}-byte limit")));
+    }
+    let mut header = Vec::with_capacity(hlen);
+    r.by_ref().take(hlen as u64).read_to_end(&mut header).map_err(io)?;
+    if header.len() < hlen {
+        return Err(fmt("truncated header"));
+    }
+    let header = std::str::from_utf8(&header).map_err(|_| fmt("header is not text"))?;
     let descr = header_value(header, "descr")
         .and_then(|r| {
             let q = r.chars().next()?;
@@ -77,43 +119,105 @@ pub fn parse_npy(bytes: &[u8], path: &Path) -> Result<NpyArray, NpyError> {
     for s in shape_txt.split(',').map(str::trim).filter(|s| !s.is_empty()) {
         shape.push(s.parse::<usize>().map_err(|_| fmt(&format!("bad shape entry {s:?}")))?);
     }
-    let n = shape
-        .iter()
-        .try_fold(1usize, |acc, &d| acc.checked_mul(d))
-        .ok_or_else(|| fmt(&format!("shape {shape:?} is too large")))?;
-    let body = &bytes[hstart + hlen..];
-    let elem = match descr.as_str() {
-        "<f4" | "<f8" | "<u2" => descr[2..].parse::<usize>().unwrap(),
+    let too_large = || fmt(&format!("shape {shape:?} is too large"));
+    let elements = shape.iter().try_fold(1usize, |acc, &d| acc.checked_mul(d)).ok_or_else(too_large)?;
+    let element_bytes = match descr.as_str() {
+        "<f8" => 8,
+        "<f4" => 4,
+        "<u2" => 2,
         "|u1" | "<u1" | "|b1" => 1,
         _ => return Err(NpyError::Dtype { path: path.to_path_buf(), descr }),
     };
-    let nbytes = n.checked_mul(elem).ok_or_else(|| fmt(&format!("shape {shape:?} is too large")))?;
-    if body.len() < nbytes {
-        return Err(fmt(&format!("data truncated: {} bytes for {} elements of {}", body.len(), n, descr)));
+    elements.checked_mul(element_bytes).ok_or_else(too_large)?;
+    Ok(NpyHeader { descr, shape, elements, element_bytes, data_offset: hstart + hlen })
+}
+
+/// Reads one array from `r`: the header, then `accept` (which returns the error to give) and the
+/// `max_elements` limit are checked on it, then only the data it announces is read. `known_len` is the total size when known (a
+/// file, a buffer), for an early truncation check; without it, memory grows with the data read.
+fn read_array(
+    r: &mut impl Read,
+    path: &Path,
+    known_len: Option<u64>,
+    max_elements: usize,
+    accept: impl FnOnce(&NpyHeader) -> Result<(), NpyError>,
+) -> Result<NpyArray, NpyError> {
+    let h = read_header(r, path)?;
+    // The caller's own expectations first (their messages are the most specific), then the limit.
+    accept(&h)?;
+    if h.elements > max_elements {
+        return Err(NpyError::TooLarge {
+            path: path.to_path_buf(),
+            reason: format!("shape {:?} has {} elements, over the limit of {max_elements}", h.shape, h.elements),
+        });
     }
-    let body = &body[..nbytes];
-    let data: Vec<f64> = match descr.as_str() {
-        "<f4" => body.chunks_exact(4).map(|c| f32::from_le_bytes(c.try_into().unwrap()) as f64).collect(),
-        "<f8" => body.chunks_exact(8).map(|c| f64::from_le_bytes(c.try_into().unwrap())).collect(),
-        "<u2" => body.chunks_exact(2).map(|c| u16::from_le_bytes(c.try_into().unwrap()) as f64).collect(),
+    let nbytes = h.data_bytes();
+    let truncated = |got: u64| NpyError::Format {
+        path: path.to_path_buf(),
+        reason: format!("data truncated: {got} bytes for {} elements of {}", h.elements, h.descr),
+    };
+    let mut body = Vec::new();
+    if let Some(len) = known_len {
+        let have = len.saturating_sub(h.data_offset as u64);
+        if have < nbytes as u64 {
+            return Err(truncated(have));
+        }
+        body.reserve_exact(nbytes);
+    }
+    r.take(nbytes as u64).read_to_end(&mut body).map_err(|source| NpyError::Io { path: path.to_path_buf(), source })?;
+    if body.len() < nbytes {
+        return Err(truncated(body.len() as u64));
+    }
+    let data: Vec<f64> = match h.descr.as_str() {
+        "<f4" => body.chunks_exact(4).map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]]) as f64).collect(),
+        "<f8" => body.chunks_exact(8).map(|c| f64::from_le_bytes(c.try_into().expect("8-byte chunk"))).collect(),
+        "<u2" => body.chunks_exact(2).map(|c| u16::from_le_bytes([c[0], c[1]]) as f64).collect(),
         _ => body.iter().map(|&b| b as f64).collect(),
     };
-    Ok(NpyArray { shape, data, descr })
+    Ok(NpyArray { shape: h.shape, data, descr: h.descr })
 }
 
-/// Reads an `.npy` file.
+/// Parses `.npy` bytes (at most [`MAX_NPY_ELEMENTS`] elements); `path` names the file in errors.
+pub fn parse_npy(bytes: &[u8], path: &Path) -> Result<NpyArray, NpyError> {
+    read_array(&mut Cursor::new(bytes), path, Some(bytes.len() as u64), MAX_NPY_ELEMENTS, |_| Ok(()))
+}
+
+/// Reads an `.npy` file whose header passes `accept` and announces at most `max_elements`
+/// elements; only the announced data is read, and only from a regular file.
+pub fn read_npy_with(
+    path: &Path,
+    max_elements: usize,
+    accept: impl FnOnce(&NpyHeader) -> Result<(), NpyError>,
+) -> Result<NpyArray, NpyError> {
+    let io = |source| NpyError::Io { path: path.to_path_buf(), source };
+    let file = open_regular(path).map_err(io)?;
+    let len = file.metadata().map_err(io)?.len();
+    read_array(&mut BufReader::new(file), path, Some(len), max_elements, accept)
+}
+
+/// Reads an `.npy` file of at most [`MAX_NPY_ELEMENTS`] elements.
 pub fn read_npy(path: &Path) -> Result<NpyArray, NpyError> {
-    let bytes = std::fs::read(path).map_err(|source| NpyError::Io { path: path.to_path_buf(), source })?;
-    parse_npy(&bytes, path)
+    read_npy_with(path, MAX_NPY_ELEMENTS, |_| Ok(()))
 }
 
-/// Reads a 2-D (H, W) or (1, H, W) array as a float32 depth map.
+/// The (height, width) of a depth-map shape (H, W), (1, H, W) or (H, W, 1).
+fn depth_shape(shape: &[usize]) -> Option<(usize, usize)> {
+    match shape {
+        [h, w] | [1, h, w] | [h, w, 1] => Some((*h, *w)),
+        _ => None,
+    }
+}
+
+/// Reads a 2-D (H, W) or (1, H, W) array as a float32 depth map; the shape is checked against
+/// the image-size limits ([`check_image_size`]) before the data is read.
 pub fn read_depth_npy(path: &Path) -> Result<DepthMap, NpyError> {
-    let a = read_npy(path)?;
-    let (h, w) = match a.shape.as_slice() {
-        [h, w] | [1, h, w] | [h, w, 1] => (*h, *w),
-        _ => return Err(NpyError::Shape { path: path.to_path_buf(), shape: a.shape }),
-    };
+    let a = read_npy_with(path, MAX_NPY_ELEMENTS, |h| {
+        let (height, width) = depth_shape(&h.shape)
+            .ok_or_else(|| NpyError::Shape { path: path.to_path_buf(), shape: h.shape.clone() })?;
+        check_image_size(width, height, "depth map")
+            .map_err(|e| NpyError::TooLarge { path: path.to_path_buf(), reason: e.to_string() })
+    })?;
+    let (h, w) = depth_shape(&a.shape).expect("checked on the header");
     Ok(DepthMap::from_vec(w, h, a.data.iter().map(|&x| x as f32).collect()))
 }
 
@@ -145,14 +249,24 @@ pub fn write_depth_npy(path: &Path, map: &DepthMap) -> Result<(), NpyError> {
     super::write_atomic(path, &bytes).map_err(|source| NpyError::Io { path: path.to_path_buf(), source })
 }
 
-/// Largest decompressed `.npy` member we agree to read from an `.npz` (guards against zip bombs).
-pub const MAX_NPZ_MEMBER_BYTES: u64 = 1 << 31;
-
-/// Reads array `key` (member `<key>.npy`) of a NumPy `.npz` (stored or deflated zip).
+/// Reads array `key` (member `<key>.npy`) of a NumPy `.npz` (stored or deflated zip), at most
+/// [`MAX_NPY_ELEMENTS`] elements.
 pub fn read_npz(path: &Path, key: &str) -> Result<NpyArray, NpyError> {
+    read_npz_with(path, key, MAX_NPY_ELEMENTS, |_| Ok(()))
+}
+
+/// [`read_npz`] with a caller's limit and header check. Zip bombs are bounded three ways: the
+/// member's declared size must fit the limit, its header must announce at most `max_elements`
+/// elements and pass `accept`, and no more is decompressed than that header announces.
+pub fn read_npz_with(
+    path: &Path,
+    key: &str,
+    max_elements: usize,
+    accept: impl FnOnce(&NpyHeader) -> Result<(), NpyError>,
+) -> Result<NpyArray, NpyError> {
     let npz = |reason: String| NpyError::Npz { path: path.to_path_buf(), reason };
-    let file = std::fs::File::open(path).map_err(|source| NpyError::Io { path: path.to_path_buf(), source })?;
-    let mut zip = zip::ZipArchive::new(std::io::BufReader::new(file))
+    let file = open_regular(path).map_err(|source| NpyError::Io { path: path.to_path_buf(), source })?;
+    let mut zip = zip::ZipArchive::new(BufReader::new(file))
         .map_err(|e| npz(format!("not a readable .npz (zip) archive: {e}")))?;
     let member = format!("{key}.npy");
     let names: Vec<String> = zip.file_names().map(str::to_string).collect();
@@ -165,17 +279,23 @@ pub fn read_npz(path: &Path, key: &str) -> Result<NpyArray, NpyError> {
         }
         Err(e) => return Err(npz(format!("array {key:?}: {e}"))),
     };
-    if f.size() > MAX_NPZ_MEMBER_BYTES {
-        return Err(npz(format!("array {key:?} is {} bytes, over the {MAX_NPZ_MEMBER_BYTES}-byte limit", f.size())));
-    }
-    let mut bytes = Vec::with_capacity(f.size() as usize);
-    (&mut f).take(MAX_NPZ_MEMBER_BYTES + 1).read_to_end(&mut bytes).map_err(|e| npz(format!("array {key:?}: {e}")))?;
-    if bytes.len() as u64 > MAX_NPZ_MEMBER_BYTES {
-        return Err(npz(format!("array {key:?} is over the {MAX_NPZ_MEMBER_BYTES}-byte limit")));
+    // The largest member the limit allows: the largest header and 8-byte elements.
+    let max_bytes = (MAX_NPY_HEADER_BYTES as u64 + 12).saturating_add((max_elements as u64).saturating_mul(8));
+    if f.size() > max_bytes {
+        return Err(NpyError::TooLarge {
+            path: path.to_path_buf(),
+            reason: format!(
+                "array {key:?} decompresses to {} bytes (declared), over the {max_bytes}-byte limit for up to \
+                 {max_elements} elements",
+                f.size()
+            ),
+        });
     }
     let mut label = path.as_os_str().to_owned();
     label.push(format!(":{member}"));
-    parse_npy(&bytes, Path::new(&label))
+    let label = PathBuf::from(label);
+    // Not `known_len`: the declared size is not trusted for allocation; memory follows the data.
+    read_array(&mut (&mut f).take(max_bytes), &label, None, max_elements, accept)
 }
 
 #[cfg(test)]

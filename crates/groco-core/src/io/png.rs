@@ -4,6 +4,8 @@
 use std::path::{Path, PathBuf};
 
 use crate::geometry::depth_map::DepthMap;
+use crate::io::open_regular;
+use crate::limits::{check_image_size, ImageSizeError};
 
 #[derive(Debug, thiserror::Error)]
 pub enum PngError {
@@ -15,6 +17,8 @@ pub enum PngError {
     Layout { path: PathBuf, expected: u8, got: String },
     #[error("{path}: cannot encode PNG: {reason}")]
     Encode { path: PathBuf, reason: String },
+    #[error("{path}: {source}")]
+    Size { path: PathBuf, source: ImageSizeError },
 }
 
 /// A decoded single-channel image: samples widened to u16.
@@ -25,11 +29,20 @@ struct Grey {
     data: Vec<u16>,
 }
 
-fn decode_grey(path: &Path) -> Result<Grey, PngError> {
-    let file = std::fs::File::open(path).map_err(|source| PngError::Io { path: path.into(), source })?;
+/// Opens a PNG (a regular file only) and reads its header, refusing sizes beyond the limits.
+fn open_png(path: &Path) -> Result<png::Reader<std::io::BufReader<std::fs::File>>, PngError> {
+    let file = open_regular(path).map_err(|source| PngError::Io { path: path.into(), source })?;
     let mut dec = png::Decoder::new(std::io::BufReader::new(file));
     dec.set_transformations(png::Transformations::IDENTITY);
-    let mut reader = dec.read_info().map_err(|e| PngError::Decode { path: path.into(), reason: e.to_string() })?;
+    let reader = dec.read_info().map_err(|e| PngError::Decode { path: path.into(), reason: e.to_string() })?;
+    let info = reader.info();
+    check_image_size(info.width as usize, info.height as usize, "PNG header")
+        .map_err(|source| PngError::Size { path: path.into(), source })?;
+    Ok(reader)
+}
+
+fn decode_grey(path: &Path) -> Result<Grey, PngError> {
+    let mut reader = open_png(path)?;
     let size = reader
         .output_buffer_size()
         .ok_or_else(|| PngError::Decode { path: path.into(), reason: "image too large for memory".into() })?;
@@ -127,12 +140,9 @@ pub fn write_grey8_png(path: &Path, width: usize, height: usize, data: &[u8]) ->
     super::write_atomic(path, &png).map_err(|source| PngError::Io { path: path.into(), source })
 }
 
-/// Width and height of a PNG, from its header only.
+/// Width and height of a PNG, from its header only (checked against the image-size limits).
 pub fn png_size(path: &Path) -> Result<(usize, usize), PngError> {
-    let f = std::fs::File::open(path).map_err(|source| PngError::Io { path: path.into(), source })?;
-    let reader = png::Decoder::new(std::io::BufReader::new(f))
-        .read_info()
-        .map_err(|e| PngError::Decode { path: path.into(), reason: e.to_string() })?;
+    let reader = open_png(path)?;
     let info = reader.info();
     Ok((info.width as usize, info.height as usize))
 }

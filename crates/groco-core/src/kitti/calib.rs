@@ -7,6 +7,8 @@ use std::path::{Path, PathBuf};
 use nalgebra::{Matrix3, Matrix3x4, Matrix4, Vector3};
 
 use crate::geometry::{Camera, GroundPlane, Intrinsics};
+use crate::io::read_text_bounded;
+use crate::limits::{check_image_size, MAX_TEXT_BYTES};
 
 #[derive(Debug, thiserror::Error)]
 pub enum CalibError {
@@ -22,6 +24,8 @@ pub enum CalibError {
     WrongCount { path: PathBuf, line: usize, key: String, got: usize, expected: usize },
     #[error("{path}:{line}: key {key}: {reason}")]
     BadValue { path: PathBuf, line: usize, key: String, reason: String },
+    #[error("{path}:{line}: key {key} is given twice (first on line {first_line}); a calibration key must be unique")]
+    DuplicateKey { path: PathBuf, key: String, first_line: usize, line: usize },
     #[error("{path}: calibration has no camera {cam} (P_rect_0{cam} / P{cam})")]
     NoCamera { path: PathBuf, cam: usize },
     #[error("{0}: not a KITTI calibration directory (needs calib_cam_to_cam.txt and calib_velo_to_cam.txt) nor a calibration file")]
@@ -36,18 +40,28 @@ pub enum CalibError {
     ImageSize { path: PathBuf, source: crate::io::png::PngError },
 }
 
+/// The value of one `KEY: VALUES` entry.
+#[derive(Clone, Debug)]
+enum Value {
+    /// Whitespace-separated finite numbers.
+    Numbers(Vec<f64>),
+    /// It looked numeric, but this token is not a finite number.
+    BadToken(String),
+    /// Not numeric (such as `calib_time: 09-Jan-2012 13:57:47`); an error only where a number is asked for.
+    Text(String),
+}
+
 /// One `KEY: VALUES` entry of a calibration file.
 #[derive(Clone, Debug)]
 struct Entry {
     key: String,
     line: usize,
-    /// `Ok(numbers)` for a numeric value; `Err(token)` when it looked numeric but a token failed.
-    /// Text values (such as `calib_time: 09-Jan-2012 13:57:47`) are not stored.
-    value: Result<Vec<f64>, String>,
+    value: Value,
 }
 
 /// A parsed `KEY: VALUES` calibration file (Monodepth2's `read_calib_file` semantics: a value is
-/// numeric when it consists only of `0-9 . e + -` and spaces; other values are text and skipped).
+/// numeric when it consists only of `0-9 . e + -` and spaces; other values are text, kept for
+/// error messages). A key given twice is an error, not the last one silently winning.
 #[derive(Clone, Debug)]
 pub struct KeyValues {
     path: PathBuf,
@@ -58,6 +72,8 @@ impl KeyValues {
     /// Parses calibration text; `path` names the file in errors. Never panics.
     pub fn parse(text: &str, path: &Path) -> Result<Self, CalibError> {
         let mut entries = Vec::new();
+        // Key → the line it is first given on (a map: a long file must not take quadratic time).
+        let mut first_lines: std::collections::HashMap<String, usize> = std::collections::HashMap::new();
         for (i, raw) in text.lines().enumerate() {
             let line = raw.trim();
             if line.is_empty() {
@@ -70,41 +86,53 @@ impl KeyValues {
             if key.is_empty() {
                 return Err(CalibError::MalformedLine { path: path.into(), line: i + 1, text: raw.to_string() });
             }
+            if let Some(&first_line) = first_lines.get(key) {
+                return Err(CalibError::DuplicateKey {
+                    path: path.into(),
+                    key: key.to_string(),
+                    first_line,
+                    line: i + 1,
+                });
+            }
+            first_lines.insert(key.to_string(), i + 1);
             let value = value.trim();
             let numeric_chars = value.chars().all(|c| c.is_ascii_digit() || ".e+- \t".contains(c) || c == 'E');
-            if !numeric_chars || value.is_empty() {
-                continue; // text value (calib_time, ...)
-            }
-            let mut nums = Vec::new();
-            let mut bad = None;
-            for tok in value.split_whitespace() {
-                match tok.parse::<f64>() {
-                    Ok(x) if x.is_finite() => nums.push(x),
-                    _ => {
-                        bad = Some(tok.to_string());
-                        break;
+            let value = if !numeric_chars || value.is_empty() {
+                Value::Text(value.to_string())
+            } else {
+                let mut nums = Vec::new();
+                let mut bad = None;
+                for tok in value.split_whitespace() {
+                    match tok.parse::<f64>() {
+                        Ok(x) if x.is_finite() => nums.push(x),
+                        _ => {
+                            bad = Some(tok.to_string());
+                            break;
+                        }
                     }
                 }
-            }
-            let value = match bad {
-                Some(t) => Err(t),
-                None => Ok(nums),
+                match bad {
+                    Some(t) => Value::BadToken(t),
+                    None => Value::Numbers(nums),
+                }
             };
             entries.push(Entry { key: key.to_string(), line: i + 1, value });
         }
         Ok(Self { path: path.into(), entries })
     }
 
-    /// Reads and parses a file.
+    /// Reads and parses a file (a regular file of at most [`MAX_TEXT_BYTES`]).
     pub fn read(path: &Path) -> Result<Self, CalibError> {
-        let text = std::fs::read_to_string(path).map_err(|source| CalibError::Io { path: path.into(), source })?;
+        let text = read_text_bounded(path, MAX_TEXT_BYTES, "a calibration file")
+            .map_err(|source| CalibError::Io { path: path.into(), source })?;
         Self::parse(&text, path)
     }
 
     fn entry(&self, key: &str) -> Option<&Entry> {
-        self.entries.iter().rev().find(|e| e.key == key)
+        self.entries.iter().find(|e| e.key == key)
     }
 
+    /// Whether the file has `key`, with any value (numbers or text).
     pub fn has(&self, key: &str) -> bool {
         self.entry(key).is_some()
     }
@@ -112,12 +140,25 @@ impl KeyValues {
     /// The numbers of `key`, which must have exactly `n` values.
     pub fn numbers(&self, key: &str, n: usize) -> Result<Vec<f64>, CalibError> {
         let e = self.entry(key).ok_or_else(|| CalibError::MissingKey { path: self.path.clone(), key: key.into() })?;
-        let v = e.value.as_ref().map_err(|t| CalibError::MalformedNumber {
-            path: self.path.clone(),
-            line: e.line,
-            key: key.into(),
-            token: t.clone(),
-        })?;
+        let v = match &e.value {
+            Value::Numbers(v) => v,
+            Value::BadToken(t) => {
+                return Err(CalibError::MalformedNumber {
+                    path: self.path.clone(),
+                    line: e.line,
+                    key: key.into(),
+                    token: t.clone(),
+                })
+            }
+            Value::Text(t) => {
+                return Err(CalibError::BadValue {
+                    path: self.path.clone(),
+                    line: e.line,
+                    key: key.into(),
+                    reason: format!("expected {n} numbers, got the text {t:?}"),
+                })
+            }
+        };
         if v.len() != n {
             return Err(CalibError::WrongCount {
                 path: self.path.clone(),
@@ -180,11 +221,12 @@ impl KittiCalib {
         if path.is_dir() {
             let c2c = path.join("calib_cam_to_cam.txt");
             let v2c = path.join("calib_velo_to_cam.txt");
-            if !c2c.is_file() || !v2c.is_file() {
+            if !c2c.exists() || !v2c.exists() {
                 return Err(CalibError::NotCalibration(path.into()));
             }
             Self::from_raw(&KeyValues::read(&c2c)?, &KeyValues::read(&v2c)?, path)
-        } else if path.is_file() {
+        } else if path.exists() {
+            // Read (or refused, when not a regular file) as an object-benchmark file.
             Self::from_object(&KeyValues::read(path)?, path)
         } else {
             Err(CalibError::Io {
@@ -207,15 +249,18 @@ impl KittiCalib {
             if c == 2 || cam_to_cam.has(&skey) {
                 let s = cam_to_cam.numbers(&skey, 2)?;
                 let (w, h) = (s[0], s[1]);
-                if !(w >= 1.0 && h >= 1.0 && w.fract() == 0.0 && h.fract() == 0.0 && w < 1e6 && h < 1e6) {
-                    return Err(CalibError::BadValue {
-                        path: cam_to_cam.path.clone(),
-                        line: cam_to_cam.line_of(&skey),
-                        key: skey,
-                        reason: format!("image size must be two positive integers, got {w} {h}"),
-                    });
+                let bad = |reason: String| CalibError::BadValue {
+                    path: cam_to_cam.path.clone(),
+                    line: cam_to_cam.line_of(&skey),
+                    key: skey.clone(),
+                    reason,
+                };
+                if !(w >= 1.0 && h >= 1.0 && w.fract() == 0.0 && h.fract() == 0.0 && w < 1e9 && h < 1e9) {
+                    return Err(bad(format!("image size must be two positive integers, got {w} {h}")));
                 }
-                image_size[c] = Some((w as usize, h as usize));
+                let (w, h) = (w as usize, h as usize);
+                check_image_size(w, h, &skey).map_err(|e| bad(e.reason()))?;
+                image_size[c] = Some((w, h));
             }
         }
         let r_rect_00 = mat3(&cam_to_cam.numbers("R_rect_00", 9)?);
@@ -409,8 +454,49 @@ mod tests {
             Path::new("c.txt"),
         )
         .unwrap();
-        assert!(!kv.has("calib_time"));
+        assert!(kv.has("calib_time"));
         assert_eq!(kv.numbers("T", 3).unwrap(), vec![0.15, -2.0, 3.0]);
+    }
+
+    #[test]
+    fn a_text_value_where_numbers_belong_is_a_bad_value_not_a_missing_key() {
+        let kv = KeyValues::parse("R: 1 0 0\nT: one two three\n", Path::new("d/v2c.txt")).unwrap();
+        let e = kv.numbers("T", 3).unwrap_err();
+        assert!(matches!(e, CalibError::BadValue { line: 2, .. }), "{e:?}");
+        let e = e.to_string();
+        assert!(e.contains("d/v2c.txt:2") && e.contains("key T") && e.contains("\"one two three\""), "{e}");
+        assert!(!e.contains("missing"), "{e}");
+    }
+
+    #[test]
+    fn a_duplicated_key_is_refused_with_both_lines() {
+        let e = KeyValues::parse("T: 1 2 3\nR: 1 0 0 0 1 0 0 0 1\n\nT: 4 5 6\n", Path::new("c.txt")).unwrap_err();
+        assert!(matches!(e, CalibError::DuplicateKey { first_line: 1, line: 4, .. }), "{e:?}");
+        let e = e.to_string();
+        assert!(e.starts_with("c.txt:4: key T is given twice (first on line 1)"), "{e}");
+    }
+
+    #[test]
+    fn a_long_file_parses_in_linear_time() {
+        // 200k distinct keys: a quadratic duplicate check would take minutes.
+        let text: String = (0..200_000).map(|i| format!("K{i}: 1 2 3\n")).collect();
+        let t = std::time::Instant::now();
+        let kv = KeyValues::parse(&text, Path::new("long.txt")).unwrap();
+        assert!(t.elapsed() < std::time::Duration::from_secs(10), "{:?}", t.elapsed());
+        assert_eq!(kv.numbers("K199999", 3).unwrap(), vec![1.0, 2.0, 3.0]);
+    }
+
+    #[test]
+    fn the_shipped_calibration_files_have_unique_keys() {
+        let data = crate::testing::shared_data();
+        for f in [
+            "kitti_raw/2011_09_26/calib_cam_to_cam.txt",
+            "kitti_raw/2011_09_26/calib_velo_to_cam.txt",
+            "kitti_raw/2011_09_26/calib_imu_to_velo.txt",
+            "kitti_object_000114/000114_calib.txt",
+        ] {
+            KeyValues::read(&data.join(f)).unwrap();
+        }
     }
 
     #[test]

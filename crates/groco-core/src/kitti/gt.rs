@@ -10,8 +10,9 @@ use crate::geometry::depth_map::DepthMap;
 use crate::kitti::calib::{CalibError, KittiCalib};
 use crate::kitti::{read_velodyne, KittiError};
 
-/// Largest map we agree to allocate (w·h), so absurd sizes give an error instead of an abort.
-pub const MAX_PIXELS: usize = 1 << 28;
+/// Largest map we agree to allocate (w·h), so absurd sizes give an error instead of an abort:
+/// [`crate::limits::MAX_IMAGE_PIXELS`] (and at most [`crate::limits::MAX_IMAGE_SIDE_PX`] a side).
+pub const MAX_PIXELS: usize = crate::limits::MAX_IMAGE_PIXELS;
 
 #[derive(Debug, thiserror::Error)]
 pub enum GtError {
@@ -19,7 +20,11 @@ pub enum GtError {
     Calib(#[from] CalibError),
     #[error(transparent)]
     Kitti(#[from] KittiError),
-    #[error("{source_path}: image size {width}x{height} is too large for a depth map (max {MAX_PIXELS} pixels)")]
+    #[error(
+        "{source_path}: image size {width}x{height} is too large for a depth map (max {} pixels a side, \
+         {MAX_PIXELS} in all)",
+        crate::limits::MAX_IMAGE_SIDE_PX
+    )]
     ImageSize { source_path: PathBuf, width: usize, height: usize },
 }
 
@@ -88,9 +93,8 @@ pub fn project_velodyne(
     source: DepthSource,
 ) -> Result<DepthMap, GtError> {
     let (w, h) = image_size;
-    match w.checked_mul(h) {
-        Some(n) if n <= MAX_PIXELS => {}
-        _ => return Err(GtError::ImageSize { source_path: PathBuf::from("<matrix>"), width: w, height: h }),
+    if w > 0 && h > 0 && crate::limits::check_image_size(w, h, "depth map").is_err() {
+        return Err(GtError::ImageSize { source_path: PathBuf::from("<matrix>"), width: w, height: h });
     }
     let mut m = [0.0; 12];
     for r in 0..3 {

@@ -6,7 +6,9 @@ use std::fmt;
 use std::path::{Path, PathBuf};
 use std::sync::{Arc, Mutex};
 
+use crate::io::{open_regular, read_text_bounded};
 use crate::kitti::calib::{CalibError, KittiCalib};
+use crate::limits::{MAX_LIDAR_POINTS, MAX_TEXT_BYTES};
 
 #[derive(Debug, thiserror::Error)]
 pub enum KittiError {
@@ -28,6 +30,11 @@ pub enum KittiError {
         "{path}: {bytes} bytes is not a whole number of velodyne points (16 bytes each: float32 x, y, z, reflectance)"
     )]
     VelodyneSize { path: PathBuf, bytes: usize },
+    #[error(
+        "{path}: {bytes} bytes is more than {} velodyne points of 16 bytes (the limit of a sweep)",
+        MAX_LIDAR_POINTS
+    )]
+    VelodyneTooLarge { path: PathBuf, bytes: u64 },
     #[error(transparent)]
     Calib(#[from] CalibError),
 }
@@ -152,9 +159,11 @@ pub fn parse_split(text: &str, path: &Path) -> Result<Vec<SplitLine>, KittiError
     Ok(out)
 }
 
-/// Reads and parses a split file (e.g. `splits/eigen/test_files.txt`).
+/// Reads and parses a split file (e.g. `splits/eigen/test_files.txt`): a regular file of at most
+/// [`MAX_TEXT_BYTES`].
 pub fn read_split(path: &Path) -> Result<Vec<SplitLine>, KittiError> {
-    let text = std::fs::read_to_string(path).map_err(|source| KittiError::Io { path: path.into(), source })?;
+    let text = read_text_bounded(path, MAX_TEXT_BYTES, "a split list")
+        .map_err(|source| KittiError::Io { path: path.into(), source })?;
     parse_split(&text, path)
 }
 
@@ -280,8 +289,12 @@ fn decode_point(c: &[u8]) -> [f32; 4] {
     [f(&c[0..4]), f(&c[4..8]), f(&c[8..12]), f(&c[12..16])]
 }
 
-/// Decodes velodyne bytes (little-endian float32 x, y, z, reflectance per point).
+/// Decodes velodyne bytes (little-endian float32 x, y, z, reflectance per point), at most
+/// [`MAX_LIDAR_POINTS`] points.
 pub fn parse_velodyne(bytes: &[u8], path: &Path) -> Result<Vec<[f32; 4]>, KittiError> {
+    if bytes.len() as u64 > MAX_VELODYNE_BYTES {
+        return Err(KittiError::VelodyneTooLarge { path: path.into(), bytes: bytes.len() as u64 });
+    }
     let points = bytes.chunks_exact(16);
     if !points.remainder().is_empty() {
         return Err(KittiError::VelodyneSize { path: path.into(), bytes: bytes.len() });
@@ -289,14 +302,23 @@ pub fn parse_velodyne(bytes: &[u8], path: &Path) -> Result<Vec<[f32; 4]>, KittiE
     Ok(points.map(decode_point).collect())
 }
 
-/// Reads a KITTI velodyne scan (`.bin`). Streams through a 64 KiB buffer into the one output
-/// allocation, so no second scan-sized buffer is allocated and faulted in (docs/speed.md).
+/// The largest velodyne `.bin` accepted: [`MAX_LIDAR_POINTS`] points of 16 bytes (32 MiB).
+pub const MAX_VELODYNE_BYTES: u64 = MAX_LIDAR_POINTS as u64 * 16;
+
+/// Reads a KITTI velodyne scan (`.bin`; a regular file of at most [`MAX_VELODYNE_BYTES`]).
+/// Streams through a 64 KiB buffer into the one output allocation, so no second scan-sized
+/// buffer is allocated and faulted in (docs/speed.md).
 pub fn read_velodyne(path: &Path) -> Result<Vec<[f32; 4]>, KittiError> {
     use std::io::Read;
     let io = |source| KittiError::Io { path: path.into(), source };
-    let mut file = std::fs::File::open(path).map_err(io)?;
-    let hint = file.metadata().map(|m| (m.len() / 16) as usize).unwrap_or(0);
-    let mut out = Vec::with_capacity(hint);
+    let file = open_regular(path).map_err(io)?;
+    let len = file.metadata().map_err(io)?.len();
+    if len > MAX_VELODYNE_BYTES {
+        return Err(KittiError::VelodyneTooLarge { path: path.into(), bytes: len });
+    }
+    // Bounded in case the file grows while it is read.
+    let mut file = file.take(MAX_VELODYNE_BYTES + 1);
+    let mut out = Vec::with_capacity((len / 16) as usize);
     let mut buf = vec![0u8; 1 << 16];
     let mut filled = 0;
     loop {
@@ -311,8 +333,12 @@ pub fn read_velodyne(path: &Path) -> Result<Vec<[f32; 4]>, KittiError> {
         buf.copy_within(whole..filled, 0);
         filled -= whole;
     }
+    let total = out.len() as u64 * 16 + filled as u64;
+    if total > MAX_VELODYNE_BYTES {
+        return Err(KittiError::VelodyneTooLarge { path: path.into(), bytes: total });
+    }
     if filled != 0 {
-        return Err(KittiError::VelodyneSize { path: path.into(), bytes: out.len() * 16 + filled });
+        return Err(KittiError::VelodyneSize { path: path.into(), bytes: total as usize });
     }
     Ok(out)
 }
