@@ -19,6 +19,7 @@ use groco_train::checkpoint::load_model;
 use tch::{Kind, Tensor};
 
 use crate::device::DeviceArg;
+use crate::infer_stream::InputKind;
 
 /// One output file of an image (`--save`); the JSON summary is always written.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, ValueEnum)]
@@ -71,7 +72,8 @@ pub struct InferArgs {
     /// A run directory or a weights file.
     #[arg(long)]
     pub weights: PathBuf,
-    /// An image (PNG/JPEG, RGB/RGBA/grey) or a directory of them.
+    /// An image (PNG/JPEG, RGB/RGBA/grey), a directory of them, `-` (PPM/PNG frames on stdin) or
+    /// a video (mp4, mkv, ...; decoded by the ffmpeg program).
     #[arg(long)]
     pub input: PathBuf,
     /// Your camera: intrinsics and mount (height + pitch/roll, or ground plane).
@@ -181,20 +183,84 @@ fn camera_for(
     Ok(InputCamera { camera, ground_net, scaled_from })
 }
 
-/// One decoded input image.
+/// One decoded input image: `label` names it in messages and the JSON (`image`), `stem` names its
+/// outputs; `frame` is its index in a stream.
 struct Input {
-    path: PathBuf,
+    label: String,
+    stem: String,
+    frame: Option<usize>,
     img: groco_core::geometry::Rgb8,
+}
+
+/// The loaded model and what every batch needs.
+struct Infer<'a> {
+    a: &'a InferArgs,
+    model: groco_train::model::Model,
+    device: tch::Device,
+    net: (usize, usize),
+    max_m: f64,
+    /// One camera (intrinsics at that size, ground prior) per image size, not per image.
+    cameras: std::collections::HashMap<(usize, usize), InputCamera>,
+}
+
+impl Infer<'_> {
+    /// Runs one batch through the network and writes each image's outputs, in order; returns
+    /// their one-line summaries.
+    fn batch(&mut self, inputs: &[Input]) -> anyhow::Result<Vec<String>> {
+        let net = self.net;
+        let (mut rgbs, mut grounds) = (Vec::new(), Vec::new());
+        for input in inputs {
+            let img = &input.img;
+            let key = (img.width, img.height);
+            if let std::collections::hash_map::Entry::Vacant(e) = self.cameras.entry(key) {
+                e.insert(camera_for(self.a, img.width, img.height, net, self.max_m)?);
+            }
+            let small = resize_rgb8_antialiased(img, net.0, net.1);
+            rgbs.push(Tensor::from_slice(&ImageF32::from_rgb8(&small).data).view([3, net.1 as i64, net.0 as i64]));
+            grounds.push(Tensor::from_slice(&self.cameras[&key].ground_net.data_m).view([
+                1,
+                net.1 as i64,
+                net.0 as i64,
+            ]));
+        }
+        let rgb = Tensor::stack(&rgbs, 0).to_device(self.device);
+        let ground = Tensor::stack(&grounds, 0).to_device(self.device);
+        let (pred, att) = self.model.predict(&rgb, &ground, DEFAULT_MIN_DEPTH_M, DEFAULT_MAX_DEPTH_M)?;
+        let pred = pred.to_device(tch::Device::Cpu);
+        let att = att.map(|t| t.to_device(tch::Device::Cpu));
+        let mut lines = Vec::with_capacity(inputs.len());
+        for (b, input) in inputs.iter().enumerate() {
+            let cam = &self.cameras[&(input.img.width, input.img.height)];
+            let att_b = att.as_ref().map(|t| t.get(b as i64));
+            lines.push(write_outputs(self.a, net, self.max_m, input, cam, &pred.get(b as i64), att_b.as_ref())?);
+        }
+        Ok(lines)
+    }
 }
 
 pub fn run(a: InferArgs) -> anyhow::Result<()> {
     let device = a.device.resolve()?;
-    crate::common::refuse_out_inside_input("--out", &a.out, "--input", &a.input)?;
+    let kind = crate::infer_stream::input_kind(&a.input);
+    match kind {
+        InputKind::Images => crate::common::refuse_out_inside_input("--out", &a.out, "--input", &a.input)?,
+        InputKind::Stdin => {
+            crate::infer_stream::check_stdin_input()?;
+            crate::infer_stream::refuse_earlier_stream(&a.out)?;
+        }
+        InputKind::Video => {
+            crate::infer_stream::check_video_input(&a.input)?;
+            crate::infer_stream::refuse_earlier_stream(&a.out)?;
+        }
+    }
     let (mut model, cfg) =
         load_model(&a.weights, device).with_context(|| format!("loading {}", a.weights.display()))?;
     model.prepare_for_inference();
     let net = (cfg.data.dataset.width, cfg.data.dataset.height);
     let max_m = cfg.data.dataset.max_ground_depth_m;
+    let mut inf = Infer { a: &a, model, device, net, max_m, cameras: Default::default() };
+    if kind != InputKind::Images {
+        return run_stream(&mut inf, kind);
+    }
     let images = images_of(&a.input)?;
     std::fs::create_dir_all(&a.out).with_context(|| format!("creating {}", a.out.display()))?;
     let pb = if images.len() > 1 {
@@ -206,31 +272,13 @@ pub fn run(a: InferArgs) -> anyhow::Result<()> {
     } else {
         indicatif::ProgressBar::hidden()
     };
-    // One camera (intrinsics at that size, ground prior) per image size, not per image.
-    let mut cameras: std::collections::HashMap<(usize, usize), InputCamera> = std::collections::HashMap::new();
     for chunk in images.chunks(a.batch) {
         let mut inputs = Vec::with_capacity(chunk.len());
-        let (mut rgbs, mut grounds) = (Vec::new(), Vec::new());
         for path in chunk {
             let img = read_image_rgb8(path)?;
-            let key = (img.width, img.height);
-            if let std::collections::hash_map::Entry::Vacant(e) = cameras.entry(key) {
-                e.insert(camera_for(&a, img.width, img.height, net, max_m)?);
-            }
-            let small = resize_rgb8_antialiased(&img, net.0, net.1);
-            rgbs.push(Tensor::from_slice(&ImageF32::from_rgb8(&small).data).view([3, net.1 as i64, net.0 as i64]));
-            grounds.push(Tensor::from_slice(&cameras[&key].ground_net.data_m).view([1, net.1 as i64, net.0 as i64]));
-            inputs.push(Input { path: path.clone(), img });
+            inputs.push(Input { label: path.display().to_string(), stem: output_stem(path), frame: None, img });
         }
-        let rgb = Tensor::stack(&rgbs, 0).to_device(device);
-        let ground = Tensor::stack(&grounds, 0).to_device(device);
-        let (pred, att) = model.predict(&rgb, &ground, DEFAULT_MIN_DEPTH_M, DEFAULT_MAX_DEPTH_M)?;
-        let pred = pred.to_device(tch::Device::Cpu);
-        let att = att.map(|t| t.to_device(tch::Device::Cpu));
-        for (b, input) in inputs.iter().enumerate() {
-            let cam = &cameras[&(input.img.width, input.img.height)];
-            let att_b = att.as_ref().map(|t| t.get(b as i64));
-            let line = write_outputs(&a, net, max_m, input, cam, &pred.get(b as i64), att_b.as_ref())?;
+        for line in inf.batch(&inputs)? {
             if pb.is_hidden() {
                 println!("{line}");
             } else {
@@ -240,6 +288,142 @@ pub fn run(a: InferArgs) -> anyhow::Result<()> {
         }
     }
     pb.finish_and_clear();
+    Ok(())
+}
+
+/// `--input -` or a video: frames read on a thread into a bounded queue, run in batches of
+/// `--batch` in stream order, written as `frame_NNNNNN.*`; latency and throughput at the end
+/// (printed and in `stream.json`). A stop signal ends the run after the current batch.
+fn run_stream(inf: &mut Infer, kind: InputKind) -> anyhow::Result<()> {
+    use crate::infer_stream::{latency_stats, spawn_reader, stop_flag, stop_signal, Ffmpeg};
+    use std::sync::atomic::Ordering;
+    use std::sync::mpsc::RecvTimeoutError;
+    let a = inf.a;
+    let stop = stop_flag();
+    let (source, mut ffmpeg, rx) = match kind {
+        InputKind::Stdin => ("stdin".to_string(), None, spawn_reader(std::io::stdin(), "stdin", a.batch)),
+        _ => {
+            let (ff, stdout) = Ffmpeg::spawn(&a.input)?;
+            let what = a.input.display().to_string();
+            (what.clone(), Some(ff), spawn_reader(stdout, &what, a.batch))
+        }
+    };
+    std::fs::create_dir_all(&a.out).with_context(|| format!("creating {}", a.out.display()))?;
+    let started = std::time::Instant::now();
+    let mut latencies_ms: Vec<f64> = Vec::new();
+    let mut compute_ms: Vec<f64> = Vec::new();
+    let mut first_arrival = None;
+    let mut failure = None;
+    let mut ended = false;
+    while !ended && !stop.load(Ordering::SeqCst) {
+        // A batch: up to --batch frames, fewer at the end of the stream, on an error or a stop.
+        let mut frames = Vec::with_capacity(a.batch);
+        while frames.len() < a.batch {
+            match rx.recv_timeout(std::time::Duration::from_millis(100)) {
+                Ok(Ok(f)) => frames.push(f),
+                Ok(Err(e)) => {
+                    failure = Some(e);
+                    ended = true;
+                    break;
+                }
+                Err(RecvTimeoutError::Timeout) if stop.load(Ordering::SeqCst) => break,
+                Err(RecvTimeoutError::Timeout) => {}
+                Err(RecvTimeoutError::Disconnected) => {
+                    ended = true;
+                    break;
+                }
+            }
+        }
+        if frames.is_empty() {
+            continue;
+        }
+        first_arrival.get_or_insert(frames[0].arrived);
+        let arrived: Vec<std::time::Instant> = frames.iter().map(|f| f.arrived).collect();
+        let inputs: Vec<Input> = frames
+            .into_iter()
+            .map(|f| Input {
+                label: format!("{source} frame {}", f.index),
+                stem: format!("frame_{:06}", f.index),
+                frame: Some(f.index),
+                img: f.img,
+            })
+            .collect();
+        let t0 = std::time::Instant::now();
+        let lines = match inf.batch(&inputs) {
+            Ok(l) => l,
+            Err(e) => {
+                failure = Some(e);
+                break;
+            }
+        };
+        let done = std::time::Instant::now();
+        compute_ms.push(done.duration_since(t0).as_secs_f64() * 1e3);
+        latencies_ms.extend(arrived.iter().map(|t| done.duration_since(*t).as_secs_f64() * 1e3));
+        for line in lines {
+            println!("{line}");
+        }
+    }
+    let interrupted = stop_signal();
+    if let Some(ff) = ffmpeg.take() {
+        if failure.is_some() || interrupted.is_some() || !ended {
+            let said = ff.stop();
+            if let Some(e) = failure.take() {
+                failure = Some(if said.is_empty() { e } else { e.context(format!("ffmpeg said: {said}")) });
+            }
+        } else if let Err(e) = ff.finish() {
+            failure = Some(e);
+        }
+    }
+    if let Some(e) = failure {
+        let n = latencies_ms.len();
+        let done = if n == 0 {
+            "no frame written".to_owned()
+        } else {
+            format!("stopped after {n} frame(s); their outputs in {} are complete", a.out.display())
+        };
+        return Err(e.context(format!("--input {}: {done}", a.input.display())));
+    }
+    let frames = latencies_ms.len();
+    if frames == 0 && interrupted.is_none() {
+        bail!(
+            "--input {}: the stream ended before its first frame (nothing on {source}; expected PPM (P6) or PNG \
+             images one after another)",
+            a.input.display()
+        );
+    }
+    let wall = started.elapsed().as_secs_f64();
+    let span = first_arrival.map(|t| t.elapsed().as_secs_f64()).unwrap_or(0.0);
+    let fps = if span > 0.0 { frames as f64 / span } else { 0.0 };
+    let stats = latency_stats(&latencies_ms);
+    let json = serde_json::json!({
+        "input": source,
+        "frames": frames,
+        "batch": a.batch,
+        "interrupted": interrupted.is_some(),
+        "latency_ms": stats.map(|(mean, p50, p95)| serde_json::json!({"mean": mean, "p50": p50, "p95": p95})),
+        "batch_compute_ms_mean": if compute_ms.is_empty() { None } else { Some(compute_ms.iter().sum::<f64>() / compute_ms.len() as f64) },
+        "frames_per_s": fps,
+        "wall_s": wall,
+        "latency_definition": "from a frame read whole from the stream to its outputs written (includes waiting for its batch to fill)",
+        "frame_latency_ms": latencies_ms,
+    });
+    let jp = a.out.join("stream.json");
+    groco_core::io::write_atomic(&jp, serde_json::to_string_pretty(&json)?.as_bytes())
+        .with_context(|| format!("writing {}", jp.display()))?;
+    match stats {
+        Some((mean, p50, p95)) => println!(
+            "{frames} frame(s) from {source}: latency mean {mean:.1} ms, p50 {p50:.1} ms, p95 {p95:.1} ms; \
+             {fps:.2} frames/s (batch {}); summary {}",
+            a.batch,
+            jp.display()
+        ),
+        None => println!("no frame in {source}; summary {}", jp.display()),
+    }
+    if let Some(sig) = interrupted {
+        println!("stopped by a signal after {frames} frame(s); their outputs are complete");
+        let _ = std::io::Write::flush(&mut std::io::stdout());
+        std::process::exit(128 + sig);
+    }
     Ok(())
 }
 
@@ -254,21 +438,21 @@ fn write_outputs(
     pred: &Tensor,
     att: Option<&Tensor>,
 ) -> anyhow::Result<String> {
-    let (path, img) = (&input.path, &input.img);
+    let (label, img) = (&input.label, &input.img);
     let mut pred_net = groco_nn::tensor_to_depth_map(pred)?;
     // A non-finite prediction is an error; a few such pixels (≤ 0.1 %) are written as 0 (no
     // depth) with a counted warning.
-    let bad_depth = crate::common::zero_non_finite(&path.display().to_string(), &mut pred_net.data_m)?;
+    let bad_depth = crate::common::zero_non_finite(label, &mut pred_net.data_m)?;
     let mut att_data: Option<Vec<f32>> = match att {
         Some(t) => Some(Vec::<f32>::try_from(t.to_kind(Kind::Float).flatten(0, -1))?),
         None => None,
     };
     let bad_att = match &mut att_data {
-        Some(d) => crate::common::zero_non_finite(&format!("{} (ground attention)", path.display()), d)?,
+        Some(d) => crate::common::zero_non_finite(&format!("{label} (ground attention)"), d)?,
         None => 0,
     };
     let depth = pred_net.resized_bilinear(img.width, img.height);
-    let stem = output_stem(path);
+    let stem = &input.stem;
     let out = |ext: &str| a.out.join(format!("{stem}.{ext}"));
     let mut warnings = Vec::new();
     if let Some((w, h)) = cam.scaled_from {
@@ -310,11 +494,11 @@ fn write_outputs(
         }
     }
     for w in &warnings {
-        eprintln!("warning: {}: {w}", path.display());
+        eprintln!("warning: {label}: {w}");
     }
     let k = &cam.camera.intrinsics;
-    let json = serde_json::json!({
-        "image": path,
+    let mut json = serde_json::json!({
+        "image": label,
         "size": [img.width, img.height],
         "network_size": [net.0, net.1],
         "intrinsics": {"fx": k.fx, "fy": k.fy, "cx": k.cx, "cy": k.cy},
@@ -326,6 +510,9 @@ fn write_outputs(
         "non_finite_pixels": {"depth": bad_depth, "attention": bad_att},
         "warnings": warnings,
     });
+    if let Some(i) = input.frame {
+        json["frame"] = serde_json::json!(i);
+    }
     // Each file is written atomically; when one fails, the image's files written before it are
     // removed, so that an image has all its outputs or none.
     let mut written: Vec<PathBuf> = Vec::new();
@@ -368,14 +555,13 @@ fn write_outputs(
         for p in &written {
             let _ = std::fs::remove_file(p);
         }
-        return Err(e.context(format!("writing the outputs of {} (none of its outputs kept)", path.display())));
+        return Err(e.context(format!("writing the outputs of {label} (none of its outputs kept)")));
     }
     Ok(format!(
-        "{}: {}x{} -> {} (attention {:.1}%{})",
-        path.display(),
+        "{label}: {}x{} -> {} (attention {:.1}%{})",
         img.width,
         img.height,
-        a.out.join(&stem).display(),
+        a.out.join(stem).display(),
         100.0 * coverage.unwrap_or(f64::NAN),
         if warnings.is_empty() { String::new() } else { format!(", {} warning(s)", warnings.len()) }
     ))

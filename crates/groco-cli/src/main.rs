@@ -8,9 +8,11 @@ mod demo;
 mod device;
 mod eval;
 mod eval_depth;
+mod export;
 mod ground;
 mod gt;
 mod infer;
+mod infer_stream;
 mod logger;
 mod synth;
 mod train;
@@ -49,6 +51,8 @@ enum Command {
     /// The transfer protocol: a model on its training world, on unseen worlds of other styles and
     /// cameras, and on the real KITTI frame; attention against the true ground, with pictures.
     Transfer(transfer::TransferArgs),
+    /// Export a trained model for deployment: ONNX, TorchScript or GroCo's PyTorch .pth layout.
+    Export(export::ExportArgs),
     /// Draw the learning curves of a training run as a PNG.
     Curves(curves::CurvesArgs),
     /// Export DDAD (DGP layout) cameras as a KITTI-raw-layout tree for training and evaluation.
@@ -73,7 +77,7 @@ fn ensure_passive_omp_wait() {
     }
     let args: Vec<String> = std::env::args().skip(1).take(2).collect();
     let runs_networks = match args.first().map(String::as_str) {
-        Some("train" | "demo" | "eval" | "infer" | "transfer") => true,
+        Some("train" | "demo" | "eval" | "infer" | "transfer" | "export") => true,
         Some("bench") => args.get(1).is_some_and(|c| matches!(c.as_str(), "train" | "train-step" | "infer")),
         _ => false,
     };
@@ -100,6 +104,7 @@ fn main() {
         Command::Train(a) => train::run(a),
         Command::Eval(a) => eval::run(a),
         Command::Transfer(a) => transfer::run(a),
+        Command::Export(a) => export::run(a),
         Command::Infer(a) => infer::run(a),
         Command::Bench(c) => bench::run(c),
         Command::Demo(a) => demo::run(a),

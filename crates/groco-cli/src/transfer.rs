@@ -328,7 +328,7 @@ pub fn run(a: TransferArgs) -> Result<()> {
         let (r, pic) = evaluate_world(&e, &model, &cfg, &name, w, all_lines(w)?)?;
         rows.push(TransferRow::of_report(&name, w.display().to_string(), &r, pic));
     }
-    let data = a.data.clone().unwrap_or_else(groco_core::testing::shared_data);
+    let data = crate::demo::reference_data(a.data.as_ref());
     if data.join("kitti_object_000114").is_dir() {
         rows.push(real_frame(&model, &cfg, &data)?);
     } else {

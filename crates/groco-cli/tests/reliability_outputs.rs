@@ -463,3 +463,20 @@ fn numeric_flags_refuse_nonsense_and_take_plain_negative_values() {
     let o = ground("-0.5");
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
 }
+
+// ---------------------------------------------------------------------------------------------
+// groco export
+
+#[test]
+fn export_refuses_non_finite_weights_for_every_format() {
+    let (_, run) = trained();
+    let dir = tempfile::tempdir().unwrap();
+    let nan = dir.path().join("nan.safetensors");
+    nan_weights(run, &nan);
+    for format in ["onnx", "torchscript", "pytorch"] {
+        let out = dir.path().join(format!("model.{format}"));
+        let e = fails(&["export", "--weights", s(&nan), "--format", format, "--out", s(&out)]);
+        assert!(e.contains("is not finite") && e.contains("nan.safetensors"), "{format}: {e}");
+        assert!(!out.exists() && names(dir.path()) == ["nan.safetensors"], "{format}: {:?}", names(dir.path()));
+    }
+}

@@ -28,9 +28,39 @@ pub enum CudaBackendError {
     Load { path: PathBuf, message: String },
 }
 
-/// `libtorch_cuda.so` beside the libtorch_cpu this binary was built against.
+/// `libtorch_cuda.so` beside the `libtorch_cpu.so` this process loaded (an installed groco's own
+/// copy, scripts/install.sh), else beside the one it was built against.
 pub fn cuda_backend_path() -> PathBuf {
-    PathBuf::from(crate::LIBTORCH_LIB_DIR).join("libtorch_cuda.so")
+    let maps = std::fs::read_to_string("/proc/self/maps").unwrap_or_default();
+    loaded_library_dir(&maps, "libtorch_cpu.so")
+        .unwrap_or_else(|| PathBuf::from(crate::LIBTORCH_LIB_DIR))
+        .join("libtorch_cuda.so")
+}
+
+/// The directory of the mapped file named `name` in a `/proc/self/maps` listing.
+fn loaded_library_dir(maps: &str, name: &str) -> Option<PathBuf> {
+    maps.lines()
+        .filter_map(|l| l.split_whitespace().nth(5))
+        .map(std::path::Path::new)
+        .find(|p| p.file_name().is_some_and(|f| f == name))
+        .and_then(|p| p.parent().map(PathBuf::from))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_loaded_libtorch_directory_is_read_from_the_maps() {
+        let maps = "7f00-7f01 r-xp 00000000 08:01 12 /opt/groco/lib/groco/torch/lib/libtorch_cpu.so\n\
+                    7f02-7f03 r--p 00000000 08:01 13 /usr/lib/libc.so.6\n";
+        assert_eq!(loaded_library_dir(maps, "libtorch_cpu.so"), Some(PathBuf::from("/opt/groco/lib/groco/torch/lib")));
+        assert_eq!(loaded_library_dir(maps, "libtorch_cuda.so"), None);
+        assert_eq!(loaded_library_dir("7f00-7f01 rw-p 00000000 00:00 0\n", "libtorch_cpu.so"), None);
+        // This test binary has libtorch loaded: the path found is the one it runs with.
+        let here = cuda_backend_path();
+        assert!(here.parent().unwrap().join("libtorch_cpu.so").is_file(), "{}", here.display());
+    }
 }
 
 /// Loads libtorch's CUDA backend once per process (later calls return the first result). Call it

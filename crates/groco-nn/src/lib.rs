@@ -24,6 +24,9 @@ pub mod warp;
 
 pub mod tensor_map;
 
+// `torch.save`-format `.pth` files (GroCo's encoder.pth / depth.pth export).
+pub mod pth;
+
 // libtorch's CUDA backend, loaded on demand.
 pub mod cuda;
 

@@ -107,16 +107,23 @@ pub fn weights_metadata(cfg: &Config, model: &Model, step: u64) -> HashMap<Strin
 /// infinity, as `("weights" | "optimizer", name)`. One f64 sum per floating-point tensor: the sum
 /// of f32 values cannot overflow an f64, so it is finite exactly when every element is.
 pub fn first_non_finite(model: &Model, adam: &Adam) -> Option<(&'static str, String)> {
-    let finite = |t: &Tensor| {
-        !matches!(t.kind(), Kind::Float | Kind::Double | Kind::Half | Kind::BFloat16)
-            || tch::no_grad(|| t.sum(Kind::Double).double_value(&[])).is_finite()
-    };
+    if let Some(k) = first_non_finite_weight(model) {
+        return Some(("weights", k));
+    }
+    adam.state_tensors().into_iter().find(|(_, t)| !is_finite_tensor(t)).map(|(k, _)| ("optimizer", k))
+}
+
+/// The name of the first (in key order) weight or buffer of `model` holding a NaN or an infinity.
+pub fn first_non_finite_weight(model: &Model) -> Option<String> {
     let mut vars: Vec<(String, Tensor)> = model.vs.variables().into_iter().collect();
     vars.sort_by(|a, b| a.0.cmp(&b.0));
-    if let Some((k, _)) = vars.iter().find(|(_, t)| !finite(t)) {
-        return Some(("weights", k.clone()));
-    }
-    adam.state_tensors().into_iter().find(|(_, t)| !finite(t)).map(|(k, _)| ("optimizer", k))
+    vars.into_iter().find(|(_, t)| !is_finite_tensor(t)).map(|(k, _)| k)
+}
+
+/// Whether every element is finite: their f64 sum is finite exactly then (one reduction).
+fn is_finite_tensor(t: &Tensor) -> bool {
+    !matches!(t.kind(), Kind::Float | Kind::Double | Kind::Half | Kind::BFloat16)
+        || tch::no_grad(|| t.sum(Kind::Double).double_value(&[])).is_finite()
 }
 
 /// Saves weights + optimiser + state as `RUN/checkpoints/step_N/`, updates `RUN/weights.safetensors`

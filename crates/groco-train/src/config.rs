@@ -71,8 +71,13 @@ pub struct ModelConfig {
     pub encoder: EncoderName,
     /// Channel width multiplier of the encoders (1.0 = torchvision; 0.5 halves every layer).
     pub width_mult: f64,
-    /// torchvision-layout ImageNet weights (.safetensors) for the encoders; needs width_mult 1.0.
+    /// torchvision-layout ImageNet weights (.safetensors) of `encoder` for the depth encoder (needs
+    /// width_mult 1.0); also the pose encoder's when `pose_encoder` is the same architecture and
+    /// `pose_pretrained` is unset.
     pub pretrained: Option<PathBuf>,
+    /// torchvision-layout ImageNet weights of `pose_encoder` (needs pose_width_mult 1.0): the
+    /// paper's ResNet-50 depth / ResNet-18 pose pair needs one file per architecture.
+    pub pose_pretrained: Option<PathBuf>,
     pub theta_init: ThetaInit,
     /// Baseline only: disparity range of the sigmoid output.
     pub min_depth_m: f64,
@@ -85,6 +90,14 @@ pub struct ModelConfig {
     pub translation_scale: f64,
 }
 
+impl ModelConfig {
+    /// The ImageNet weights the pose encoder starts from: `pose_pretrained`, else `pretrained` when
+    /// both encoders are the same architecture, else none (the pose encoder starts from scratch).
+    pub fn pose_imagenet(&self) -> Option<&PathBuf> {
+        self.pose_pretrained.as_ref().or(self.pretrained.as_ref().filter(|_| self.pose_encoder == self.encoder))
+    }
+}
+
 impl Default for ModelConfig {
     fn default() -> Self {
         ModelConfig {
@@ -92,6 +105,7 @@ impl Default for ModelConfig {
             encoder: EncoderName::Resnet50,
             width_mult: 1.0,
             pretrained: None,
+            pose_pretrained: None,
             theta_init: ThetaInit::Value(3.5),
             min_depth_m: 0.1,
             max_depth_m: 100.0,
@@ -367,8 +381,15 @@ impl Config {
         let m = &self.model;
         in_range("model.width_mult", m.width_mult, Above(0.0), AtMost(4.0))?;
         in_range("model.pose_width_mult", m.pose_width_mult, Above(0.0), AtMost(4.0))?;
-        if m.pretrained.is_some() && (m.width_mult != 1.0 || m.pose_width_mult != 1.0) {
-            return Err("model.pretrained needs width_mult = pose_width_mult = 1.0 (torchvision layout)".into());
+        if m.pretrained.is_some() && m.width_mult != 1.0 {
+            return Err(format!("model.pretrained needs width_mult = 1.0 (torchvision layout), not {}", m.width_mult));
+        }
+        if m.pose_imagenet().is_some() && m.pose_width_mult != 1.0 {
+            return Err(format!(
+                "model.{} initialises the pose encoder and needs pose_width_mult = 1.0 (torchvision layout), not {}",
+                if m.pose_pretrained.is_some() { "pose_pretrained" } else { "pretrained" },
+                m.pose_width_mult
+            ));
         }
         match &m.theta_init {
             ThetaInit::Named(n) if n != "median_ground" => {

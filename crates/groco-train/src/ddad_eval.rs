@@ -606,6 +606,14 @@ impl DdadPlan {
                             p.data_m.len()
                         )));
                     }
+                    let non_finite = p.data_m.iter().filter(|d| !d.is_finite()).count();
+                    if non_finite > 0 {
+                        return Err(DdadEvalError::PredictorInput(format!(
+                            "{}: {non_finite} of {} predicted depths are not finite (NaN or infinite)",
+                            name(),
+                            p.data_m.len()
+                        )));
+                    }
                     let pred_gt = if (p.width, p.height) == (gt.width, gt.height) {
                         p.clone()
                     } else {

@@ -270,9 +270,20 @@ impl Model {
 
     /// Loads torchvision-layout ImageNet weights into both encoders (ground channel of the depth
     /// encoder's conv1 set to 0, the pose encoder's conv1 = [W, W]/2).
-    pub fn load_imagenet(&self, path: &std::path::Path) -> Result<(), ModelError> {
-        groco_nn::weights::load_imagenet_encoder(self.depth.encoder(), path).map_err(op("ImageNet weights"))?;
-        groco_nn::weights::load_imagenet_encoder(self.pose.encoder(), path).map_err(op("ImageNet weights"))?;
+    /// ImageNet weights (torchvision layout) into the depth encoder and / or the pose encoder.
+    pub fn load_imagenet(
+        &self,
+        depth: Option<&std::path::Path>,
+        pose: Option<&std::path::Path>,
+    ) -> Result<(), ModelError> {
+        if let Some(p) = depth {
+            groco_nn::weights::load_imagenet_encoder(self.depth.encoder(), p)
+                .map_err(op("model.pretrained (depth encoder)"))?;
+        }
+        if let Some(p) = pose {
+            groco_nn::weights::load_imagenet_encoder(self.pose.encoder(), p)
+                .map_err(op("pose encoder ImageNet weights"))?;
+        }
         Ok(())
     }
 

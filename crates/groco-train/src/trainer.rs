@@ -759,9 +759,16 @@ fn build_model(opts: &TrainOptions, dopts: &DatasetOptions) -> Result<(Model, Ad
     let cfg = &opts.config;
     tch::manual_seed(seed_for_step(cfg.train.seed, u64::MAX));
     let mut model = Model::new(&cfg.model, &cfg.loss, dopts.max_ground_depth_m, opts.device)?;
-    if let Some(p) = &cfg.model.pretrained {
-        model.load_imagenet(p)?;
+    let (depth_init, pose_init) = (cfg.model.pretrained.as_deref(), cfg.model.pose_imagenet().map(|p| p.as_path()));
+    if depth_init.is_some() && pose_init.is_none() {
+        log::info!(
+            "model.pretrained initialises the depth encoder ({}); the pose encoder ({}) starts from scratch \
+             (set model.pose_pretrained to ImageNet weights of that architecture)",
+            cfg.model.encoder.as_str(),
+            cfg.model.pose_encoder.as_str()
+        );
     }
+    model.load_imagenet(depth_init, pose_init)?;
     if cfg.train.channels_last && opts.device == tch::Device::Cpu {
         model.use_channels_last();
     }

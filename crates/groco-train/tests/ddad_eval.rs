@@ -159,6 +159,23 @@ fn constant_prediction_ratio_is_median_gt_over_the_constant() {
 }
 
 #[test]
+fn a_non_finite_prediction_is_an_error_naming_the_image() {
+    // One NaN and one infinity in an otherwise constant map: refused, not clamped into the metrics.
+    let poisoned = |imgs: &[Rgb8], _: &[DepthMap]| -> Result<Vec<DdadPrediction>, DdadEvalError> {
+        let (w, h) = DDAD_NATIVE_SIZE;
+        let mut d = vec![10.0f32; w * h];
+        d[7] = f32::NAN;
+        d[w * h / 2] = f32::INFINITY;
+        Ok(imgs
+            .iter()
+            .map(|_| DdadPrediction { depth_m: DepthMap::from_vec(w, h, d.clone()), mean_attention: 0.5 })
+            .collect())
+    };
+    let e = evaluate_ddad(&root(), &opts(&["CAMERA_01"]), poisoned, |_, _| {}).unwrap_err().to_string();
+    assert!(e.contains("CAMERA_01") && e.contains("2 of") && e.contains("not finite"), "{e}");
+}
+
+#[test]
 fn missing_cameras_are_skipped_or_errors_and_bad_inputs_name_the_culprit() {
     // CAMERA_05 is listed in every sample, but no file is there: warned once, left out.
     let o = DdadEvalOptions { max_samples: 1, ..opts(&["CAMERA_01", "CAMERA_05"]) };

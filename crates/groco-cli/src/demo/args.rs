@@ -9,8 +9,8 @@ pub struct DemoArgs {
     /// Output directory.
     #[arg(long, default_value = "out/demo")]
     pub out: PathBuf,
-    /// The real reference samples (default: $GROCO_SHARED_DATA, else the repository's data/
-    /// folder); part 1 is skipped when they are absent.
+    /// The real reference samples (default: $GROCO_SHARED_DATA, else an install's share/groco/data,
+    /// else the repository's data/ folder); part 1 is skipped when they are absent.
     #[arg(long)]
     pub data: Option<PathBuf>,
     /// Wall-clock budget of the whole demo in minutes (world + both trainings + evaluation; a

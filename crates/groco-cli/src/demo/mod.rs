@@ -14,22 +14,26 @@ pub use args::DemoArgs;
 use kitti_sample::kitti_sample;
 use world_training::train_and_report;
 
-fn data_dir(a: &DemoArgs) -> PathBuf {
-    a.data.clone().or_else(|| std::env::var_os("GROCO_SHARED_DATA").map(PathBuf::from)).unwrap_or_else(repository_data)
+/// The reference data samples: `--data`, else `$GROCO_SHARED_DATA`, else [`repository_data`].
+pub fn reference_data(explicit: Option<&PathBuf>) -> PathBuf {
+    explicit.cloned().or_else(|| std::env::var_os("GROCO_SHARED_DATA").map(PathBuf::from)).unwrap_or_else(repository_data)
 }
 
-/// The repository's `data/` folder: where this binary was built from, else `./data`.
+/// Where the samples are found without a flag: `<exe>/../share/groco/data` (scripts/install.sh
+/// puts them there), the checkout this binary was built from, else `./data`.
 fn repository_data() -> PathBuf {
+    let installed = std::env::current_exe()
+        .ok()
+        .and_then(|exe| exe.canonicalize().ok())
+        .and_then(|exe| Some(exe.parent()?.parent()?.join("share/groco/data")));
     let built = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../data");
-    if built.join("kitti_raw").is_dir() {
-        built
-    } else {
-        PathBuf::from("data")
-    }
+    installed.into_iter().chain([built]).find(|d| d.join("kitti_raw").is_dir()).unwrap_or_else(|| PathBuf::from("data"))
 }
 
-pub fn run(a: DemoArgs) -> Result<()> {
-    let data = data_dir(&a);
+pub fn run(mut a: DemoArgs) -> Result<()> {
+    let data = reference_data(a.data.as_ref());
+    // Resolved once, so that the later parts (the transfer rows) use the same samples.
+    a.data = Some(data.clone());
     let out: &Path = &a.out;
     // A previous demo's output is replaced (its parts only: `world`, `groco`, `monodepth2`, each
     // checked to be groco's before it is removed); anything else in a non-empty directory is kept.

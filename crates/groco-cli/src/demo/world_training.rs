@@ -334,7 +334,8 @@ const RUN_ENTRIES: [&str; 10] = [
 
 fn refuse_foreign_run(run: &Path) -> Result<()> {
     let entries = crate::common::dir_entries(run)?;
-    let foreign: Vec<&str> = entries.iter().map(|(n, _)| n.as_str()).filter(|n| !RUN_ENTRIES.contains(n) && !n.ends_with(".tmp")).collect();
+    let foreign: Vec<&str> =
+        entries.iter().map(|(n, _)| n.as_str()).filter(|n| !RUN_ENTRIES.contains(n) && !n.ends_with(".tmp")).collect();
     if !run.join("config.toml").is_file() || !foreign.is_empty() {
         anyhow::bail!(
             "{} is not an earlier demo's training run (no config.toml, or other files: {}); \
