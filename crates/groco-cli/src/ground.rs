@@ -76,7 +76,7 @@ pub fn compute(a: &GroundArgs) -> Result<GroundResult> {
     };
     let opts = GroundOptions { max_depth_m: a.max_depth_m, flip: a.flip };
     let camera = match &a.camera {
-        Some(path) => CameraFile::read(path)?.camera(),
+        Some(path) => CameraFile::read_pinhole(path)?.camera(),
         None => {
             let path = a.calib.as_ref().expect("clap requires --calib or --camera");
             let explicit = a.native_size.as_deref().map(|v| (v[0], v[1]));

@@ -28,6 +28,9 @@ pub enum SaveKind {
     Npy,
     /// `<stem>.depth.png`: KITTI's uint16 PNG (depth·256).
     Png,
+    /// `<stem>.depth_mm.png`: uint16 millimetres (ROS `16UC1`, Open3D `depth_scale = 1000`): 0 = no
+    /// depth, saturated at 65535 (65.535 m).
+    MmPng,
     /// `<stem>.viz.png`: the depth in the magma colour map.
     Viz,
     /// `<stem>.attn.png`: the ground attention at the network size.
@@ -85,7 +88,8 @@ pub struct InferArgs {
     /// Output directory (not --input itself nor inside it: the outputs would be read as inputs).
     #[arg(long)]
     pub out: PathBuf,
-    /// Outputs to write: any of npy,png,viz,attn,ground,ply (json is always written).
+    /// Outputs to write: any of npy,png,mm-png,viz,attn,ground,ply (json is always written;
+    /// mm-png, the millimetre PNG, only when named).
     #[arg(long, default_value = "npy,png,viz,attn,ground,ply", value_parser = parse_save)]
     pub save: SaveSet,
     /// Warn when the attention covers less of the image than this fraction in [0, 1] (default:
@@ -158,7 +162,7 @@ struct InputCamera {
 /// none, is taken at the image's.
 fn described_camera(a: &InferArgs, width: usize, height: usize) -> anyhow::Result<Camera> {
     if let Some(p) = &a.camera {
-        return Ok(CameraFile::read(p)?.camera());
+        return Ok(CameraFile::read_pinhole(p)?.camera());
     }
     if let Some(dir) = &a.calib {
         let calib = KittiCalib::load(dir)?;
@@ -528,6 +532,9 @@ fn write_outputs(
         if a.save.contains(SaveKind::Png) {
             write_depth_png(&next("depth.png"), &depth)?;
         }
+        if a.save.contains(SaveKind::MmPng) {
+            write_depth_mm_png(&next("depth_mm.png"), &depth)?;
+        }
         if a.save.contains(SaveKind::Viz) {
             let rgb = groco_core::io::colormap::depth_to_magma_rgb(&depth, 95.0);
             write_rgb8_png(&next("viz.png"), depth.width, depth.height, &rgb)?;
@@ -565,4 +572,43 @@ fn write_outputs(
         100.0 * coverage.unwrap_or(f64::NAN),
         if warnings.is_empty() { String::new() } else { format!(", {} warning(s)", warnings.len()) }
     ))
+}
+
+/// The millimetre encoding of one depth: `round(d·1000)`, 0 for no depth (≤ 0, non-finite), at
+/// most 65535 (65.535 m: farther depths saturate there rather than read as no depth).
+pub fn depth_to_mm_u16(depth_m: f32) -> u16 {
+    if depth_m.is_finite() && depth_m > 0.0 {
+        (depth_m as f64 * 1000.0).round().min(65535.0) as u16
+    } else {
+        0
+    }
+}
+
+/// Writes `<stem>.depth_mm.png`: 16-bit grey, millimetres ([`depth_to_mm_u16`]), atomically.
+/// Through the KITTI writer (`round(v·256)`) with `v = mm/256`: exact, since `mm < 2^16` and a
+/// division by 256 only shifts the float's exponent.
+fn write_depth_mm_png(path: &Path, depth: &DepthMap) -> anyhow::Result<()> {
+    let scaled: Vec<f32> = depth.data_m.iter().map(|&d| depth_to_mm_u16(d) as f32 / 256.0).collect();
+    write_depth_png(path, &DepthMap::from_vec(depth.width, depth.height, scaled))?;
+    Ok(())
+}
+
+#[cfg(test)]
+mod mm_png_tests {
+    use super::*;
+
+    #[test]
+    fn millimetre_png_values_are_exact_zero_invalid_and_saturated() {
+        assert_eq!(depth_to_mm_u16(1.2345), 1235);
+        assert_eq!(depth_to_mm_u16(0.0004), 0);
+        assert_eq!((depth_to_mm_u16(-1.0), depth_to_mm_u16(f32::NAN), depth_to_mm_u16(f32::INFINITY)), (0, 0, 0));
+        assert_eq!((depth_to_mm_u16(65.535), depth_to_mm_u16(80.0)), (65535, 65535));
+        let dir = tempfile::tempdir().unwrap();
+        let p = dir.path().join("a.depth_mm.png");
+        let values = [0.0, 0.001, 1.2345, 12.3456, 65.5344, 65.5355, 99.0, f32::NAN];
+        write_depth_mm_png(&p, &DepthMap::from_vec(4, 2, values.to_vec())).unwrap();
+        let raw: Vec<u32> =
+            groco_core::io::png::read_depth_png(&p).unwrap().data_m.iter().map(|&v| (v * 256.0) as u32).collect();
+        assert_eq!(raw, [0, 1, 1235, 12346, 65534, 65535, 65535, 0]);
+    }
 }

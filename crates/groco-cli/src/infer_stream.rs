@@ -241,18 +241,38 @@ pub struct Ffmpeg {
     stderr: Arc<Mutex<Vec<u8>>>,
     stderr_thread: Option<std::thread::JoinHandle<()>>,
     input: PathBuf,
+    /// The flag that named the video, for errors.
+    flag: String,
 }
 
 /// How much of ffmpeg's stderr is kept for an error message (its last bytes).
 const FFMPEG_STDERR_TAIL: usize = 8192;
 
+/// How a command decodes its videos: the flag that names them in errors, an optional ffmpeg
+/// video filter (`fps=10`) and what to do instead when ffmpeg is missing.
+#[derive(Clone, Debug)]
+pub struct VideoDecode<'a> {
+    pub flag: &'a str,
+    pub filter: Option<String>,
+    pub without_ffmpeg: &'a str,
+}
+
+/// `groco infer --input VIDEO`: no filter; without ffmpeg, pipe frames on stdin.
+const INFER_VIDEO: VideoDecode<'static> = VideoDecode {
+    flag: "--input",
+    filter: None,
+    without_ffmpeg: "pipe frames yourself: ffmpeg -i VIDEO -f image2pipe -vcodec ppm - | groco infer --input - ...",
+};
+
 /// The error for a video when the ffmpeg program is not on PATH.
-fn no_ffmpeg(input: &Path) -> anyhow::Error {
+fn no_ffmpeg(input: &Path, how: &VideoDecode) -> anyhow::Error {
     anyhow::anyhow!(
-        "--input {}: decoding a video needs the ffmpeg program, which is not on PATH. Install it \
+        "{} {}: decoding a video needs the ffmpeg program, which is not on PATH. Install it \
          (Debian/Ubuntu: apt-get install ffmpeg; Fedora: dnf install ffmpeg; macOS: brew install ffmpeg), \
-         or pipe frames yourself: ffmpeg -i VIDEO -f image2pipe -vcodec ppm - | groco infer --input - ...",
-        input.display()
+         or {}",
+        how.flag,
+        input.display(),
+        how.without_ffmpeg
     )
 }
 
@@ -268,12 +288,17 @@ fn ffmpeg_on_path() -> Option<PathBuf> {
 /// Checks a video input before anything is loaded: the file exists (a URL is left to ffmpeg)
 /// and the ffmpeg program is on PATH.
 pub fn check_video_input(input: &Path) -> Result<()> {
+    check_video(input, &INFER_VIDEO)
+}
+
+/// [`check_video_input`] for any command (`how` names the flag and the alternative).
+pub fn check_video(input: &Path, how: &VideoDecode) -> Result<()> {
     let url = input.to_string_lossy().contains("://");
     if !url && !input.is_file() {
-        bail!("--input {}: no such video file", input.display());
+        bail!("{} {}: no such video file", how.flag, input.display());
     }
     if ffmpeg_on_path().is_none() {
-        return Err(no_ffmpeg(input));
+        return Err(no_ffmpeg(input, how));
     }
     Ok(())
 }
@@ -318,19 +343,26 @@ impl Ffmpeg {
     /// Starts `ffmpeg -i INPUT -f image2pipe -vcodec ppm -` (the program on PATH, in its own
     /// process group so that Ctrl-C reaches groco only); returns it and its stdout.
     pub fn spawn(input: &Path) -> Result<(Self, std::process::ChildStdout)> {
-        check_video_input(input)?;
+        Self::spawn_with(input, &INFER_VIDEO)
+    }
+
+    /// [`Ffmpeg::spawn`] with `how`'s video filter (`-vf`) and names in errors.
+    pub fn spawn_with(input: &Path, how: &VideoDecode) -> Result<(Self, std::process::ChildStdout)> {
+        check_video(input, how)?;
         let mut cmd = Command::new("ffmpeg");
-        cmd.args(["-nostdin", "-hide_banner", "-loglevel", "error", "-i"])
-            .arg(input)
-            .args(["-f", "image2pipe", "-pix_fmt", "rgb24", "-vcodec", "ppm", "-"])
+        cmd.args(["-nostdin", "-hide_banner", "-loglevel", "error", "-i"]).arg(input);
+        if let Some(filter) = &how.filter {
+            cmd.args(["-vf", filter]);
+        }
+        cmd.args(["-f", "image2pipe", "-pix_fmt", "rgb24", "-vcodec", "ppm", "-"])
             .stdin(Stdio::null())
             .stdout(Stdio::piped())
             .stderr(Stdio::piped());
         std::os::unix::process::CommandExt::process_group(&mut cmd, 0);
         let mut child = match cmd.spawn() {
             Ok(c) => c,
-            Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Err(no_ffmpeg(input)),
-            Err(e) => return Err(e).with_context(|| format!("--input {}: starting ffmpeg", input.display())),
+            Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Err(no_ffmpeg(input, how)),
+            Err(e) => return Err(e).with_context(|| format!("{} {}: starting ffmpeg", how.flag, input.display())),
         };
         let stdout = child.stdout.take().context("ffmpeg's stdout")?;
         let mut err_pipe = child.stderr.take().context("ffmpeg's stderr")?;
@@ -350,7 +382,8 @@ impl Ffmpeg {
                 }
             }
         });
-        Ok((Self { child, stderr, stderr_thread: Some(stderr_thread), input: input.to_owned() }, stdout))
+        let (input, flag) = (input.to_owned(), how.flag.to_owned());
+        Ok((Self { child, stderr, stderr_thread: Some(stderr_thread), input, flag }, stdout))
     }
 
     /// Waits for ffmpeg after its stdout ended: an error with its stderr when it failed.
@@ -362,7 +395,8 @@ impl Ffmpeg {
         if !status.success() {
             let err = self.stderr.lock().unwrap_or_else(|p| p.into_inner());
             bail!(
-                "--input {}: ffmpeg failed ({status}): {}",
+                "{} {}: ffmpeg failed ({status}): {}",
+                self.flag,
                 self.input.display(),
                 String::from_utf8_lossy(&err).trim()
             );

@@ -11,6 +11,8 @@ mod eval_depth;
 mod export;
 mod ground;
 mod gt;
+mod import;
+mod import_weights;
 mod infer;
 mod infer_stream;
 mod logger;
@@ -55,6 +57,10 @@ enum Command {
     Export(export::ExportArgs),
     /// Draw the learning curves of a training run as a PNG.
     Curves(curves::CurvesArgs),
+    /// Turn a recording (videos or frame folders) and its calibration into a training set.
+    Import(import::ImportArgs),
+    /// Convert released GroCo / Monodepth2 PyTorch weights (.pth) into a groco checkpoint.
+    ImportWeights(import_weights::ImportWeightsArgs),
     /// Export DDAD (DGP layout) cameras as a KITTI-raw-layout tree for training and evaluation.
     DdadExport(ddad_export::DdadExportArgs),
     /// Time groco's kernels (prints `median_ms=...` last).
@@ -105,6 +111,8 @@ fn main() {
         Command::Eval(a) => eval::run(a),
         Command::Transfer(a) => transfer::run(a),
         Command::Export(a) => export::run(a),
+        Command::Import(a) => import::run(a),
+        Command::ImportWeights(a) => import_weights::run(a),
         Command::Infer(a) => infer::run(a),
         Command::Bench(c) => bench::run(c),
         Command::Demo(a) => demo::run(a),

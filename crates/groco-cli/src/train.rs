@@ -7,7 +7,7 @@ use std::sync::{Arc, OnceLock};
 
 use anyhow::{bail, Context};
 use clap::Args;
-use groco_train::{train, Config, StepReport, TrainObserver, TrainOptions};
+use groco_train::{train_from, Config, StepReport, TrainObserver, TrainOptions};
 
 use crate::device::DeviceArg;
 use indicatif::{ProgressBar, ProgressStyle};
@@ -60,6 +60,11 @@ pub struct TrainArgs {
     /// Continue the run in --out from its last checkpoint.
     #[arg(long)]
     pub resume: bool,
+    /// Start a new run from a checkpoint's weights (a run directory or weights file, e.g. one of
+    /// `groco import-weights`): depth network, and pose network when trained; fresh optimiser,
+    /// step 0, τ and camera from --config / --data. Its architecture must be the config's.
+    #[arg(long, value_name = "WEIGHTS", conflicts_with = "resume")]
+    pub init: Option<PathBuf>,
     /// Stop after N optimiser steps (overrides train.max_steps).
     #[arg(long)]
     pub max_steps: Option<u64>,
@@ -110,7 +115,7 @@ pub fn run(a: TrainArgs) -> anyhow::Result<()> {
         time_budget_s: a.minutes.map(|m| m * 60.0),
         stop: Some(interrupt_flag()),
     };
-    let s = train(&opts)?;
+    let s = train_from(&opts, a.init.as_deref())?;
     let signal = s.interrupted.then(stop_signal).flatten();
     println!(
         "{} after {} steps ({:.1} min): {}",

@@ -24,7 +24,7 @@ const NATIVE_W: usize = 160;
 const NATIVE_H: usize = 48;
 const DRIVE_A: &str = "2026_01_01/2026_01_01_drive_0001_sync"; // no camera.toml: GroCo mode
 const DRIVE_B: &str = "2026_01_02/2026_01_02_drive_0002_sync"; // camera.toml: plane mode
-const CAMERA_B: &str = "[intrinsics]\nfx = 100.0\nfy = 100.0\ncx = 80.0\ncy = 24.0\nwidth = 160\nheight = 48\n\n\
+const CAMERA_B: &str = "[intrinsics]\nfx = 100.0\nfy = 100.0\ncx = 79.5\ncy = 23.0\nwidth = 160\nheight = 48\n\n\
                         [mount]\nheight_m = 1.4\npitch_deg = -2.0\nroll_deg = 1.5\n";
 
 fn small_calib() -> KittiCalib {

@@ -120,7 +120,12 @@ impl CameraRig {
 
     /// The drive's `camera.toml` content.
     pub fn camera_file(&self) -> CameraFile {
-        CameraFile { intrinsics: self.intrinsics, mount: self.mount(), yaw_deg: Some(self.yaw_deg) }
+        CameraFile {
+            intrinsics: self.intrinsics,
+            mount: self.mount(),
+            yaw_deg: Some(self.yaw_deg),
+            distortion: Default::default(),
+        }
     }
 
     /// KITTI calibration of the rig: `R_rect_00 = I`, `P_rect_0c = K·[I | t_c]` with `t_c` the

@@ -23,7 +23,7 @@ use serde::{Deserialize, Serialize};
 use tch::{Device, Kind, Tensor};
 
 use crate::adam::Adam;
-use crate::config::{Config, ModelKind};
+use crate::config::{Config, ModelConfig, ModelKind};
 use crate::model::Model;
 
 /// Errors saving or restoring a checkpoint / model.
@@ -75,6 +75,12 @@ struct Latest {
     checkpoint: String,
     step: u64,
 }
+
+/// Weights-file metadata key saying whether the file's pose network was trained: absent = it was;
+/// [`POSE_WEIGHTS_UNTRAINED`] = it is the untrained one of an import without pose weights.
+pub const POSE_WEIGHTS_KEY: &str = "pose_weights";
+/// [`POSE_WEIGHTS_KEY`]'s value for an untrained pose network (`train --init` does not load it).
+pub const POSE_WEIGHTS_UNTRAINED: &str = "untrained";
 
 /// Weights-file metadata: what the model is, so `eval`/`infer` can rebuild it.
 pub fn weights_metadata(cfg: &Config, model: &Model, step: u64) -> HashMap<String, String> {
@@ -314,11 +320,88 @@ pub fn load_model(path: &Path, device: Device) -> Result<(Model, Config), Checkp
     let meta = weights::read_metadata(&file)?;
     let cfg_text = meta.get("config").ok_or_else(|| CheckpointError::Invalid {
         path: file.clone(),
-        message: "no groco config in the metadata (not a groco checkpoint; convert GroCo .pth weights with tools/ref/convert_torchvision.py and load them through the library)".into(),
+        message: "no groco config in the metadata (not a groco checkpoint; import GroCo / Monodepth2 .pth weights with `groco import-weights`)".into(),
     })?;
     let cfg = Config::parse(cfg_text, &file)?;
     let model = Model::new(&cfg.model, &cfg.loss, cfg.data.dataset.max_ground_depth_m, device)
         .map_err(|e| CheckpointError::Invalid { path: file.clone(), message: e.to_string() })?;
     weights::load_var_store(&file, &model.vs)?;
     Ok((model, cfg))
+}
+
+/// A checkpoint to start a new run from (`groco train --init`), checked against the run's config.
+#[derive(Clone, Debug)]
+pub struct InitCheckpoint {
+    /// The weights file.
+    pub file: PathBuf,
+    /// The configuration it was trained (or imported) with.
+    pub config: Config,
+    /// Whether its pose network is trained (loaded) or not (the run's starts from scratch / ImageNet).
+    pub pose_trained: bool,
+}
+
+/// The model keys whose values decide the tensors' shapes: `(key, checkpoint value, config value)`
+/// for each that differs (the pose network's only when `with_pose`).
+pub fn architecture_differences(
+    ckpt: &ModelConfig,
+    cfg: &ModelConfig,
+    with_pose: bool,
+) -> Vec<(String, String, String)> {
+    let kind = |k: ModelKind| match k {
+        ModelKind::Groco => "groco".to_string(),
+        ModelKind::Monodepth2 => "monodepth2".to_string(),
+    };
+    let mut keys = vec![
+        ("model.kind", kind(ckpt.kind), kind(cfg.kind)),
+        ("model.encoder", ckpt.encoder.as_str().to_string(), cfg.encoder.as_str().to_string()),
+        ("model.width_mult", ckpt.width_mult.to_string(), cfg.width_mult.to_string()),
+    ];
+    if with_pose {
+        keys.push(("model.pose_encoder", ckpt.pose_encoder.as_str().into(), cfg.pose_encoder.as_str().into()));
+        keys.push(("model.pose_width_mult", ckpt.pose_width_mult.to_string(), cfg.pose_width_mult.to_string()));
+    }
+    keys.into_iter().filter(|(_, a, b)| a != b).map(|(k, a, b)| (k.to_string(), a, b)).collect()
+}
+
+/// Reads the checkpoint `path` (a run directory or weights file) for `--init` and refuses it when
+/// its networks differ from `cfg`'s model, listing every differing key with both values. The pose
+/// network's architecture matters only when the checkpoint's pose network is trained.
+pub fn check_init(path: &Path, cfg: &Config) -> Result<InitCheckpoint, CheckpointError> {
+    let file = resolve_weights(path)?;
+    let meta = weights::read_metadata(&file)?;
+    let text = meta.get("config").ok_or_else(|| CheckpointError::Invalid {
+        path: file.clone(),
+        message: "no groco config in the metadata (not a groco checkpoint; import GroCo / Monodepth2 .pth \
+                  weights with `groco import-weights` first)"
+            .into(),
+    })?;
+    let config = Config::parse(text, &file)?;
+    let pose_trained = meta.get(POSE_WEIGHTS_KEY).map(String::as_str) != Some(POSE_WEIGHTS_UNTRAINED);
+    let diff = architecture_differences(&config.model, &cfg.model, pose_trained);
+    if !diff.is_empty() {
+        let list: Vec<String> = diff.iter().map(|(k, a, b)| format!("{k}: {a} (checkpoint) vs {b} (config)")).collect();
+        return Err(CheckpointError::Invalid {
+            path: file,
+            message: format!(
+                "--init: the checkpoint's architecture differs from the config's [model]: {}. Set these keys \
+                 in the config to the checkpoint's values",
+                list.join("; ")
+            ),
+        });
+    }
+    Ok(InitCheckpoint { file, config, pose_trained })
+}
+
+/// Loads an [`InitCheckpoint`]'s weights into `model`: the depth network, and the pose network when
+/// the checkpoint's is trained (else `model`'s is left as it is). Strict: every tensor must fit.
+pub fn load_init(init: &InitCheckpoint, model: &Model) -> Result<(), CheckpointError> {
+    let mut set = TensorSet::from_var_store(&model.vs);
+    let pose = ["pose_encoder.", "pose."];
+    let mut opts = weights::LoadOptions::default();
+    if !init.pose_trained {
+        set.retain(|k| !pose.iter().any(|p| k.starts_with(p)));
+        opts.ignore_prefixes = pose.iter().map(|p| p.to_string()).collect();
+    }
+    weights::load(&init.file, &set, &opts)?;
+    Ok(())
 }

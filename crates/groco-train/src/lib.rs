@@ -20,4 +20,4 @@ pub mod validate;
 
 pub use config::Config;
 pub use model::Model;
-pub use trainer::{train, StepReport, TrainObserver, TrainOptions, TrainSummary};
+pub use trainer::{train, train_from, StepReport, TrainObserver, TrainOptions, TrainSummary};

@@ -22,8 +22,8 @@ use tch::Device;
 
 use crate::adam::Adam;
 use crate::checkpoint::{
-    last_checkpoint_before, latest_step, load_checkpoint, roll_back_to, save_checkpoint, CheckpointError, RunLock,
-    TrainState, LOCK_FILE,
+    check_init, last_checkpoint_before, latest_step, load_checkpoint, load_init, roll_back_to, save_checkpoint,
+    CheckpointError, InitCheckpoint, RunLock, TrainState, LOCK_FILE,
 };
 use crate::config::{Config, ThetaInit, RESUME_MAY_CHANGE};
 use crate::logs::RunLogger;
@@ -197,7 +197,15 @@ fn seed_for_step(seed: u64, step: u64) -> i64 {
 
 /// Trains according to `opts`; returns when done, stopped (stop flag / time budget) or on error.
 pub fn train(opts: &TrainOptions) -> Result<TrainSummary, TrainError> {
-    Trainer::new(opts)?.run()
+    Trainer::new(opts, None)?.run()
+}
+
+/// [`train`] of a new run whose weights start from the checkpoint `init` (a run directory or
+/// weights file, e.g. an imported GroCo model): its depth network, and its pose network when that
+/// is trained; fresh optimiser, step 0, τ and camera from `opts`. Refused with `opts.resume`, and
+/// when the checkpoint's networks differ from the config's (the error lists the keys).
+pub fn train_from(opts: &TrainOptions, init: Option<&Path>) -> Result<TrainSummary, TrainError> {
+    Trainer::new(opts, init)?.run()
 }
 
 /// What the loop does after a step.
@@ -239,18 +247,26 @@ struct Trainer<'a> {
 impl<'a> Trainer<'a> {
     /// Set-up: run directory (locked and checked), datasets, model and optimiser, the resumed
     /// checkpoint; only then `config.toml` and the logs are written, then the initial θ.
-    fn new(opts: &'a TrainOptions) -> Result<Self, TrainError> {
+    fn new(opts: &'a TrainOptions, init: Option<&Path>) -> Result<Self, TrainError> {
         let cfg = &opts.config;
         let t_start = Instant::now();
         if cfg.train.threads > 0 {
             tch::set_num_threads(cfg.train.threads as i32);
         }
+        if opts.resume && init.is_some() {
+            return Err(TrainError::Setup(
+                "--init starts a new run from a checkpoint's weights, --resume continues a run: give one of them"
+                    .into(),
+            ));
+        }
+        // Before the run directory: a refused --init writes nothing.
+        let init = init.map(|p| check_init(p, cfg)).transpose()?;
         let lock = prepare_run_dir(opts)?;
         let (train_ds, val_ds, dopts) = open_datasets(opts)?;
         warn_empty_ground(&train_ds);
         let batches_per_epoch = (train_ds.len() / cfg.train.batch_size) as u64;
         let total_steps = cfg.train.max_steps.unwrap_or(batches_per_epoch * cfg.train.epochs as u64);
-        let (model, mut adam) = build_model(opts, &dopts)?;
+        let (model, mut adam) = build_model(opts, &dopts, init.as_ref())?;
         let state =
             if opts.resume { resume_state(opts, &model, &mut adam, total_steps)? } else { TrainState::default() };
         // Every check passed: record the resolved config and open the logs.
@@ -284,7 +300,11 @@ impl<'a> Trainer<'a> {
             window_n: 0,
             step_times: Vec::new(),
         };
-        if !opts.resume && matches!(&cfg.model.theta_init, ThetaInit::Named(_)) {
+        if let Some(theta) = t.model.depth.theta().filter(|_| init.is_some()) {
+            let theta = theta.double_value(&[]);
+            t.state.theta = Some(theta);
+            log::info!("--init: θ = {theta:.4} from the checkpoint (model.theta_init not applied)");
+        } else if !opts.resume && matches!(&cfg.model.theta_init, ThetaInit::Named(_)) {
             t.init_theta()?;
         }
         if !opts.resume && cfg.train.checkpoint_every > 0 {
@@ -755,12 +775,48 @@ fn open_datasets(opts: &TrainOptions) -> Result<Datasets, TrainError> {
 
 /// The model (seeded initialisation, ImageNet weights when configured, CPU layout options) and its
 /// Adam optimiser.
-fn build_model(opts: &TrainOptions, dopts: &DatasetOptions) -> Result<(Model, Adam), TrainError> {
+/// With `init` (`--init`), its weights replace the depth network's (and the pose network's when
+/// they are trained) after the ImageNet ones.
+fn build_model(
+    opts: &TrainOptions,
+    dopts: &DatasetOptions,
+    init: Option<&InitCheckpoint>,
+) -> Result<(Model, Adam), TrainError> {
     let cfg = &opts.config;
     tch::manual_seed(seed_for_step(cfg.train.seed, u64::MAX));
     let mut model = Model::new(&cfg.model, &cfg.loss, dopts.max_ground_depth_m, opts.device)?;
-    let (depth_init, pose_init) = (cfg.model.pretrained.as_deref(), cfg.model.pose_imagenet().map(|p| p.as_path()));
-    if depth_init.is_some() && pose_init.is_none() {
+    let (mut depth_init, mut pose_init) =
+        (cfg.model.pretrained.as_deref(), cfg.model.pose_imagenet().map(|p| p.as_path()));
+    if let Some(init) = init {
+        // The checkpoint's weights replace these: ImageNet's are not loaded for nothing.
+        depth_init = None;
+        if init.pose_trained {
+            pose_init = None;
+        }
+        let pose = if init.pose_trained {
+            "the pose network too".to_string()
+        } else if pose_init.is_some() {
+            format!(
+                "the checkpoint has no trained pose network: the pose encoder starts from ImageNet ({})",
+                cfg.model.pose_encoder.as_str()
+            )
+        } else {
+            "the checkpoint has no trained pose network: the pose network starts from scratch (set \
+             model.pose_pretrained for ImageNet weights)"
+                .to_string()
+        };
+        log::info!("--init {}: the depth network's weights; {pose}", init.file.display());
+        let d = &init.config.data.dataset;
+        if (d.width, d.height) != (dopts.width, dopts.height) {
+            log::info!(
+                "--init: the checkpoint was trained at {}x{}, this run trains at {}x{}",
+                d.width,
+                d.height,
+                dopts.width,
+                dopts.height
+            );
+        }
+    } else if depth_init.is_some() && pose_init.is_none() {
         log::info!(
             "model.pretrained initialises the depth encoder ({}); the pose encoder ({}) starts from scratch \
              (set model.pose_pretrained to ImageNet weights of that architecture)",
@@ -769,6 +825,9 @@ fn build_model(opts: &TrainOptions, dopts: &DatasetOptions) -> Result<(Model, Ad
         );
     }
     model.load_imagenet(depth_init, pose_init)?;
+    if let Some(init) = init {
+        load_init(init, &model)?;
+    }
     if cfg.train.channels_last && opts.device == tch::Device::Cpu {
         model.use_channels_last();
     }

@@ -159,10 +159,11 @@ impl KittiDataset {
 
         let calibs = CalibCache::new();
         let fixed_plane = match &opts.ground {
-            GroundSource::Camera { path } => Some(CameraFile::read(path)?.ground_plane()),
+            GroundSource::Camera { path } => Some(CameraFile::read_pinhole(path)?.ground_plane()),
             _ => None,
         };
-        let mut drive_planes: HashMap<String, Option<crate::geometry::GroundPlane>> = HashMap::new();
+        // Per drive: its camera.toml (path and contents), if it has one.
+        let mut drive_files: HashMap<String, Option<(PathBuf, CameraFile)>> = HashMap::new();
         let mut camera_of: HashMap<(String, usize, String), usize> = HashMap::new();
         let mut cameras: Vec<CameraInfo> = Vec::new();
         let mut entries = Vec::with_capacity(lines.len());
@@ -170,23 +171,27 @@ impl KittiDataset {
             let (frames, gt_path) = files.expect("checked above");
             let cam = if opts.side_uses_own_calib { line.cam_index() } else { 2 };
             // The drive-specific plane, if this source uses one.
-            let drive_plane = match &opts.ground {
+            let drive_file = match &opts.ground {
                 GroundSource::Auto => {
-                    if !drive_planes.contains_key(&line.drive) {
+                    if !drive_files.contains_key(&line.drive) {
                         let p = root.join(&line.drive).join("camera.toml");
-                        let plane = if p.is_file() { Some(CameraFile::read(&p)?.ground_plane()) } else { None };
-                        drive_planes.insert(line.drive.clone(), plane);
+                        let file = if p.is_file() { Some((p.clone(), CameraFile::read_pinhole(&p)?)) } else { None };
+                        drive_files.insert(line.drive.clone(), file);
                     }
-                    drive_planes[&line.drive]
+                    drive_files[&line.drive].as_ref()
                 }
                 _ => None,
             };
+            let drive_plane = drive_file.map(|(_, f)| f.ground_plane());
             let key =
                 (line.date().to_string(), cam, if drive_plane.is_some() { line.drive.clone() } else { String::new() });
             let camera = match camera_of.get(&key) {
                 Some(&c) => c,
                 None => {
                     let calib = calibs.for_line(root, &line)?;
+                    if let Some((path, file)) = drive_file {
+                        check_camera_file_matches_calib(path, file, &calib)?;
+                    }
                     let fallback = calib.image_size.get(2).copied().flatten();
                     let size = calib.image_size(cam, fallback)?;
                     let camera = match (&opts.ground, drive_plane.or(fixed_plane)) {
@@ -447,10 +452,115 @@ impl KittiDataset {
     }
 }
 
+/// The largest relative difference between a drive's `camera.toml` intrinsics and its
+/// calibration's `P_rect_02` that counts as the same camera.
+const INTRINSICS_REL_TOLERANCE: f64 = 1e-6;
+
+/// Refuses a drive whose `camera.toml` and calibration files describe different cameras (image
+/// size, or fx fy cx cy differing by more than [`INTRINSICS_REL_TOLERANCE`]), naming both files.
+fn check_camera_file_matches_calib(path: &Path, file: &CameraFile, calib: &KittiCalib) -> Result<(), DatasetError> {
+    let c2c = calib.source.join("calib_cam_to_cam.txt");
+    let c2c = if c2c.is_file() { c2c } else { calib.source.clone() };
+    let invalid = |message: String| {
+        DatasetError::CameraFile(crate::geometry::CameraFileError::Invalid { path: path.to_path_buf(), message })
+    };
+    let t = &file.intrinsics;
+    let size = calib.image_size(2, None)?;
+    if (t.width, t.height) != size {
+        return Err(invalid(format!(
+            "[intrinsics] describe {}x{} images, but {} (S_rect_02) says {}x{}: the two files describe different \
+             cameras; make them agree",
+            t.width,
+            t.height,
+            c2c.display(),
+            size.0,
+            size.1
+        )));
+    }
+    let k = calib.intrinsics(2, size)?;
+    let differing: Vec<String> = [("fx", t.fx, k.fx), ("fy", t.fy, k.fy), ("cx", t.cx, k.cx), ("cy", t.cy, k.cy)]
+        .iter()
+        .filter(|(_, a, b)| (a - b).abs() > INTRINSICS_REL_TOLERANCE * a.abs().max(b.abs()).max(1.0))
+        .map(|(name, a, b)| format!("{name} {a} vs {b}"))
+        .collect();
+    if !differing.is_empty() {
+        return Err(invalid(format!(
+            "[intrinsics] disagree with P_rect_02 of {} ({}; relative tolerance {INTRINSICS_REL_TOLERANCE:e}): the two \
+             files describe different cameras; make them agree",
+            c2c.display(),
+            differing.join(", ")
+        )));
+    }
+    Ok(())
+}
+
 /// Mirrors each `width`-long row of a mask.
 fn mirror_rows(mut mask: Vec<u8>, width: usize) -> Vec<u8> {
     for row in mask.chunks_exact_mut(width.max(1)) {
         row.reverse();
     }
     mask
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::io::png::write_rgb8_png;
+    use crate::kitti::calib::raw_calib_texts;
+    use crate::kitti::parse_split;
+    use nalgebra::{Matrix3, Matrix3x4, Matrix4};
+
+    const DRIVE: &str = "2026_01_01/2026_01_01_drive_0001_sync";
+
+    /// A drive of 3 frames at 64×32 whose calibration has `P_rect_02 = [K | 0]`, K = (50, 50, 31.5, 15.5),
+    /// and a camera.toml with `toml_intrinsics`.
+    fn tree(toml_intrinsics: &str) -> tempfile::TempDir {
+        let dir = tempfile::tempdir().unwrap();
+        let mut p = Matrix3x4::zeros();
+        p.fixed_view_mut::<3, 3>(0, 0).copy_from(&Matrix3::new(50.0, 0.0, 31.5, 0.0, 50.0, 15.5, 0.0, 0.0, 1.0));
+        let calib = KittiCalib {
+            p_rect: [Some(p), None, Some(p), None],
+            r_rect_00: Matrix3::identity(),
+            cam_from_velo: Matrix4::new(0., -1., 0., 0., 0., 0., -1., 0., 1., 0., 0., 0., 0., 0., 0., 1.),
+            image_size: [Some((64, 32)), None, Some((64, 32)), None],
+            source: "mem".into(),
+        };
+        let (c2c, v2c) = raw_calib_texts(&calib, "01-Jan-2026 00:00:00");
+        let date = dir.path().join("2026_01_01");
+        let images = dir.path().join(DRIVE).join("image_02/data");
+        std::fs::create_dir_all(&images).unwrap();
+        std::fs::write(date.join("calib_cam_to_cam.txt"), c2c).unwrap();
+        std::fs::write(date.join("calib_velo_to_cam.txt"), v2c).unwrap();
+        for f in 0..3 {
+            write_rgb8_png(&images.join(format!("{f:010}.png")), 64, 32, &[90; 64 * 32 * 3]).unwrap();
+        }
+        let toml =
+            format!("[intrinsics]\n{toml_intrinsics}\n[mount]\nheight_m = 1.5\npitch_deg = 0.0\nroll_deg = 0.0\n");
+        std::fs::write(dir.path().join(DRIVE).join("camera.toml"), toml).unwrap();
+        dir
+    }
+
+    fn open(dir: &Path) -> Result<KittiDataset, DatasetError> {
+        let lines = parse_split(&format!("{DRIVE} 1 l\n"), Path::new("split.txt")).unwrap();
+        KittiDataset::open(dir, lines, DatasetOptions { width: 64, height: 32, ..DatasetOptions::default() })
+    }
+
+    #[test]
+    fn a_camera_toml_that_disagrees_with_the_calibration_is_refused_naming_both() {
+        let agree = tree("fx = 50.0\nfy = 50.0\ncx = 31.5\ncy = 15.5\nwidth = 64\nheight = 32");
+        assert!(open(agree.path()).is_ok());
+        // Within the relative tolerance: the same camera.
+        let close = tree("fx = 50.00001\nfy = 50.0\ncx = 31.5\ncy = 15.5\nwidth = 64\nheight = 32");
+        assert!(open(close.path()).is_ok());
+        let off = tree("fx = 50.0\nfy = 50.0\ncx = 32.0\ncy = 15.5\nwidth = 64\nheight = 32");
+        let e = open(off.path()).unwrap_err().to_string();
+        let toml_path = format!("{DRIVE}/camera.toml");
+        for want in [toml_path.as_str(), "2026_01_01/calib_cam_to_cam.txt", "cx 32 vs 31.5", "P_rect_02"] {
+            assert!(e.contains(want), "expected '{want}' in: {e}");
+        }
+        assert!(!e.contains("fx "), "{e}");
+        let size = tree("fx = 100.0\nfy = 100.0\ncx = 63.5\ncy = 31.5\nwidth = 128\nheight = 64");
+        let e = open(size.path()).unwrap_err().to_string();
+        assert!(e.contains("128x64") && e.contains("64x32") && e.contains("S_rect_02"), "{e}");
+    }
 }

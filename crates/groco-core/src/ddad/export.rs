@@ -160,6 +160,7 @@ pub fn export_kitti_layout(
                     height_m: plane.height_m,
                 },
                 yaw_deg: None,
+                distortion: Default::default(),
             };
             let toml_path = drive_dir.join("camera.toml");
             crate::io::write_atomic(&toml_path, cf.to_toml_plane_form().as_bytes()).map_err(io_err(&toml_path))?;

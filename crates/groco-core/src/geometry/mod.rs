@@ -3,9 +3,11 @@
 //! point clouds and the in-memory image types. Axes, units and pixel conventions:
 //! `docs/conventions.md`.
 
+pub mod calib_yaml;
 pub mod camera;
 pub mod camera_file;
 pub mod depth_map;
+pub mod distortion;
 pub mod ground;
 pub mod image;
 pub mod intrinsics;
@@ -16,6 +18,7 @@ pub mod rotation;
 pub use camera::{Camera, GroundModel};
 pub use camera_file::{CameraFile, CameraFileError};
 pub use depth_map::DepthMap;
+pub use distortion::{render_distorted, Distortion, DistortionError, LensCamera, Undistorter};
 pub use image::{ImageF32, Rgb8};
 pub use intrinsics::{CameraError, Intrinsics, PixelAlignment};
-pub use mount::{rot_x, rot_y, rot_z, CameraMount, GroundPlane, Rotation};
+pub use mount::{rot_x, rot_y, rot_z, CameraMount, GroundPlane, PoseFrame, Rotation};
