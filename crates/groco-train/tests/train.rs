@@ -538,3 +538,42 @@ fn a_run_stopped_by_its_time_budget_is_validated_at_its_last_step_once() {
         assert!(val.images > 0 && val.ratio_all.is_finite(), "{val:?}");
     }
 }
+
+/// `loss.const_detach_depth`: L_const then moves only the attention, never the depth. The depth
+/// output convolutions (monodepth2's dispconvs, `decoder.10..13`, which the attention head does not
+/// read) get the same gradient whatever λ_const is; without the option λ_const changes it.
+#[test]
+fn const_detach_depth_keeps_l_const_out_of_the_depth_gradient() {
+    let _guard = torch_lock();
+    let batch = small_batch();
+    let disp_grads = |detach: bool, lambda_const: f64| {
+        let mut cfg = overfit_config(1);
+        cfg.loss.const_detach_depth = detach;
+        cfg.loss.lambda_const = lambda_const;
+        tch::manual_seed(0);
+        let m = Model::new(&cfg.model, &cfg.loss, 100.0, Device::Cpu).unwrap();
+        tch::manual_seed(7);
+        let (loss, terms, _) = m.step_loss(&batch, 10, true).unwrap();
+        assert!(terms.loss_const > 0.0, "L_const must be active: {terms:?}");
+        loss.backward();
+        let vars = m.vs.variables();
+        (10..14)
+            .map(|i| {
+                let name = format!("decoder.{i}.conv.weight");
+                let g = vars.get(&name).unwrap_or_else(|| panic!("no {name}")).grad();
+                assert!(g.defined(), "{name} has no gradient");
+                g.copy()
+            })
+            .collect::<Vec<Tensor>>()
+    };
+    let rel_diff = |a: &[Tensor], b: &[Tensor]| {
+        a.iter()
+            .zip(b)
+            .map(|(x, y)| (x - y).abs().max().double_value(&[]) / y.abs().max().double_value(&[]).max(1e-20))
+            .fold(0.0f64, f64::max)
+    };
+    let detached = rel_diff(&disp_grads(true, 0.1), &disp_grads(true, 10.0));
+    assert!(detached <= 1e-6, "detached: λ_const changed the depth head's gradient by {detached}");
+    let attached = rel_diff(&disp_grads(false, 0.1), &disp_grads(false, 10.0));
+    assert!(attached > 1e-3, "not detached: λ_const should move the depth head's gradient ({attached})");
+}
