@@ -6,69 +6,26 @@
 
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
-use std::process::{Command, Output};
+use std::process::Output;
 
 use groco_nn::pth::{self, PthValue};
-use groco_train::checkpoint::{load_model, weights_metadata};
-use groco_train::config::Config;
-use groco_train::model::Model;
+use groco_train::checkpoint::load_model;
 use tch::{Device, Kind, Tensor};
+
+mod common;
+use common::*;
 
 const STEP: u64 = 3;
 
-fn groco(args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_groco")).args(args).output().expect("run groco")
-}
-
-fn s(p: &Path) -> &str {
-    p.to_str().unwrap()
+/// A weights file of a freshly initialised `kind` network (ResNet-18 ×0.25, 64×96).
+fn weights(dir: &Path, kind: &str) -> PathBuf {
+    random_weights(dir, kind, 0.25, (96, 64), 5, STEP).0
 }
 
 fn export(weights: &Path, out: &Path, extra: &[&str]) -> Output {
     let mut args = vec!["export", "--weights", s(weights), "--format", "pytorch", "--out", s(out)];
     args.extend_from_slice(extra);
     groco(&args)
-}
-
-fn ok(o: Output) -> String {
-    assert!(o.status.success(), "groco failed: {}", String::from_utf8_lossy(&o.stderr));
-    String::from_utf8_lossy(&o.stdout).into_owned()
-}
-
-fn fails(o: Output) -> String {
-    assert!(!o.status.success(), "groco succeeded: {}", String::from_utf8_lossy(&o.stdout));
-    String::from_utf8_lossy(&o.stderr).into_owned()
-}
-
-fn names(dir: &Path) -> Vec<String> {
-    let mut v: Vec<String> =
-        std::fs::read_dir(dir).unwrap().map(|e| e.unwrap().file_name().to_string_lossy().into_owned()).collect();
-    v.sort();
-    v
-}
-
-/// A weights file of a freshly initialised `kind` network (ResNet-18 ×0.25, 64×96), BatchNorm
-/// statistics randomised.
-fn weights(dir: &Path, kind: &str) -> PathBuf {
-    let text = format!(
-        "[model]\nkind = \"{kind}\"\nencoder = \"resnet18\"\nwidth_mult = 0.25\npose_width_mult = 0.25\ntheta_init = 2.5\n\n\
-         [data.dataset]\nheight = 64\nwidth = 96\n"
-    );
-    let cfg = Config::parse(&text, Path::new("test.toml")).unwrap();
-    tch::manual_seed(5);
-    let model = Model::new(&cfg.model, &cfg.loss, cfg.data.dataset.max_ground_depth_m, Device::Cpu).unwrap();
-    tch::no_grad(|| {
-        for (k, mut v) in model.vs.variables() {
-            if k.ends_with("running_mean") {
-                v.copy_(&(Tensor::randn_like(&v) * 0.2));
-            } else if k.ends_with("running_var") {
-                v.copy_(&(Tensor::rand_like(&v) + 0.5));
-            }
-        }
-    });
-    let path = dir.join(format!("{kind}.safetensors"));
-    groco_nn::weights::save_var_store(&path, &model.vs, &weights_metadata(&cfg, &model, STEP)).unwrap();
-    path
 }
 
 fn read(p: &Path) -> BTreeMap<String, PthValue> {

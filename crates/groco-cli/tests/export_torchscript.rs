@@ -5,66 +5,30 @@
 //! Python's `torch.jit.load` is checked by hand: tools/ref/torchscript_check.py (docs/export.md).
 
 use std::path::{Path, PathBuf};
-use std::process::{Command, Output};
+use std::process::Output;
 
 use groco_core::geometry::PixelAlignment;
 use groco_core::{Camera, CameraMount, Intrinsics};
 use groco_nn::depth_net::{clip_ground_prior, DEFAULT_MAX_DEPTH_M, DEFAULT_MIN_DEPTH_M};
-use groco_train::checkpoint::{load_model, weights_metadata};
-use groco_train::config::Config;
+use groco_train::checkpoint::load_model;
 use groco_train::model::Model;
 use tch::{CModule, Device, IValue, Kind, Tensor};
+
+mod common;
+use common::*;
 
 const H: i64 = 64;
 const W: i64 = 96;
 
-fn groco(args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_groco")).args(args).output().expect("run groco")
-}
-
-fn s(p: &Path) -> &str {
-    p.to_str().unwrap()
+/// A weights file of a freshly initialised `kind` network (ResNet-18 ×0.25, H×W).
+fn weights(dir: &Path, kind: &str) -> PathBuf {
+    random_weights(dir, kind, 0.25, (W as usize, H as usize), 11, 3).0
 }
 
 fn export(weights: &Path, out: &Path, extra: &[&str]) -> Output {
     let mut args = vec!["export", "--weights", s(weights), "--format", "torchscript", "--out", s(out)];
     args.extend_from_slice(extra);
     groco(&args)
-}
-
-fn ok(o: Output) -> String {
-    let err = String::from_utf8_lossy(&o.stderr).into_owned();
-    assert!(o.status.success(), "groco failed: {err}");
-    String::from_utf8_lossy(&o.stdout).into_owned()
-}
-
-fn fails(o: Output) -> String {
-    assert!(!o.status.success(), "groco succeeded: {}", String::from_utf8_lossy(&o.stdout));
-    String::from_utf8_lossy(&o.stderr).into_owned()
-}
-
-/// A weights file of a freshly initialised `kind` network (ResNet-18 ×0.25, 64×96) whose BatchNorm
-/// running statistics are far from the batch statistics (so a trace in train mode would differ).
-fn weights(dir: &Path, kind: &str) -> PathBuf {
-    let text = format!(
-        "[model]\nkind = \"{kind}\"\nencoder = \"resnet18\"\nwidth_mult = 0.25\npose_width_mult = 0.25\ntheta_init = 2.5\n\n\
-         [data.dataset]\nheight = {H}\nwidth = {W}\n"
-    );
-    let cfg = Config::parse(&text, Path::new("test.toml")).unwrap();
-    tch::manual_seed(11);
-    let model = Model::new(&cfg.model, &cfg.loss, cfg.data.dataset.max_ground_depth_m, Device::Cpu).unwrap();
-    tch::no_grad(|| {
-        for (k, mut v) in model.vs.variables() {
-            if k.ends_with("running_mean") {
-                v.copy_(&(Tensor::randn_like(&v) * 0.2));
-            } else if k.ends_with("running_var") {
-                v.copy_(&(Tensor::rand_like(&v) + 0.5));
-            }
-        }
-    });
-    let path = dir.join(format!("{kind}.safetensors"));
-    groco_nn::weights::save_var_store(&path, &model.vs, &weights_metadata(&cfg, &model, 3)).unwrap();
-    path
 }
 
 /// A level-ish camera's prior for image `i` of a batch, with a few pixels beyond 100 m (which

@@ -7,7 +7,6 @@
 
 use std::collections::HashMap;
 use std::path::{Path, PathBuf};
-use std::process::{Command, Output};
 
 use groco_nn::pth::{self, PthValue};
 use groco_train::checkpoint::{load_model, weights_metadata};
@@ -15,34 +14,8 @@ use groco_train::config::Config;
 use groco_train::model::Model;
 use tch::{Device, Kind, Tensor};
 
-fn groco_in(cwd: &Path, args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_groco")).args(args).current_dir(cwd).output().expect("run groco")
-}
-
-fn groco(args: &[&str]) -> Output {
-    groco_in(Path::new(env!("CARGO_MANIFEST_DIR")), args)
-}
-
-fn s(p: &Path) -> &str {
-    p.to_str().unwrap()
-}
-
-fn ok(o: Output) -> String {
-    assert!(o.status.success(), "groco failed: {}", String::from_utf8_lossy(&o.stderr));
-    String::from_utf8_lossy(&o.stdout).into_owned()
-}
-
-fn fails(o: Output) -> String {
-    assert!(!o.status.success(), "groco succeeded: {}", String::from_utf8_lossy(&o.stdout));
-    String::from_utf8_lossy(&o.stderr).into_owned()
-}
-
-fn names(dir: &Path) -> Vec<String> {
-    let mut v: Vec<String> =
-        std::fs::read_dir(dir).unwrap().map(|e| e.unwrap().file_name().to_string_lossy().into_owned()).collect();
-    v.sort();
-    v
-}
+mod common;
+use common::*;
 
 fn fixture(name: &str) -> PathBuf {
     PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures/pth").join(name)
@@ -52,28 +25,9 @@ fn overfit_config() -> PathBuf {
     PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../configs/overfit.toml")
 }
 
-/// A weights file of a freshly initialised `kind` network (`encoder` x `width`, `h`x`w`),
-/// BatchNorm statistics randomised.
-fn weights(dir: &Path, kind: &str, width: f64, (w, h): (usize, usize)) -> (PathBuf, Model) {
-    let text = format!(
-        "[model]\nkind = \"{kind}\"\nencoder = \"resnet18\"\nwidth_mult = {width}\npose_width_mult = 0.25\n\
-         theta_init = 2.5\n\n[data.dataset]\nheight = {h}\nwidth = {w}\n"
-    );
-    let cfg = Config::parse(&text, Path::new("test.toml")).unwrap();
-    tch::manual_seed(11);
-    let model = Model::new(&cfg.model, &cfg.loss, cfg.data.dataset.max_ground_depth_m, Device::Cpu).unwrap();
-    tch::no_grad(|| {
-        for (k, mut v) in model.vs.variables() {
-            if k.ends_with("running_mean") {
-                v.copy_(&(Tensor::randn_like(&v) * 0.2));
-            } else if k.ends_with("running_var") {
-                v.copy_(&(Tensor::rand_like(&v) + 0.5));
-            }
-        }
-    });
-    let path = dir.join(format!("{kind}.safetensors"));
-    groco_nn::weights::save_var_store(&path, &model.vs, &weights_metadata(&cfg, &model, 7)).unwrap();
-    (path, model)
+/// A weights file of a freshly initialised `kind` network (ResNet-18 × `width`, `w`×`h`).
+fn weights(dir: &Path, kind: &str, width: f64, size: (usize, usize)) -> (PathBuf, Model) {
+    random_weights(dir, kind, width, size, 11, 7)
 }
 
 fn export(weights: &Path, out: &Path) {
