@@ -37,3 +37,32 @@ pub fn main() -> PathBuf {
     println!("cargo:rustc-env=GROCO_LIBTORCH_VERSION={version}");
     root
 }
+
+/// Compiles `src` into the static library `lib` with libtorch's headers (`<root>/include` and its
+/// C++ API directory) and the C++ ABI libtorch was built with (`LIBTORCH_CXX11_ABI`, as torch-sys
+/// reads it; 1 by default, as for PyPI's torch 2.13 wheels), `extra_includes` searched first.
+pub fn compile_shim(root: &Path, src: &str, lib: &str, extra_includes: &[&str]) {
+    println!("cargo:rerun-if-changed={src}");
+    println!("cargo:rerun-if-env-changed=LIBTORCH_CXX11_ABI");
+    let include = root.join("include");
+    let abi = std::env::var("LIBTORCH_CXX11_ABI").unwrap_or_else(|_| "1".to_owned());
+    let mut build = cc::Build::new();
+    for dir in extra_includes {
+        println!("cargo:rerun-if-changed={dir}");
+        build.include(dir);
+    }
+    build
+        .cpp(true)
+        .file(src)
+        .include(&include)
+        .include(include.join("torch/csrc/api/include"))
+        .flag("-std=c++17")
+        .flag(format!("-D_GLIBCXX_USE_CXX11_ABI={abi}"))
+        .flag("-DGLOG_USE_GLOG_EXPORT")
+        .flag_if_supported("-Wno-unused-parameter")
+        .flag_if_supported("-Wno-deprecated-declarations")
+        .warnings(false)
+        .compile(lib);
+    // dlopen (in libc itself since glibc 2.34, in libdl before).
+    println!("cargo:rustc-link-lib=dl");
+}

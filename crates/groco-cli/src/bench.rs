@@ -25,7 +25,7 @@ pub enum EncoderArg {
 }
 
 impl EncoderArg {
-    fn name(self) -> EncoderName {
+    pub fn name(self) -> EncoderName {
         match self {
             Self::Resnet18 => EncoderName::Resnet18,
             Self::Resnet34 => EncoderName::Resnet34,
@@ -42,7 +42,7 @@ pub enum ModelArg {
 }
 
 impl ModelArg {
-    fn kind(self) -> ModelKind {
+    pub fn kind(self) -> ModelKind {
         match self {
             Self::Groco => ModelKind::Groco,
             Self::Monodepth2 => ModelKind::Monodepth2,
@@ -80,6 +80,9 @@ pub enum BenchCommand {
     /// Inference forwards of the depth network (`Model::predict`: eval mode, no grad, fusion with the
     /// ground prior, clip to [0.1, 100] m) on synthetic tensors; compare with `tools/ref/infer_ref.py`.
     Infer(BenchInferArgs),
+    /// One data-parallel step's gradient all-reduce (Gloo over 127.0.0.1) for a model's gradient
+    /// size, and the loopback's TCP bandwidth.
+    Allreduce(crate::bench_allreduce::BenchAllreduceArgs),
 }
 
 #[derive(Args)]
@@ -140,9 +143,14 @@ pub struct BenchTrainArgs {
     #[arg(long)]
     pub no_cache: bool,
     /// Write the timing ({steps, batch_size, median_step_ms, mean_step_ms, median_data_wait_ms,
-    /// examples_per_s}) here.
+    /// examples_per_s, and with several ranks world_size, examples_per_s_all_ranks, median_comm_ms,
+    /// gradient_bytes}) here.
     #[arg(long)]
     pub json: Option<PathBuf>,
+    /// Data parallel: N ranks of this benchmark on this machine (Gloo, the configured batch per
+    /// rank; `--threads` per rank); compare with `tools/ref/train_ddp_ref.py` under torchrun.
+    #[arg(long, value_name = "N", value_parser = clap::value_parser!(u16).range(1..=64))]
+    pub nproc_per_node: Option<u16>,
 }
 
 #[derive(Args)]
@@ -344,6 +352,7 @@ pub fn run(cmd: BenchCommand) -> Result<()> {
         BenchCommand::TrainStep(a) => bench_train_step(&a)?,
         BenchCommand::Train(a) => bench_train(&a)?,
         BenchCommand::Infer(a) => bench_infer(&a)?,
+        BenchCommand::Allreduce(a) => crate::bench_allreduce::run(&a)?,
         BenchCommand::Gt(a) => {
             let calib = KittiCalib::load(&a.calib)?;
             let size = calib.native_size(2, a.native_size.as_deref().map(|v| (v[0], v[1])))?;
@@ -469,6 +478,12 @@ fn bench_train(a: &BenchTrainArgs) -> Result<()> {
             groco_train::trainer::TIMING_WARMUP_STEPS
         );
     }
+    if let Some(n) = a.nproc_per_node.filter(|&n| n > 1) {
+        let args: Vec<std::ffi::OsString> = std::env::args_os().skip(1).collect();
+        return crate::launch::run(n as usize, None, &args);
+    }
+    let launch = groco_train::distributed::LaunchEnv::from_process(false)?;
+    let (rank, world) = launch.as_ref().map_or((0, 1), |l| (l.rank, l.world_size));
     let (mut config, data_root, split_dir, device) = a.source.load()?;
     config.train.max_steps = Some(a.steps);
     if let Some(w) = a.workers {
@@ -490,11 +505,17 @@ fn bench_train(a: &BenchTrainArgs) -> Result<()> {
         out_dir: tmp.path().join("run"),
         resume: false,
         device,
-        observer: Some(Box::new(crate::train::TrainProgress::new(false))),
+        observer: (rank == 0)
+            .then(|| Box::new(crate::train::TrainProgress::new(false)) as Box<dyn groco_train::TrainObserver>),
         time_budget_s: None,
         stop: Some(crate::train::interrupt_flag()),
+        launch,
+        emulate_world_size: 1,
     };
     let s = groco_train::train(&opts)?;
+    if rank > 0 {
+        return Ok(());
+    }
     let t = s.timing.context("no timed steps")?;
     let threads = tch::get_num_threads();
     println!(
@@ -513,8 +534,20 @@ fn bench_train(a: &BenchTrainArgs) -> Result<()> {
         "mean {:.1} ms/step, {:.2} examples/s, median data wait {:.1} ms",
         t.mean_step_ms, t.examples_per_s, t.median_data_wait_ms
     );
+    let mut json = serde_json::to_value(&t)?;
+    if world > 1 {
+        let all = t.examples_per_s * world as f64;
+        println!(
+            "{world} ranks x batch {}: {all:.2} examples/s over all ranks; collectives median {:.1} ms/step for {:.1} MB of gradients",
+            t.batch_size,
+            t.median_comm_ms.unwrap_or(f64::NAN),
+            t.gradient_bytes.unwrap_or(0) as f64 / 1e6
+        );
+        json["world_size"] = world.into();
+        json["examples_per_s_all_ranks"] = all.into();
+    }
     if let Some(path) = &a.json {
-        std::fs::write(path, serde_json::to_string_pretty(&t)? + "\n")
+        std::fs::write(path, serde_json::to_string_pretty(&json)? + "\n")
             .with_context(|| format!("cannot write --json {}", path.display()))?;
     }
     println!("median_ms={:.3}", t.median_step_ms);

@@ -1,6 +1,7 @@
 //! `groco`: metric self-supervised monocular depth (GroCo) — command-line entry point.
 
 mod bench;
+mod bench_allreduce;
 mod common;
 mod curves;
 mod ddad_export;
@@ -15,6 +16,7 @@ mod import;
 mod import_weights;
 mod infer;
 mod infer_stream;
+mod launch;
 mod logger;
 mod synth;
 mod train;

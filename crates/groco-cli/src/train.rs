@@ -74,6 +74,22 @@ pub struct TrainArgs {
     /// No progress bar; one log line per train.log_every steps.
     #[arg(long)]
     pub no_progress: bool,
+    /// Train data-parallel on this machine: start N ranks of groco (Gloo on the CPU), each with
+    /// the configured batch (see docs/distributed.md).
+    #[arg(long, value_name = "N", value_parser = clap::value_parser!(u16).range(1..=1024))]
+    pub nproc_per_node: Option<u16>,
+    /// With --nproc-per-node: the port of rank 0's store on 127.0.0.1 (default: a free one).
+    #[arg(long, value_name = "PORT", requires = "nproc_per_node", value_parser = clap::value_parser!(u16).range(1..))]
+    pub master_port: Option<u16>,
+    /// Be one rank of a data-parallel run: read RANK, WORLD_SIZE, LOCAL_RANK, MASTER_ADDR and
+    /// MASTER_PORT (torchrun's), or SLURM's SLURM_PROCID / SLURM_NTASKS / SLURM_LOCALID; a missing
+    /// variable is an error. Without it, a WORLD_SIZE above 1 in the environment has the same effect.
+    #[arg(long, conflicts_with = "nproc_per_node")]
+    pub distributed: bool,
+    /// Compute N ranks' shards one after another in this one process and average their gradients:
+    /// the single-process reference of the data-parallel tests (docs/distributed.md).
+    #[arg(long, value_name = "N", hide = true, default_value_t = 1, conflicts_with_all = ["nproc_per_node", "distributed"])]
+    pub emulate_ranks: usize,
 }
 
 /// The data root and split directory: `--data` / `--split-dir`, else the config's, else `<data>/splits`
@@ -98,7 +114,23 @@ pub fn resolve_data(
 }
 
 pub fn run(a: TrainArgs) -> anyhow::Result<()> {
-    let (mut config, data_root, split_dir, device) = a.source.load()?;
+    if let Some(n) = a.nproc_per_node.filter(|&n| n > 1) {
+        let args: Vec<std::ffi::OsString> = std::env::args_os().skip(1).collect();
+        return crate::launch::run(n as usize, a.master_port, &args);
+    }
+    let launch = groco_train::distributed::LaunchEnv::from_process(a.distributed)?;
+    if a.distributed && launch.is_none() {
+        log::info!("--distributed: WORLD_SIZE is 1, training as the only process");
+    }
+    let rank = launch.as_ref().map_or(0, |l| l.rank);
+    if rank > 0 {
+        // Rank 0 reports; the others speak only to warn or fail.
+        log::set_max_level(log::LevelFilter::Warn);
+    }
+    let (mut config, data_root, split_dir, mut device) = a.source.load()?;
+    if let (Some(l), tch::Device::Cuda(_)) = (&launch, device) {
+        device = tch::Device::Cuda(l.local_rank);
+    }
     if let Some(n) = a.max_steps {
         config.train.max_steps = Some(n);
     }
@@ -111,12 +143,20 @@ pub fn run(a: TrainArgs) -> anyhow::Result<()> {
         out_dir: a.out.clone(),
         resume: a.resume,
         device,
-        observer: Some(Box::new(TrainProgress::new(!a.no_progress))),
+        observer: (rank == 0).then(|| Box::new(TrainProgress::new(!a.no_progress)) as Box<dyn TrainObserver>),
         time_budget_s: a.minutes.map(|m| m * 60.0),
         stop: Some(interrupt_flag()),
+        launch,
+        emulate_world_size: a.emulate_ranks,
     };
     let s = train_from(&opts, a.init.as_deref())?;
     let signal = s.interrupted.then(stop_signal).flatten();
+    if rank > 0 {
+        if s.interrupted {
+            std::process::exit(interrupted_exit_status(signal.unwrap_or(libc::SIGINT)));
+        }
+        return Ok(());
+    }
     println!(
         "{} after {} steps ({:.1} min): {}",
         match signal {

@@ -4,13 +4,15 @@
 //! trainer per run directory (a kill -9-ed one does not block); `--resume` refuses a changed
 //! config and writes nothing; nonsense flags are refused; a camera that sees no ground is warned of.
 
+mod common;
+
 use std::collections::BTreeMap;
-use std::io::{BufRead, BufReader};
 use std::os::unix::process::ExitStatusExt;
 use std::path::{Path, PathBuf};
-use std::process::{Child, Command, Output, Stdio};
-use std::sync::mpsc;
+use std::process::{Command, Output};
 use std::time::{Duration, Instant};
+
+use common::{f32_tensors, Running};
 
 fn s(p: &Path) -> &str {
     p.to_str().unwrap()
@@ -66,67 +68,6 @@ fn train_args<'a>(config: &'a Path, world: &'a Path, run: &'a Path, steps: &'a s
     a
 }
 
-/// A trainer running in the background whose stderr lines arrive on a channel.
-struct Running {
-    child: Child,
-    lines: mpsc::Receiver<String>,
-    seen: Vec<String>,
-}
-
-impl Running {
-    fn start(args: &[&str]) -> Running {
-        let mut child = Command::new(env!("CARGO_BIN_EXE_groco"))
-            .args(args)
-            .stdout(Stdio::piped())
-            .stderr(Stdio::piped())
-            .spawn()
-            .expect("starting groco");
-        let (tx, lines) = mpsc::channel();
-        let err = child.stderr.take().unwrap();
-        std::thread::spawn(move || {
-            for l in BufReader::new(err).lines().map_while(Result::ok) {
-                if tx.send(l).is_err() {
-                    break;
-                }
-            }
-        });
-        Running { child, lines, seen: Vec::new() }
-    }
-
-    /// Waits (at most 120 s) for a stderr line containing `needle`.
-    fn wait_for(&mut self, needle: &str) {
-        let deadline = Instant::now() + Duration::from_secs(120);
-        while Instant::now() < deadline {
-            match self.lines.recv_timeout(Duration::from_millis(200)) {
-                Ok(l) => {
-                    let hit = l.contains(needle);
-                    self.seen.push(l);
-                    if hit {
-                        return;
-                    }
-                }
-                Err(mpsc::RecvTimeoutError::Timeout) => {}
-                Err(mpsc::RecvTimeoutError::Disconnected) => break,
-            }
-        }
-        panic!("no stderr line with {needle:?}; got:\n{}", self.seen.join("\n"));
-    }
-
-    fn signal(&self, sig: libc::c_int) {
-        // SAFETY: kill(2) on our own child's pid.
-        assert_eq!(unsafe { libc::kill(self.child.id() as libc::pid_t, sig) }, 0);
-    }
-
-    /// Waits for the exit; returns the status, stdout and all of stderr.
-    fn finish(mut self) -> (std::process::ExitStatus, String, String) {
-        let status = self.child.wait().unwrap();
-        let mut out = String::new();
-        std::io::Read::read_to_string(self.child.stdout.as_mut().unwrap(), &mut out).unwrap();
-        self.seen.extend(self.lines.iter());
-        (status, out, self.seen.join("\n"))
-    }
-}
-
 /// Every file under `dir` with its bytes (the run directory's complete state).
 fn snapshot(dir: &Path) -> BTreeMap<PathBuf, Vec<u8>> {
     let mut out = BTreeMap::new();
@@ -149,26 +90,6 @@ fn latest_step(run: &Path) -> u64 {
     let v: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(run.join("latest.json")).unwrap()).unwrap();
     v["step"].as_u64().unwrap()
-}
-
-/// The float32 tensors of a safetensors file (standard layout: u64 header length, JSON header).
-fn f32_tensors(path: &Path) -> Vec<(String, Vec<f32>)> {
-    let b = std::fs::read(path).unwrap();
-    let n = u64::from_le_bytes(b[..8].try_into().unwrap()) as usize;
-    let header: serde_json::Value = serde_json::from_slice(&b[8..8 + n]).unwrap();
-    let data = &b[8 + n..];
-    let mut out = Vec::new();
-    for (k, v) in header.as_object().unwrap() {
-        if k == "__metadata__" || v["dtype"] != "F32" {
-            continue;
-        }
-        let (lo, hi) =
-            (v["data_offsets"][0].as_u64().unwrap() as usize, v["data_offsets"][1].as_u64().unwrap() as usize);
-        let vals = data[lo..hi].chunks_exact(4).map(|c| f32::from_le_bytes(c.try_into().unwrap())).collect();
-        out.push((k.clone(), vals));
-    }
-    assert!(!out.is_empty(), "{} has no f32 tensor", path.display());
-    out
 }
 
 fn all_finite(path: &Path) -> bool {

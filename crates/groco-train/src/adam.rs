@@ -106,6 +106,16 @@ impl Adam {
         self.slots.len()
     }
 
+    /// The parameters (shallow clones), in the optimiser's (name) order.
+    pub fn parameters(&self) -> Vec<Tensor> {
+        self.slots.iter().map(|s| s.param.shallow_clone()).collect()
+    }
+
+    /// The gradients of the parameters that have one, in the optimiser's (name) order.
+    pub fn gradients(&self) -> Vec<Tensor> {
+        self.slots.iter().map(|s| s.param.grad()).filter(|g| g.defined()).collect()
+    }
+
     /// Drops the gradients (torch.optim's default `set_to_none`); zero-fills them only if libtorch's
     /// optimiser could not be made.
     pub fn zero_grad(&mut self) {

@@ -68,6 +68,14 @@ pub struct TrainState {
     /// loss stops training before its update); None before the first step.
     #[serde(default)]
     pub loss: Option<f64>,
+    /// Samples of the epoch in progress done by all ranks together (None in checkpoints from before
+    /// data-parallel training: `batch_in_epoch` batches of one rank): where a resumed run goes on,
+    /// whatever its world size.
+    #[serde(default)]
+    pub samples_in_epoch: Option<u64>,
+    /// Ranks of the run that wrote the checkpoint (None: one, before data-parallel training).
+    #[serde(default)]
+    pub world_size: Option<u64>,
 }
 
 #[derive(Serialize, Deserialize)]

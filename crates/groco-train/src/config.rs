@@ -281,6 +281,9 @@ pub struct TrainConfig {
     /// speed: the same loss and gradients to float rounding. CPU float32 only; elsewhere the
     /// libtorch ops run regardless.
     pub fused_photometric: bool,
+    /// Data parallel: how long the rendezvous and every collective may wait for the other ranks
+    /// before every rank stops with an error naming the one that stopped or hangs (seconds).
+    pub distributed_timeout_s: u64,
 }
 
 impl Default for TrainConfig {
@@ -302,6 +305,7 @@ impl Default for TrainConfig {
             val_max_depth_m: 80.0,
             channels_last: true,
             fused_photometric: true,
+            distributed_timeout_s: 1800,
         }
     }
 }
@@ -460,6 +464,9 @@ impl Config {
                 return Err(format!("{k} = {v} must be at most {max}"));
             }
         }
+        if t.distributed_timeout_s == 0 {
+            return Err("train.distributed_timeout_s = 0 must be >= 1".into());
+        }
         in_range("train.trivial_constant_m", t.trivial_constant_m, Above(0.0), Below(f64::INFINITY))?;
         // Above the validation's minimum depth (1 mm, the KITTI protocol's 0.001 m).
         in_range("train.val_max_depth_m", t.val_max_depth_m, Above(1e-3), Below(f64::INFINITY))?;
@@ -506,6 +513,7 @@ pub const RESUME_MAY_CHANGE: &[&str] = &[
     "train.val_every",
     "train.val_max_images",
     "train.image_every",
+    "train.distributed_timeout_s",
     "data.dataset.cache_images",
     "data.dataset.cache_max_mib",
 ];

@@ -12,6 +12,7 @@ pub mod adam;
 pub mod checkpoint;
 pub mod config;
 pub mod ddad_eval;
+pub mod distributed;
 pub mod logs;
 pub mod model;
 pub mod report;

@@ -123,6 +123,43 @@ pub struct LossTerms {
 }
 
 impl LossTerms {
+    /// Number of terms (the length of [`LossTerms::to_vec`]).
+    pub const LEN: usize = 11;
+
+    /// The terms in declaration order (to average them over ranks).
+    pub fn to_vec(&self) -> Vec<f64> {
+        vec![
+            self.total,
+            self.photometric,
+            self.smoothness,
+            self.loss_const,
+            self.loss_reg,
+            self.ground_warp,
+            self.ground_warp_weight,
+            self.mean_attention,
+            self.theta,
+            self.pose_translation_m,
+            self.automasked,
+        ]
+    }
+
+    /// The inverse of [`LossTerms::to_vec`].
+    pub fn from_slice(v: &[f64]) -> Self {
+        LossTerms {
+            total: v[0],
+            photometric: v[1],
+            smoothness: v[2],
+            loss_const: v[3],
+            loss_reg: v[4],
+            ground_warp: v[5],
+            ground_warp_weight: v[6],
+            mean_attention: v[7],
+            theta: v[8],
+            pose_translation_m: v[9],
+            automasked: v[10],
+        }
+    }
+
     /// The first non-finite term, by name.
     pub fn first_non_finite(&self) -> Option<(&'static str, f64)> {
         [

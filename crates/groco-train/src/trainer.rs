@@ -7,8 +7,13 @@
 //! and progress to the caller's [`TrainObserver`]; a stop request (the binary's Ctrl-C) is a flag.
 //!
 //! Determinism: the data order and augmentation of every sample derive from (seed, epoch, index),
-//! libtorch's generator is re-seeded from (seed, step) before every step, and the optimiser state is
-//! checkpointed, so a run resumed with `--resume` continues exactly where it stopped.
+//! libtorch's generator is re-seeded from (seed, step, rank) before every step, and the optimiser
+//! state is checkpointed, so a run resumed with `--resume` continues exactly where it stopped.
+//!
+//! Data parallel ([`TrainOptions::launch`], see `crate::distributed`): every rank steps on its shard
+//! of the epoch, the gradients are averaged over the ranks before Adam, so the weights stay
+//! identical; rank 0 alone validates and writes the run directory. The position is kept in samples,
+//! so a run may resume with another world size.
 
 use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -18,7 +23,7 @@ use std::time::Instant;
 use groco_core::dataset::{epoch_order, sample_seed, DatasetOptions, GtSource, KittiDataset, Loader};
 use groco_core::kitti::{read_split, SplitLine};
 use serde::Serialize;
-use tch::Device;
+use tch::{Device, Tensor};
 
 use crate::adam::Adam;
 use crate::checkpoint::{
@@ -26,6 +31,7 @@ use crate::checkpoint::{
     CheckpointError, InitCheckpoint, RunLock, TrainState, LOCK_FILE,
 };
 use crate::config::{Config, ThetaInit, RESUME_MAY_CHANGE};
+use crate::distributed::{shard, DataParallel, DistError, LaunchEnv};
 use crate::logs::RunLogger;
 use crate::model::{LossTerms, Model, ModelBatch, ModelError, StepOutputs, POSE_GROUP};
 use crate::validate::{validate, ValOptions, ValReport, ValidateError};
@@ -46,14 +52,34 @@ pub enum TrainError {
     Checkpoint(#[from] CheckpointError),
     #[error(transparent)]
     Validate(#[from] ValidateError),
+    #[error(transparent)]
+    Distributed(#[from] DistError),
     #[error("{path}: {source}")]
     Io { path: PathBuf, source: std::io::Error },
     #[error(
-        "loss term '{term}' is {value} at step {step} (epoch {epoch}); terms: {terms}. {last_good} \
+        "loss term '{term}' is {value} at step {step} (epoch {epoch}{on_rank}); terms: {terms}. {last_good} \
          Usual causes: a learning rate too high for this batch size, a ground prior with inf/NaN \
          (check the camera description), or corrupt images."
     )]
-    NonFinite { term: &'static str, value: f64, step: u64, epoch: u64, terms: String, last_good: String },
+    NonFinite {
+        term: &'static str,
+        value: f64,
+        step: u64,
+        epoch: u64,
+        /// Where it happened in a data-parallel run (", rank 1 of 2"), else empty.
+        on_rank: String,
+        terms: String,
+        last_good: String,
+    },
+    #[error("loss not finite at step {step} on rank(s) {ranks} of {world}: every rank stops. {last_good}")]
+    NonFiniteElsewhere { step: u64, ranks: String, world: usize, last_good: String },
+    #[error("rank(s) {ranks} of {world} failed their set-up, so every rank stops: {messages}")]
+    PeerSetup { ranks: String, world: usize, messages: String },
+    #[error(
+        "rank {rank}'s config differs from rank 0's in: {changes}. Every rank must train the same config \
+         (the same --config file and options)"
+    )]
+    ConfigMismatch { rank: usize, changes: String },
     #[error(
         "{what} tensor {tensor} is not finite (NaN or infinite) after step {step}: no checkpoint written. {last_good}"
     )]
@@ -108,6 +134,12 @@ pub struct TrainOptions {
     /// Set (by the binary's Ctrl-C handler, say) to stop after the current step with a checkpoint;
     /// the summary then says `interrupted`. Read after every step; the trainer never clears it.
     pub stop: Option<Arc<AtomicBool>>,
+    /// This process as one rank of a data-parallel run (`None`: the only process).
+    pub launch: Option<LaunchEnv>,
+    /// Without `launch`: compute the shards of this many ranks one after another in every step and
+    /// average their gradients (1 = off) -- a data-parallel run in one process, which the
+    /// distributed tests compare against.
+    pub emulate_world_size: usize,
 }
 
 /// The outcome of [`train`].
@@ -123,6 +155,35 @@ pub struct TrainSummary {
     /// Speed of this process's steps (data wait + forward + backward + Adam), the first
     /// [`TIMING_WARMUP_STEPS`] excluded; `None` when it ran no more steps than that.
     pub timing: Option<StepTiming>,
+    /// Data parallel: the world size and whether every rank ended with rank 0's parameters
+    /// (checked bit for bit, by a hash of them, at the end).
+    pub replicas: Option<Replicas>,
+}
+
+/// The end-of-run check of a data-parallel run's replicas.
+#[derive(Clone, Debug, Serialize)]
+pub struct Replicas {
+    pub world_size: usize,
+    pub identical: bool,
+}
+
+/// A hash of the trainable parameters' bytes, in name order (the same on every rank when the
+/// replicas are identical; BatchNorm's running statistics are each rank's own, rank 0's saved).
+fn parameter_hash(model: &Model) -> u64 {
+    use std::hash::Hasher;
+    let mut h = std::collections::hash_map::DefaultHasher::new();
+    let trainable: std::collections::HashSet<usize> =
+        model.vs.trainable_variables().iter().map(|t| t.data_ptr() as usize).collect();
+    let mut named: Vec<(String, Tensor)> = model.vs.variables().into_iter().collect();
+    named.sort_by(|a, b| a.0.cmp(&b.0));
+    for (name, t) in named.into_iter().filter(|(_, t)| trainable.contains(&(t.data_ptr() as usize))) {
+        h.write(name.as_bytes());
+        let flat = t.detach().to_device(Device::Cpu).contiguous().view([-1]).to_kind(tch::Kind::Float);
+        for v in Vec::<f32>::try_from(&flat).unwrap_or_default() {
+            h.write_u32(v.to_bits());
+        }
+    }
+    h.finish()
 }
 
 /// Steps of a process excluded from [`StepTiming`] (allocator and oneDNN warm-up).
@@ -138,8 +199,15 @@ pub struct StepTiming {
     pub mean_step_ms: f64,
     /// Median time spent waiting for the loader (0 when prefetching keeps up).
     pub median_data_wait_ms: f64,
-    /// `steps · batch_size / Σ step time`.
+    /// `steps · batch_size / Σ step time` (of this rank: times the world size for all ranks).
     pub examples_per_s: f64,
+    /// Data parallel: the median time of a step's collectives (the loss / flags all-reduce and the
+    /// bucketed gradient all-reduce, flattening and copying back included) and the gradient bytes
+    /// all-reduced per step.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub median_comm_ms: Option<f64>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub gradient_bytes: Option<u64>,
 }
 
 impl StepTiming {
@@ -155,7 +223,17 @@ impl StepTiming {
             mean_step_ms: total / t.len() as f64,
             median_data_wait_ms: median(t.iter().map(|x| x.1).collect()),
             examples_per_s: (t.len() * batch_size) as f64 / (total / 1e3),
+            median_comm_ms: None,
+            gradient_bytes: None,
         })
+    }
+
+    /// With the per-step collective times (the same steps as `from_steps`'s) and gradient bytes.
+    pub fn with_comm(mut self, comm_ms: &[f64], gradient_bytes: u64) -> Self {
+        let mut t: Vec<f64> = comm_ms.get(TIMING_WARMUP_STEPS..).unwrap_or_default().to_vec();
+        self.median_comm_ms = groco_core::eval::metrics::median_in_place(&mut t);
+        self.gradient_bytes = Some(gradient_bytes);
+        self
     }
 }
 
@@ -195,6 +273,12 @@ fn seed_for_step(seed: u64, step: u64) -> i64 {
     (seed.wrapping_mul(0x9E37_79B9_7F4A_7C15) ^ step.wrapping_mul(0xBF58_476D_1CE4_E5B9)) as i64 & 0x7fff_ffff_ffff
 }
 
+/// libtorch's seed for `rank`'s part of `step` (rank 0's is [`seed_for_step`]'s).
+fn seed_for_rank_step(seed: u64, step: u64, rank: usize) -> i64 {
+    let mix = (rank as u64).wrapping_mul(0x94D0_49BB_1331_11EB) as i64;
+    (seed_for_step(seed, step) ^ mix) & 0x7fff_ffff_ffff
+}
+
 /// Trains according to `opts`; returns when done, stopped (stop flag / time budget) or on error.
 pub fn train(opts: &TrainOptions) -> Result<TrainSummary, TrainError> {
     Trainer::new(opts, None)?.run()
@@ -221,8 +305,8 @@ enum Flow {
 /// One training run: what the set-up built and where the loop stands.
 struct Trainer<'a> {
     opts: &'a TrainOptions,
-    /// The run directory's lock, held until the trainer is dropped.
-    _lock: RunLock,
+    /// The run directory's lock, held until the trainer is dropped (rank 0 / the only process).
+    _lock: Option<RunLock>,
     t_start: Instant,
     train_ds: Arc<KittiDataset>,
     val_ds: Option<Arc<KittiDataset>>,
@@ -233,7 +317,8 @@ struct Trainer<'a> {
     model: Model,
     adam: Adam,
     state: TrainState,
-    logger: RunLogger,
+    /// The run's logs (rank 0 / the only process).
+    logger: Option<RunLogger>,
     last_terms: Option<LossTerms>,
     last_val: Option<ValReport>,
     interrupted: bool,
@@ -242,14 +327,51 @@ struct Trainer<'a> {
     window_n: u32,
     /// `(step_ms, data_wait_ms)` of every step of this process.
     step_times: Vec<(f64, f64)>,
+    /// Data parallel: the time of every step's collectives, and the gradient bytes of a step.
+    comm_ms: Vec<f64>,
+    gradient_bytes: u64,
+    /// This process's rank of a data-parallel run.
+    dp: Option<DataParallel>,
+    /// Ranks of the run (the data-parallel world, or `emulate_world_size`) and those this process
+    /// computes (its own rank, or all of them when emulating).
+    world: usize,
+    local_ranks: Vec<usize>,
+    /// The stop decisions of the current step, agreed by every rank (data parallel only).
+    agreed: Option<Agreed>,
+}
+
+/// What every rank of a data-parallel run agrees on in a step (the sum over the ranks of each
+/// rank's own view), so that all stop, decay or fail at the same step.
+#[derive(Clone, Copy, Debug, Default)]
+struct Agreed {
+    stop: bool,
+    over_budget: bool,
+    decay_due: bool,
+}
+
+/// The VarStore's variables that are not trained (BatchNorm's running statistics).
+fn buffers(vs: &tch::nn::VarStore) -> Vec<Tensor> {
+    let trainable: std::collections::HashSet<usize> =
+        vs.trainable_variables().iter().map(|t| t.data_ptr() as usize).collect();
+    let mut named: Vec<(String, Tensor)> = vs.variables().into_iter().collect();
+    named.sort_by(|a, b| a.0.cmp(&b.0));
+    named.into_iter().filter(|(_, t)| !trainable.contains(&(t.data_ptr() as usize))).map(|(_, t)| t).collect()
+}
+
+/// Every variable of the VarStore, by name (the order every rank broadcasts them in).
+fn all_variables(vs: &tch::nn::VarStore) -> Vec<Tensor> {
+    let mut named: Vec<(String, Tensor)> = vs.variables().into_iter().collect();
+    named.sort_by(|a, b| a.0.cmp(&b.0));
+    named.into_iter().map(|(_, t)| t).collect()
 }
 
 impl<'a> Trainer<'a> {
-    /// Set-up: run directory (locked and checked), datasets, model and optimiser, the resumed
-    /// checkpoint; only then `config.toml` and the logs are written, then the initial θ.
+    /// Set-up: with `opts.launch`, the rendezvous of the ranks first; then the run directory (locked
+    /// and checked), datasets, model and optimiser, the resumed checkpoint; only then `config.toml`
+    /// and the logs are written, then the initial θ. Every rank of a data-parallel run then takes rank
+    /// 0's weights, optimiser state and position (after a check that all set-ups succeeded).
     fn new(opts: &'a TrainOptions, init: Option<&Path>) -> Result<Self, TrainError> {
         let cfg = &opts.config;
-        let t_start = Instant::now();
         if cfg.train.threads > 0 {
             tch::set_num_threads(cfg.train.threads as i32);
         }
@@ -259,20 +381,81 @@ impl<'a> Trainer<'a> {
                     .into(),
             ));
         }
-        // Before the run directory: a refused --init writes nothing.
-        let init = init.map(|p| check_init(p, cfg)).transpose()?;
-        let lock = prepare_run_dir(opts)?;
+        if opts.launch.is_some() && opts.emulate_world_size > 1 {
+            return Err(TrainError::Setup("emulate_world_size is for one process, not a distributed run".into()));
+        }
+        let timeout = std::time::Duration::from_secs(cfg.train.distributed_timeout_s);
+        let dp = opts.launch.clone().map(|env| DataParallel::join(env, timeout)).transpose()?;
+        if let Some(d) = &dp {
+            log::info!(
+                "rank {} of {} joined the Gloo group at {}:{}",
+                d.rank(),
+                d.world_size(),
+                d.env.master_addr,
+                d.env.master_port
+            );
+        }
+        let set_up = Self::set_up(opts, init, dp.as_ref());
+        let Some(dp) = dp else { return set_up };
+        let (rank, world) = (dp.rank(), dp.world_size());
+        let mut failed = vec![0.0; world];
+        if let Err(e) = &set_up {
+            failed[rank] = 1.0;
+            dp.announce_failure(&e.to_string());
+        }
+        dp.sum_f64(&mut failed, 0)?;
+        let mut t = set_up?;
+        let others: Vec<usize> = (0..world).filter(|&r| failed[r] > 0.0).collect();
+        if !others.is_empty() {
+            let messages = others
+                .iter()
+                .map(|&r| format!("rank {r}: {}", dp.failure_of(r).unwrap_or_else(|| "(no message)".into())))
+                .collect::<Vec<_>>()
+                .join("; ");
+            return Err(TrainError::PeerSetup {
+                ranks: others.iter().map(|r| r.to_string()).collect::<Vec<_>>().join(", "),
+                world,
+                messages,
+            });
+        }
+        t.world = world;
+        t.local_ranks = vec![rank];
+        t.dp = Some(dp);
+        t.sync_from_rank0()?;
+        t.plan_steps();
+        if rank == 0 && !opts.resume && cfg.train.checkpoint_every > 0 {
+            t.checkpoint()?;
+        }
+        Ok(t)
+    }
+
+    /// The set-up of one process (see [`Trainer::new`]); ranks other than 0 of a data-parallel run
+    /// read and write nothing in the run directory.
+    fn set_up(opts: &'a TrainOptions, init: Option<&Path>, dp: Option<&DataParallel>) -> Result<Self, TrainError> {
+        let cfg = &opts.config;
+        let t_start = Instant::now();
+        let writer = dp.is_none_or(|d| d.rank() == 0);
+        // Before the run directory: a refused --init writes nothing. Other ranks get the weights from rank 0.
+        let init = init.filter(|_| writer).map(|p| check_init(p, cfg)).transpose()?;
+        let lock = if writer { Some(prepare_run_dir(opts)?) } else { None };
         let (train_ds, val_ds, dopts) = open_datasets(opts)?;
-        warn_empty_ground(&train_ds);
-        let batches_per_epoch = (train_ds.len() / cfg.train.batch_size) as u64;
-        let total_steps = cfg.train.max_steps.unwrap_or(batches_per_epoch * cfg.train.epochs as u64);
+        if writer {
+            warn_empty_ground(&train_ds);
+        }
         let (model, mut adam) = build_model(opts, &dopts, init.as_ref())?;
-        let state =
-            if opts.resume { resume_state(opts, &model, &mut adam, total_steps)? } else { TrainState::default() };
-        // Every check passed: record the resolved config and open the logs.
-        let cfg_path = opts.out_dir.join("config.toml");
-        groco_core::io::write_atomic(&cfg_path, cfg.to_toml().as_bytes()).map_err(io(&cfg_path))?;
-        let logger = RunLogger::open(&opts.out_dir, opts.resume).map_err(io(&opts.out_dir))?;
+        let state = if opts.resume && writer {
+            load_checkpoint(&opts.out_dir, &model, &mut adam)?
+        } else {
+            TrainState::default()
+        };
+        let logger = if writer {
+            // Every check passed: record the resolved config and open the logs.
+            let cfg_path = opts.out_dir.join("config.toml");
+            groco_core::io::write_atomic(&cfg_path, cfg.to_toml().as_bytes()).map_err(io(&cfg_path))?;
+            Some(RunLogger::open(&opts.out_dir, opts.resume).map_err(io(&opts.out_dir))?)
+        } else {
+            None
+        };
         let val_opts = ValOptions {
             max_depth_m: cfg.train.val_max_depth_m,
             trivial_constant_m: cfg.train.trivial_constant_m,
@@ -280,15 +463,16 @@ impl<'a> Trainer<'a> {
             max_images: cfg.train.val_max_images,
             ..ValOptions::default()
         };
+        let world = opts.emulate_world_size.max(1);
         let mut t = Trainer {
             opts,
             _lock: lock,
             t_start,
             train_ds,
-            val_ds,
+            val_ds: if writer { val_ds } else { None },
             dopts,
             val_opts,
-            total_steps,
+            total_steps: 0,
             model,
             adam,
             state,
@@ -299,7 +483,16 @@ impl<'a> Trainer<'a> {
             window_sum: 0.0,
             window_n: 0,
             step_times: Vec::new(),
+            comm_ms: Vec::new(),
+            gradient_bytes: 0,
+            dp: None,
+            world,
+            local_ranks: (0..world).collect(),
+            agreed: None,
         };
+        if !writer {
+            return Ok(t);
+        }
         if let Some(theta) = t.model.depth.theta().filter(|_| init.is_some()) {
             let theta = theta.double_value(&[]);
             t.state.theta = Some(theta);
@@ -307,11 +500,91 @@ impl<'a> Trainer<'a> {
         } else if !opts.resume && matches!(&cfg.model.theta_init, ThetaInit::Named(_)) {
             t.init_theta()?;
         }
-        if !opts.resume && cfg.train.checkpoint_every > 0 {
-            // The initial weights: the good checkpoint to fall back on when the first steps diverge.
-            t.checkpoint()?;
+        if dp.is_none() {
+            t.plan_steps();
+            if !opts.resume && cfg.train.checkpoint_every > 0 {
+                // The initial weights: the good checkpoint to fall back on when the first steps diverge.
+                t.checkpoint()?;
+            }
         }
         Ok(t)
+    }
+
+    /// Every rank takes rank 0's config check, weights and BatchNorm statistics, optimiser state
+    /// and position (weights by broadcast; the position through the store).
+    fn sync_from_rank0(&mut self) -> Result<(), TrainError> {
+        let Some(dp) = &self.dp else { return Ok(()) };
+        let cfg_text = self.cfg().to_toml();
+        let shared = dp.share_from_rank0("config", Some(cfg_text.as_bytes()), 0)?;
+        if dp.rank() != 0 {
+            let theirs = Config::parse_unchecked(&String::from_utf8_lossy(&shared), Path::new("rank 0's config"))
+                .map_err(CheckpointError::from)?;
+            let mut mine = self.cfg().clone();
+            // Each machine may keep the data in its own place.
+            mine.data.root.clone_from(&theirs.data.root);
+            mine.data.split_dir.clone_from(&theirs.data.split_dir);
+            let changes: Vec<String> = mine
+                .changes_from(&theirs)
+                .into_iter()
+                .filter(|c| !c.allowed_on_resume())
+                .map(|c| c.to_string())
+                .collect();
+            if !changes.is_empty() {
+                return Err(TrainError::ConfigMismatch { rank: dp.rank(), changes: changes.join("; ") });
+            }
+        }
+        let mut tensors = all_variables(&self.model.vs);
+        tensors.extend(self.adam.state_tensors().into_iter().map(|(_, t)| t));
+        dp.broadcast_from_rank0(&tensors, self.state.step)?;
+        self.adam.sync_step_from_state();
+        let state = serde_json::to_vec(&self.state).expect("state serialises");
+        let state = dp.share_from_rank0("state", Some(&state), self.state.step)?;
+        self.state = serde_json::from_slice(&state)
+            .map_err(|e| TrainError::Setup(format!("rank 0's training state does not parse: {e}")))?;
+        Ok(())
+    }
+
+    /// The number of steps of the run (`train.max_steps`, else what is left of `train.epochs` at
+    /// this world size from the current position); a finished run resumed with more steps goes on.
+    fn plan_steps(&mut self) {
+        let cfg = self.cfg();
+        let b = cfg.train.batch_size;
+        let n = self.train_ds.len();
+        self.total_steps = match cfg.train.max_steps {
+            Some(m) => m,
+            None => {
+                let epochs = cfg.train.epochs as u64;
+                let per_epoch = shard::steps_left(n, 0, self.world, b) as u64;
+                if self.state.epoch >= epochs {
+                    self.state.step
+                } else {
+                    let this = shard::steps_left(n, self.samples_done(), self.world, b) as u64;
+                    self.state.step + this + (epochs - self.state.epoch - 1) * per_epoch
+                }
+            }
+        };
+        if self.opts.resume {
+            if self.state.step < self.total_steps {
+                self.state.finished = false;
+            } else if self.is_writer() {
+                log::info!(
+                    "run {} already reached step {} of {}",
+                    self.opts.out_dir.display(),
+                    self.state.step,
+                    self.total_steps
+                );
+            }
+        }
+    }
+
+    /// Samples of the current epoch done by every rank together.
+    fn samples_done(&self) -> usize {
+        self.state.samples_in_epoch.unwrap_or(self.state.batch_in_epoch * self.cfg().train.batch_size as u64) as usize
+    }
+
+    /// Rank 0 of a data-parallel run, or the only process: the one that validates and writes.
+    fn is_writer(&self) -> bool {
+        self.dp.as_ref().is_none_or(|d| d.rank() == 0)
     }
 
     fn cfg(&self) -> &'a Config {
@@ -336,12 +609,23 @@ impl<'a> Trainer<'a> {
         if let Some(o) = &self.opts.observer {
             o.started(self.state.step, self.total_steps);
         }
+        if let Err(e) = self.run_epochs() {
+            if let Some(dp) = &self.dp {
+                // The other ranks' next collective fails; they print this.
+                dp.announce_failure(&e.to_string());
+            }
+            return Err(e);
+        }
+        self.finish()
+    }
+
+    fn run_epochs(&mut self) -> Result<(), TrainError> {
         while self.state.step < self.total_steps && !self.state.finished {
             if let Flow::Stop = self.run_epoch()? {
                 break;
             }
         }
-        self.finish()
+        Ok(())
     }
 
     /// The rest of the current epoch: its shuffled order from the batch it stands at, one step per
@@ -351,25 +635,32 @@ impl<'a> Trainer<'a> {
         let epoch = self.state.epoch;
         self.set_learning_rates(epoch);
         let order = epoch_order(self.train_ds.len(), cfg.train.seed, epoch, true);
-        let skip = (self.state.batch_in_epoch as usize * cfg.train.batch_size).min(order.len());
+        let consumed = self.samples_done();
         let seed = cfg.train.seed;
-        let loader = Loader::new(
-            Arc::clone(&self.train_ds),
-            order[skip..].to_vec(),
-            cfg.train.batch_size,
-            true,
-            cfg.train.workers,
-            cfg.train.prefetch,
-            move |i| sample_seed(seed, epoch, i),
-        )?;
-        let mut batches = loader.into_iter();
-        loop {
+        // One loader per rank this process computes, over its shard of what is left of the epoch.
+        let mut shards = Vec::with_capacity(self.local_ranks.len());
+        for &rank in &self.local_ranks {
+            let loader = Loader::new(
+                Arc::clone(&self.train_ds),
+                shard::rank_shard(&order, consumed, self.world, rank),
+                cfg.train.batch_size,
+                true,
+                cfg.train.workers,
+                cfg.train.prefetch,
+                move |i| sample_seed(seed, epoch, i),
+            )?;
+            shards.push(loader.into_iter());
+        }
+        'batches: loop {
             let t_ask = Instant::now();
-            let Some(batch) = batches.next() else { break };
+            let mut mbs = Vec::with_capacity(shards.len());
+            for batches in shards.iter_mut() {
+                let Some(batch) = batches.next() else { break 'batches };
+                mbs.push(ModelBatch::from_batch(&batch?, &self.dopts.frame_offsets, self.opts.device)?);
+            }
             let wait_ms = t_ask.elapsed().as_secs_f64() * 1e3;
-            let mb = ModelBatch::from_batch(&batch?, &self.dopts.frame_offsets, self.opts.device)?;
-            let (terms, outputs) = self.step(&mb, epoch, t_ask, wait_ms)?;
-            match self.after_step(&mb, terms, &outputs, epoch)? {
+            let (terms, outputs) = self.step(&mbs, epoch, t_ask, wait_ms)?;
+            match self.after_step(&mbs[0], terms, &outputs, epoch)? {
                 Flow::Continue => {}
                 Flow::EndEpoch => break,
                 Flow::Stop => return Ok(Flow::Stop),
@@ -391,35 +682,152 @@ impl<'a> Trainer<'a> {
         self.adam.set_lr(POSE_GROUP, o.pose_lr.unwrap_or(o.lr) * decay);
     }
 
-    /// One optimisation step: libtorch's generator seeded from (seed, step), forward and loss,
-    /// backward, Adam. A non-finite loss term is an error (the last checkpoint stays intact).
+    /// One optimisation step: for each rank this process computes, libtorch's generator seeded from
+    /// (seed, step, rank), forward and loss, backward; the gradients averaged over the ranks; Adam.
+    /// A non-finite loss term on any rank is an error on every rank (the last checkpoint stays intact).
     fn step(
         &mut self,
-        mb: &ModelBatch,
+        mbs: &[ModelBatch],
         epoch: u64,
         t_ask: Instant,
         wait_ms: f64,
     ) -> Result<(LossTerms, StepOutputs), TrainError> {
-        tch::manual_seed(seed_for_step(self.cfg().train.seed, self.state.step));
+        let step = self.state.step;
         self.adam.zero_grad();
-        let (loss, terms, outputs) = self.model.step_loss(mb, self.state.step, true)?;
-        if let Some((term, value)) = terms.first_non_finite() {
-            return Err(TrainError::NonFinite {
-                term,
-                value,
-                step: self.state.step,
-                epoch,
-                terms: serde_json::to_string(&terms).unwrap_or_default(),
+        let mut sum = vec![0.0; LossTerms::LEN];
+        let mut first_outputs = None;
+        let mut pending_backward = None;
+        let mut own_failure = None;
+        let mut kept_buffers: Option<Vec<Tensor>> = None;
+        for (k, (mb, &rank)) in mbs.iter().zip(&self.local_ranks).enumerate() {
+            tch::manual_seed(seed_for_rank_step(self.cfg().train.seed, step, rank));
+            let (loss, terms, outputs) = self.model.step_loss(mb, step, true)?;
+            if let Some((term, value)) = terms.first_non_finite() {
+                let on_rank = if self.world > 1 { format!(", rank {rank} of {}", self.world) } else { String::new() };
+                let err = TrainError::NonFinite {
+                    term,
+                    value,
+                    step,
+                    epoch,
+                    on_rank,
+                    terms: serde_json::to_string(&terms).unwrap_or_default(),
+                    last_good: self.last_good(),
+                };
+                if self.dp.is_none() {
+                    return Err(err);
+                }
+                own_failure = Some(err);
+            }
+            for (s, v) in sum.iter_mut().zip(terms.to_vec()) {
+                *s += v;
+            }
+            if self.dp.is_some() {
+                pending_backward = Some(loss);
+            } else {
+                loss.backward();
+            }
+            if k == 0 {
+                first_outputs = Some(outputs);
+                if mbs.len() > 1 {
+                    // BatchNorm's running statistics are rank 0's, as in a data-parallel run.
+                    kept_buffers = Some(tch::no_grad(|| buffers(&self.model.vs).iter().map(|t| t.copy()).collect()));
+                }
+            }
+        }
+        if let Some(kept) = kept_buffers {
+            tch::no_grad(|| {
+                for (mut t, k) in buffers(&self.model.vs).into_iter().zip(kept) {
+                    t.copy_(&k);
+                }
+            });
+        }
+        let mut terms = LossTerms::from_slice(&sum);
+        if self.dp.is_some() {
+            let t = Instant::now();
+            self.agree(step, &mut sum, own_failure)?;
+            let mut comm_s = t.elapsed().as_secs_f64();
+            let adam = &self.adam;
+            let dp = self.dp.as_mut().expect("data parallel");
+            dp.arm_reducer(|| adam.parameters(), step)?;
+            if let Some(loss) = pending_backward {
+                loss.backward();
+            }
+            let t = Instant::now();
+            dp.finish_reducer(step)?;
+            comm_s += t.elapsed().as_secs_f64();
+            self.comm_ms.push(comm_s * 1e3);
+            if self.gradient_bytes == 0 {
+                self.gradient_bytes = self.adam.gradients().iter().map(|g| (g.numel() * 4) as u64).sum();
+            }
+        } else if self.world > 1 {
+            // Emulated ranks: libtorch summed their gradients; the mean.
+            tch::no_grad(|| {
+                for mut g in self.adam.gradients() {
+                    let _ = g.g_div_scalar_(self.world as f64);
+                }
+            });
+        }
+        if self.world > 1 {
+            terms = LossTerms::from_slice(&sum.iter().map(|v| v / self.world as f64).collect::<Vec<_>>());
+        }
+        self.adam.step();
+        if let Some(dp) = &self.dp {
+            dp.report_step(step + 1);
+        }
+        self.step_times.push((t_ask.elapsed().as_secs_f64() * 1e3, wait_ms));
+        let done = self.samples_done() as u64;
+        self.state.step += 1;
+        self.state.batch_in_epoch += 1;
+        self.state.samples_in_epoch = Some(done + (self.cfg().train.batch_size * self.world) as u64);
+        self.state.world_size = Some(self.world as u64);
+        self.state.loss = Some(terms.total);
+        Ok((terms, first_outputs.expect("at least one shard")))
+    }
+
+    /// Data parallel: one all-reduce of every rank's loss terms (summed into `sum`), of which ranks
+    /// have a non-finite loss, and of each rank's stop request, time budget and budget decay, so
+    /// that every rank stops, decays or fails at the same step.
+    fn agree(&mut self, step: u64, sum: &mut Vec<f64>, own_failure: Option<TrainError>) -> Result<(), TrainError> {
+        let Some(dp) = &self.dp else { return Ok(()) };
+        let (n, world) = (sum.len(), self.world);
+        let elapsed = self.t_start.elapsed().as_secs_f64();
+        let over_budget = self.opts.time_budget_s.is_some_and(|b| elapsed >= b);
+        let decay_due = match (self.opts.time_budget_s, self.state.budget_decay_step) {
+            (Some(b), None) => {
+                let f = self.cfg().optim.budget_decay_fraction;
+                f > 0.0 && elapsed >= f * b
+            }
+            _ => false,
+        };
+        let mut v = std::mem::take(sum);
+        v.resize(n + world + 3, 0.0);
+        if own_failure.is_some() {
+            v[n + dp.rank()] = 1.0;
+        }
+        v[n + world] = self.stop_flag_set() as u8 as f64;
+        v[n + world + 1] = over_budget as u8 as f64;
+        v[n + world + 2] = decay_due as u8 as f64;
+        dp.sum_f64(&mut v, step)?;
+        if let Some(e) = own_failure {
+            return Err(e);
+        }
+        let failed: Vec<String> = (0..world).filter(|&r| v[n + r] > 0.0).map(|r| r.to_string()).collect();
+        if !failed.is_empty() {
+            return Err(TrainError::NonFiniteElsewhere {
+                step,
+                ranks: failed.join(", "),
+                world,
                 last_good: self.last_good(),
             });
         }
-        loss.backward();
-        self.adam.step();
-        self.step_times.push((t_ask.elapsed().as_secs_f64() * 1e3, wait_ms));
-        self.state.step += 1;
-        self.state.batch_in_epoch += 1;
-        self.state.loss = Some(terms.total);
-        Ok((terms, outputs))
+        self.agreed = Some(Agreed {
+            stop: v[n + world] > 0.0,
+            over_budget: v[n + world + 1] > 0.0,
+            decay_due: v[n + world + 2] > 0.0,
+        });
+        v.truncate(n);
+        *sum = v;
+        Ok(())
     }
 
     /// After a step, in this order: log it, validate, apply the time-budget decay, stop (flag or
@@ -433,8 +841,10 @@ impl<'a> Trainer<'a> {
     ) -> Result<Flow, TrainError> {
         self.log_step(&terms, epoch);
         let image_every = self.cfg().train.image_every;
-        if image_every > 0 && self.state.step.is_multiple_of(image_every) {
-            self.logger.images(self.state.step, mb, outputs);
+        if let Some(logger) =
+            self.logger.as_mut().filter(|_| image_every > 0 && self.state.step.is_multiple_of(image_every))
+        {
+            logger.images(self.state.step, mb, outputs);
         }
         self.last_terms = Some(terms);
         if self.validation_due() {
@@ -458,8 +868,8 @@ impl<'a> Trainer<'a> {
         self.window_sum += terms.total;
         self.window_n += 1;
         let logged = step.is_multiple_of(self.cfg().train.log_every.max(1)) || step == 1;
-        if logged {
-            self.logger.step(step, epoch, self.adam.lr(0), terms, self.t_start.elapsed().as_secs_f64());
+        if let Some(logger) = self.logger.as_mut().filter(|_| logged) {
+            logger.step(step, epoch, self.adam.lr(0), terms, self.t_start.elapsed().as_secs_f64());
         }
         if let Some(o) = &self.opts.observer {
             let logged_mean_loss = logged.then(|| self.window_sum / self.window_n as f64);
@@ -481,7 +891,9 @@ impl<'a> Trainer<'a> {
     fn run_validation(&mut self, epoch: u64) -> Result<(), TrainError> {
         let Some(ds) = &self.val_ds else { return Ok(()) };
         let r = validate(&self.model, ds, &self.val_opts, |_, _, _| {})?;
-        self.logger.val(self.state.step, epoch, &r);
+        if let Some(logger) = self.logger.as_mut() {
+            logger.val(self.state.step, epoch, &r);
+        }
         log::info!("step {}: {}", self.state.step, r.summary_line());
         self.last_val = Some(r);
         Ok(())
@@ -493,7 +905,11 @@ impl<'a> Trainer<'a> {
         let (Some(budget), None) = (self.opts.time_budget_s, self.state.budget_decay_step) else { return };
         let o = &self.cfg().optim;
         let f = o.budget_decay_fraction;
-        if f > 0.0 && self.t_start.elapsed().as_secs_f64() >= f * budget {
+        let due = match self.agreed {
+            Some(a) => a.decay_due,
+            None => f > 0.0 && self.t_start.elapsed().as_secs_f64() >= f * budget,
+        };
+        if due {
             self.state.budget_decay_step = Some(self.state.step);
             self.set_learning_rates(epoch);
             log::info!(
@@ -512,11 +928,17 @@ impl<'a> Trainer<'a> {
     /// On a stop request or at the end of the time budget: validates the budgeted end (unless this
     /// step just was), checkpoints and returns true.
     fn stop_if_requested(&mut self, epoch: u64) -> Result<bool, TrainError> {
-        let over_budget = self.opts.time_budget_s.is_some_and(|b| self.t_start.elapsed().as_secs_f64() >= b);
-        if !(self.stop_flag_set() || over_budget) {
+        let (stop, over_budget) = match self.agreed {
+            Some(a) => (a.stop, a.over_budget),
+            None => (
+                self.stop_flag_set(),
+                self.opts.time_budget_s.is_some_and(|b| self.t_start.elapsed().as_secs_f64() >= b),
+            ),
+        };
+        if !(stop || over_budget) {
             return Ok(false);
         }
-        self.interrupted = self.stop_flag_set();
+        self.interrupted = stop;
         if over_budget {
             log::info!("time budget reached at step {}", self.state.step);
             // The end of a budgeted run is validated too (unless it just was), so the summary and the
@@ -532,6 +954,9 @@ impl<'a> Trainer<'a> {
     /// Writes a checkpoint of the current step; weights or moments that are not finite stop
     /// training instead, naming the last good checkpoint.
     fn checkpoint(&self) -> Result<(), TrainError> {
+        if !self.is_writer() {
+            return Ok(());
+        }
         match save_checkpoint(&self.opts.out_dir, self.cfg(), &self.model, &self.adam, &self.state, 2) {
             Ok(_) => Ok(()),
             Err(CheckpointError::NonFinite { what, tensor, step }) => {
@@ -545,6 +970,9 @@ impl<'a> Trainer<'a> {
     /// finite themselves: names the newest checkpoint below this step (finite weights, and a finite
     /// loss from them) and makes it the run's current one again if `latest.json` named a later one.
     fn last_good(&self) -> String {
+        if !self.is_writer() {
+            return "Rank 0 names the last good checkpoint.".into();
+        }
         let run = &self.opts.out_dir;
         let Some(good) = last_checkpoint_before(run, self.state.step) else {
             let latest = match latest_step(run) {
@@ -586,11 +1014,28 @@ impl<'a> Trainer<'a> {
         if self.state.step < self.total_steps {
             self.state.epoch += 1;
             self.state.batch_in_epoch = 0;
+            self.state.samples_in_epoch = Some(0);
         }
         if self.cfg().train.val_every == 0 || self.state.step >= self.total_steps {
             self.run_validation(epoch)?;
         }
         Ok(())
+    }
+
+    /// Data parallel: whether every rank holds rank 0's parameters (a hash of them broadcast from
+    /// rank 0, the mismatches summed); a mismatch is reported, as a warning, by every rank.
+    fn check_replicas(&self) -> Result<Option<Replicas>, TrainError> {
+        let Some(dp) = &self.dp else { return Ok(None) };
+        let mine = parameter_hash(&self.model) as i64;
+        let rank0 = Tensor::from_slice(&[mine]);
+        dp.broadcast_from_rank0(std::slice::from_ref(&rank0), self.state.step)?;
+        let mut differ = vec![(rank0.int64_value(&[0]) != mine) as u8 as f64];
+        dp.sum_f64(&mut differ, self.state.step)?;
+        let identical = differ[0] == 0.0;
+        if !identical {
+            log::warn!("{} of {} ranks ended with parameters that differ from rank 0's", differ[0], dp.world_size());
+        }
+        Ok(Some(Replicas { world_size: dp.world_size(), identical }))
     }
 
     /// The final checkpoint (marked finished when all steps are done), the logs closed and
@@ -599,11 +1044,14 @@ impl<'a> Trainer<'a> {
         if let Some(o) = &self.opts.observer {
             o.finished();
         }
+        let replicas = self.check_replicas()?;
         if !self.interrupted && self.state.step >= self.total_steps {
             self.state.finished = true;
         }
         self.checkpoint()?;
-        self.logger.finish();
+        if let Some(logger) = self.logger.as_mut() {
+            logger.finish();
+        }
         let run = &self.opts.out_dir;
         let summary = TrainSummary {
             steps: self.state.step,
@@ -613,11 +1061,20 @@ impl<'a> Trainer<'a> {
             last_terms: self.last_terms.take(),
             val: self.last_val.take(),
             run_dir: run.clone(),
-            timing: StepTiming::from_steps(&self.step_times, self.cfg().train.batch_size),
+            timing: StepTiming::from_steps(&self.step_times, self.cfg().train.batch_size).map(|t| {
+                if self.dp.is_some() {
+                    t.with_comm(&self.comm_ms, self.gradient_bytes)
+                } else {
+                    t
+                }
+            }),
+            replicas,
         };
-        let sp = run.join("summary.json");
-        let text = serde_json::to_string_pretty(&summary).expect("summary serialises");
-        groco_core::io::write_atomic(&sp, text.as_bytes()).map_err(io(&sp))?;
+        if self.is_writer() {
+            let sp = run.join("summary.json");
+            let text = serde_json::to_string_pretty(&summary).expect("summary serialises");
+            groco_core::io::write_atomic(&sp, text.as_bytes()).map_err(io(&sp))?;
+        }
         log::logger().flush();
         Ok(summary)
     }
@@ -689,24 +1146,6 @@ fn check_resume_config(opts: &TrainOptions) -> Result<(), TrainError> {
         log::info!("resuming {} with changed run settings: {list}", run.display());
     }
     Ok(())
-}
-
-/// Restores weights, optimiser and position from the run's latest checkpoint; a finished run
-/// resumed with more steps (a larger max_steps / epochs) goes on.
-fn resume_state(
-    opts: &TrainOptions,
-    model: &Model,
-    adam: &mut Adam,
-    total_steps: u64,
-) -> Result<TrainState, TrainError> {
-    let run = &opts.out_dir;
-    let mut state = load_checkpoint(run, model, adam)?;
-    if state.step < total_steps {
-        state.finished = false;
-    } else {
-        log::info!("run {} already reached step {} of {}", run.display(), state.step, total_steps);
-    }
-    Ok(state)
 }
 
 /// Warns once per camera of the training set whose ground prior is empty at the network size (it

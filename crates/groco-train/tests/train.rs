@@ -62,6 +62,8 @@ fn options(cfg: Config, world: &Path, out: &Path, resume: bool) -> TrainOptions 
         observer: None,
         time_budget_s: None,
         stop: None,
+        launch: None,
+        emulate_world_size: 1,
     }
 }
 

@@ -16,7 +16,10 @@ use world_training::train_and_report;
 
 /// The reference data samples: `--data`, else `$GROCO_SHARED_DATA`, else [`repository_data`].
 pub fn reference_data(explicit: Option<&PathBuf>) -> PathBuf {
-    explicit.cloned().or_else(|| std::env::var_os("GROCO_SHARED_DATA").map(PathBuf::from)).unwrap_or_else(repository_data)
+    explicit
+        .cloned()
+        .or_else(|| std::env::var_os("GROCO_SHARED_DATA").map(PathBuf::from))
+        .unwrap_or_else(repository_data)
 }
 
 /// Where the samples are found without a flag: `<exe>/../share/groco/data` (scripts/install.sh

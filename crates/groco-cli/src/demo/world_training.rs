@@ -78,6 +78,8 @@ fn train_one(name: &str, cfg: Config, world: &Path, run: &Path, budget_s: f64, t
         observer: Some(Box::new(TrainProgress::new(true))),
         time_budget_s: Some(budget_s.max(30.0)),
         stop: Some(interrupt_flag()),
+        launch: None,
+        emulate_world_size: 1,
     };
     let s = train(&opts).with_context(|| format!("training {name}"))?;
     println!("{name}: {} steps in {:.1} min", s.steps, s.seconds / 60.0);

@@ -1,0 +1,3 @@
+// See decls.h: declarations only, for ProcessGroupGloo.hpp.
+#pragma once
+#include "../decls.h"
