@@ -65,8 +65,8 @@ fn local_address_towards(addr: &str, port: u16) -> Option<String> {
 }
 
 impl DataParallel {
-    /// Meets the other ranks: rank 0 serves the store on MASTER_ADDR:MASTER_PORT (that address only),
-    /// every rank joins the Gloo group. Its transport listens on `GLOO_SOCKET_IFNAME` when set, else on
+    /// Meets the other ranks: rank 0 serves the store on MASTER_ADDR:MASTER_PORT (that address only;
+    /// under torchrun, whose agent serves it, every rank connects), every rank joins the Gloo group. Its transport listens on `GLOO_SOCKET_IFNAME` when set, else on
     /// the address this machine reaches MASTER_ADDR from. `timeout` bounds the rendezvous and every
     /// collective.
     pub fn join(env: LaunchEnv, timeout: Duration) -> Result<Self, DistError> {
@@ -79,7 +79,10 @@ impl DataParallel {
             timeout_s: timeout.as_secs(),
             message,
         };
-        let store = if env.rank == 0 {
+        // Under torchrun, its agent already serves the store on MASTER_PORT and tells the workers
+        // so (as torch.distributed's env:// rendezvous reads it): every rank is then a client.
+        let agent_store = std::env::var("TORCHELASTIC_USE_AGENT_STORE").is_ok_and(|v| v == "True");
+        let store = if env.rank == 0 && !agent_store {
             let listener = TcpListener::bind((addr.as_str(), port)).map_err(|source| DistError::Bind {
                 addr: addr.clone(),
                 port,
