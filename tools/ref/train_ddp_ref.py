@@ -48,27 +48,13 @@ from torch.distributed.algorithms.ddp_comm_hooks import default_hooks  # noqa: E
 from torch.nn.parallel import DistributedDataParallel  # noqa: E402
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
-from train_e2e_ref import KittiTriplets  # noqa: E402
-from train_step_ref import DepthNet, PoseNet, step_loss  # noqa: E402
+from train_e2e_ref import KittiTriplets, add_args, build_nets, to_step_batch  # noqa: E402
+from train_step_ref import step_loss  # noqa: E402
 
 
 def parse_args():
-    # The options of train_e2e_ref.py, copied: its parser is built inside its main(), not importable.
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--data", required=True)
-    p.add_argument("--split", default=None, help="default: DATA/splits/train_files.txt")
-    p.add_argument("--encoder", default="resnet18", choices=["resnet18", "resnet34", "resnet50"])
-    p.add_argument("--width-mult", type=float, default=1.0)
-    p.add_argument("--model", default="groco", choices=["groco", "monodepth2"])
-    p.add_argument("--batch", type=int, default=4, help="examples per step per rank")
-    p.add_argument("--height", type=int, default=96)
-    p.add_argument("--width", type=int, default=320)
-    p.add_argument("--steps", type=int, default=45)
-    p.add_argument("--warmup", type=int, default=5)
-    p.add_argument("--threads", type=int, default=2, help="libtorch intra-op threads per rank")
-    p.add_argument("--workers", type=int, default=2, help="loader processes per rank")
-    p.add_argument("--channels-last", action="store_true",
-                   help="networks and their input frames in torch.channels_last (as groco trains on the CPU)")
+    add_args(p, batch_help="examples per step per rank")  # train_e2e_ref.py's; --threads / --workers per rank
     # Not in train_e2e_ref.py:
     p.add_argument("--json", default=None, help="also write the numbers (rank 0) to this file")
     p.add_argument("--timeout-s", type=float, default=300.0,
@@ -147,11 +133,7 @@ def timed_allreduce_hook(state, bucket):
 def build_model(a, world):
     """(module to call, its parameters for Adam, comm-hook timer or None)."""
     groco = a.model == "groco"
-    depth_net = DepthNet(int(a.encoder[len("resnet"):]), a.width_mult, groco).train()
-    pose_net = PoseNet().train()
-    if a.channels_last:
-        depth_net = depth_net.to(memory_format=torch.channels_last)
-        pose_net = pose_net.to(memory_format=torch.channels_last)
+    depth_net, pose_net = build_nets(a)
     # Same parameter order as train_e2e_ref.py's list(depth) + list(pose).
     module = StepModule(depth_net, pose_net, groco)
     params = list(module.parameters())
@@ -183,15 +165,6 @@ def batches(loader, sampler):
         sampler.set_epoch(epoch)
         yield from loader
         epoch += 1
-
-
-def to_step_batch(b, tau, channels_last):
-    # As in train_e2e_ref.py's main() loop (not importable from there).
-    images = list(b["images"].unbind(1))
-    images_aug = list(b["images_aug"].unbind(1))
-    if channels_last:
-        images_aug = [t.contiguous(memory_format=torch.channels_last) for t in images_aug]
-    return images, images_aug, b["ground"], b["K"], b["inv_K"], tau
 
 
 def run_steps(a, model, params, timer, loader, sampler):

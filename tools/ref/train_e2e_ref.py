@@ -145,14 +145,14 @@ class KittiTriplets(torch.utils.data.Dataset):
         }
 
 
-def main():
-    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+def add_args(p, batch_help=None):
+    """The options of this benchmark (train_ddp_ref.py takes the same ones)."""
     p.add_argument("--data", required=True)
     p.add_argument("--split", default=None, help="default: DATA/splits/train_files.txt")
     p.add_argument("--encoder", default="resnet18", choices=["resnet18", "resnet34", "resnet50"])
     p.add_argument("--width-mult", type=float, default=1.0)
     p.add_argument("--model", default="groco", choices=["groco", "monodepth2"])
-    p.add_argument("--batch", type=int, default=4)
+    p.add_argument("--batch", type=int, default=4, help=batch_help)
     p.add_argument("--height", type=int, default=96)
     p.add_argument("--width", type=int, default=320)
     p.add_argument("--steps", type=int, default=45)
@@ -161,6 +161,30 @@ def main():
     p.add_argument("--workers", type=int, default=2)
     p.add_argument("--channels-last", action="store_true",
                    help="networks and their input frames in torch.channels_last (as groco trains on the CPU)")
+
+
+def build_nets(a):
+    """The depth and pose networks of --model / --encoder / --width-mult, in training mode."""
+    depth_net = DepthNet(int(a.encoder[len("resnet"):]), a.width_mult, a.model == "groco").train()
+    pose_net = PoseNet().train()
+    if a.channels_last:
+        depth_net = depth_net.to(memory_format=torch.channels_last)
+        pose_net = pose_net.to(memory_format=torch.channels_last)
+    return depth_net, pose_net
+
+
+def to_step_batch(b, tau, channels_last):
+    """A loader batch as step_loss's inputs (the augmented frames channels-last when asked)."""
+    images = list(b["images"].unbind(1))
+    images_aug = list(b["images_aug"].unbind(1))
+    if channels_last:
+        images_aug = [t.contiguous(memory_format=torch.channels_last) for t in images_aug]
+    return images, images_aug, b["ground"], b["K"], b["inv_K"], tau
+
+
+def main():
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    add_args(p)
     a = p.parse_args()
     if a.steps <= a.warmup:
         p.error("--steps must exceed --warmup")
@@ -172,11 +196,7 @@ def main():
     loader = torch.utils.data.DataLoader(ds, batch_size=a.batch, shuffle=True, num_workers=a.workers,
                                          drop_last=True, persistent_workers=a.workers > 0)
     groco = a.model == "groco"
-    depth_net = DepthNet(int(a.encoder[len("resnet"):]), a.width_mult, groco).train()
-    pose_net = PoseNet().train()
-    if a.channels_last:
-        depth_net = depth_net.to(memory_format=torch.channels_last)
-        pose_net = pose_net.to(memory_format=torch.channels_last)
+    depth_net, pose_net = build_nets(a)
     opt = torch.optim.Adam(list(depth_net.parameters()) + list(pose_net.parameters()), lr=1e-4)
     tau = torch.full((a.batch,), 0.25)
 
@@ -190,12 +210,8 @@ def main():
             it = iter(loader)
             b = next(it)
         t1 = time.perf_counter()
-        images = list(b["images"].unbind(1))
-        images_aug = list(b["images_aug"].unbind(1))
-        if a.channels_last:
-            images_aug = [t.contiguous(memory_format=torch.channels_last) for t in images_aug]
         opt.zero_grad()
-        loss, terms = step_loss(depth_net, pose_net, (images, images_aug, b["ground"], b["K"], b["inv_K"], tau), groco)
+        loss, terms = step_loss(depth_net, pose_net, to_step_batch(b, tau, a.channels_last), groco)
         if not all(v == v and abs(v) != float("inf") for v in terms.values()):
             raise SystemExit(f"non-finite loss terms at step {i}: {terms}")
         loss.backward()
