@@ -44,12 +44,13 @@ pub enum DistError {
 
 /// One rank of a data-parallel run: its group, its store and its launch environment.
 pub struct DataParallel {
-    pub env: LaunchEnv,
-    store: Store,
-    group: ProcessGroup,
-    timeout: Duration,
-    /// Hooks on the parameters, made on the first step (dropped before the group).
+    /// Hooks on the parameters, made on the first step (declared first: dropped first, its hooks
+    /// removed before the group and the store go).
     reducer: Option<c10d::Reducer>,
+    pub env: LaunchEnv,
+    group: ProcessGroup,
+    store: Store,
+    timeout: Duration,
 }
 
 /// The local address this machine uses to reach `addr:port` (where its Gloo transport listens).
@@ -99,7 +100,7 @@ impl DataParallel {
         };
         let group = ProcessGroup::gloo(&store, env.rank, env.world_size, &device, timeout)
             .map_err(|e| rendezvous(e.message))?;
-        Ok(DataParallel { env, store, group, timeout, reducer: None })
+        Ok(DataParallel { reducer: None, env, group, store, timeout })
     }
 
     pub fn rank(&self) -> usize {
