@@ -184,16 +184,23 @@ fn copy_dir(from: &Path, to: &Path) {
     }
 }
 
-#[test]
-fn a_killed_rank_makes_the_other_stop_with_an_error_naming_it() {
-    let dir = tempfile::tempdir().unwrap();
-    let w = world(dir.path());
-    let cfg = config(dir.path(), "distributed_timeout_s = 20");
+/// Two ranks started by hand (torchrun's variables) on a long run with `timeout_s`, once rank 0
+/// has logged step 3.
+fn two_ranks_at_step_3(dir: &Path, timeout_s: u32) -> (Running, Running) {
+    let w = world(dir);
+    let cfg = config(dir, &format!("distributed_timeout_s = {timeout_s}"));
     let port = free_port();
-    let run = dir.path().join("run");
+    let run = dir.join("run");
     let mut r0 = start_rank(&train_args(&cfg, &w, &run, "100000"), &rank_env(0, 2, port));
     let r1 = start_rank(&train_args(&cfg, &w, &run, "100000"), &rank_env(1, 2, port));
     r0.wait_for("step 3/");
+    (r0, r1)
+}
+
+#[test]
+fn a_killed_rank_makes_the_other_stop_with_an_error_naming_it() {
+    let dir = tempfile::tempdir().unwrap();
+    let (r0, r1) = two_ranks_at_step_3(dir.path(), 20);
     r1.signal(libc::SIGKILL);
     let t0 = Instant::now();
     let (status, _, err) = r0.finish();
@@ -206,13 +213,7 @@ fn a_killed_rank_makes_the_other_stop_with_an_error_naming_it() {
 #[test]
 fn a_hung_rank_makes_the_other_stop_within_the_timeout() {
     let dir = tempfile::tempdir().unwrap();
-    let w = world(dir.path());
-    let cfg = config(dir.path(), "distributed_timeout_s = 4");
-    let port = free_port();
-    let run = dir.path().join("run");
-    let mut r0 = start_rank(&train_args(&cfg, &w, &run, "100000"), &rank_env(0, 2, port));
-    let r1 = start_rank(&train_args(&cfg, &w, &run, "100000"), &rank_env(1, 2, port));
-    r0.wait_for("step 3/");
+    let (r0, r1) = two_ranks_at_step_3(dir.path(), 4);
     r1.signal(libc::SIGSTOP);
     let t0 = Instant::now();
     let (status, _, err) = r0.finish();

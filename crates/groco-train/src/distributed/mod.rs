@@ -228,9 +228,4 @@ impl DataParallel {
         let Some(r) = &self.reducer else { return Ok(()) };
         r.finish().map_err(|e| self.collective_error("gradient all-reduce", step, e))
     }
-
-    /// Returns once every rank got here.
-    pub fn barrier(&self, step: u64) -> Result<(), DistError> {
-        self.group.barrier().map_err(|e| self.collective_error("barrier", step, e))
-    }
 }
